@@ -1,0 +1,361 @@
+"""The detector contract, a narrow base class, and ``check_detector``.
+
+A Detector learns from nominal episodes only and maps an episode to a causal per-step failure
+score (higher is more anomalous). ``score[t]`` may use steps ``0..t`` only: the monitor calls
+detectors online, and :func:`check_detector` enforces it (gymnasium's ``check_env`` spirit).
+
+Saved models are directories, loadable without pickle::
+
+    MODEL/detector.json     name, format_version, task, entity_names, image_size, params
+    MODEL/arrays.npz        fitted arrays (np.load with allow_pickle=False), or
+    MODEL/weights.safetensors   for torch models
+    MODEL/calibration.json  written by ``watchdog calibrate``
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+
+import numpy as np
+
+from .episode import Episode, check_same_entities
+from .errors import CheckError, DatasetError, EntityMismatchError, NotFittedError, WatchdogError
+
+FORMAT_VERSION = 1
+
+
+@runtime_checkable
+class StreamScorer(Protocol):
+    """Online scorer for one episode: fed one step at a time, returns that step's score."""
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
+        """Consume step t: positions (C, 2) pixels, valid (C,) bool. Returns score[t]."""
+        ...
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """What every detector implements."""
+
+    name: ClassVar[str]
+
+    def fit(self, episodes: Sequence[Episode]) -> Self: ...
+
+    def score(self, episode: Episode) -> np.ndarray: ...
+
+    def stream(self, template: Episode) -> StreamScorer: ...
+
+    def save(self, path: str | os.PathLike[str]) -> None: ...
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self: ...
+
+
+class _PrefixRescoreStream:
+    """Fallback stream: rescores the growing prefix (exact, O(t) per step)."""
+
+    def __init__(self, detector: BaseDetector, template: Episode) -> None:
+        self._det = detector
+        self._tpl = template
+        self._pos: list[np.ndarray] = []
+        self._valid: list[np.ndarray] = []
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
+        self._pos.append(np.asarray(positions, dtype=np.float64))
+        self._valid.append(np.asarray(valid, dtype=bool))
+        t = len(self._pos)
+        ep = self._tpl.replace(
+            positions=np.stack(self._pos),
+            valid=np.stack(self._valid),
+            labels=np.zeros(t, np.int8),
+            failure="nominal",
+            onset_step=None,
+            world_positions=None,
+            actions=None,
+            proprio=None,
+        )
+        return float(self._det.score(ep)[-1])
+
+
+class BaseDetector:
+    """Shared plumbing: entity bookkeeping, fitted checks, params, save/load.
+
+    Subclasses implement ``_fit(episodes)``, ``_score(episode) -> (T,)``, and
+    ``_state() -> dict[str, np.ndarray]`` / ``_set_state(arrays)`` for persistence. Constructor
+    arguments are plain hyperparameters, stored unchanged (scikit-learn contract); fitted
+    attributes end in ``_``.
+    """
+
+    name: ClassVar[str] = "base"
+
+    task_: str
+    entity_names_: tuple[str, ...]
+    image_size_: tuple[int, int]
+
+    # ------------------------------------------------------------ params
+    def get_params(self) -> dict[str, Any]:
+        sig = inspect.signature(type(self).__init__)
+        return {
+            k: getattr(self, k)
+            for k in sig.parameters
+            if k != "self" and sig.parameters[k].kind is not inspect.Parameter.VAR_KEYWORD
+        }
+
+    def clone(self) -> Self:
+        """A fresh, unfitted detector with the same hyperparameters."""
+        return type(self)(**self.get_params())
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+    # ------------------------------------------------------------ contract
+    def fit(self, episodes: Sequence[Episode]) -> Self:
+        episodes = list(episodes)
+        task, names = check_same_entities(episodes, f"{self.name}.fit")
+        self.task_, self.entity_names_ = task, names
+        self.image_size_ = episodes[0].image_size
+        self._fit(episodes)
+        return self
+
+    def score(self, episode: Episode) -> np.ndarray:
+        self._check_episode(episode)
+        out = np.asarray(self._score(episode), dtype=np.float64)
+        if out.shape != (episode.T,):
+            raise WatchdogError(
+                f"{self.name}: score has shape {out.shape}, expected ({episode.T},)"
+            )
+        return out
+
+    def stream(self, template: Episode) -> StreamScorer:
+        """An online scorer whose outputs equal ``score`` on the same steps."""
+        self._check_episode(template)
+        return _PrefixRescoreStream(self, template)
+
+    @property
+    def is_fitted(self) -> bool:
+        return hasattr(self, "task_")
+
+    def _check_fitted(self) -> None:
+        if not self.is_fitted:
+            raise NotFittedError(
+                f"detector {self.name!r} is not fitted: call fit() or load() first"
+            )
+
+    def _check_episode(self, episode: Episode) -> None:
+        self._check_fitted()
+        if episode.task != self.task_ or episode.entity_names != self.entity_names_:
+            raise EntityMismatchError(
+                f"episode {episode.episode_id!r} has task {episode.task!r} with entities "
+                f"{list(episode.entity_names)}; detector {self.name!r} was fitted on "
+                f"{self.task_!r} with {list(self.entity_names_)}"
+            )
+
+    # ------------------------------------------------------------ hooks
+    def _fit(self, episodes: list[Episode]) -> None:
+        raise NotImplementedError
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        raise NotImplementedError
+
+    def _state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def _set_state(self, arrays: dict[str, np.ndarray]) -> None:
+        pass
+
+    # ------------------------------------------------------------ persistence
+    def _header(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "format_version": FORMAT_VERSION,
+            "task": self.task_,
+            "entity_names": list(self.entity_names_),
+            "image_size": list(self.image_size_),
+            "params": self.get_params(),
+        }
+
+    def _write_payload(self, directory: Path) -> None:
+        np.savez(directory / "arrays.npz", **self._state())
+
+    def _read_payload(self, directory: Path) -> None:
+        path = directory / "arrays.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{path}: cannot read fitted arrays ({exc})") from None
+        self._set_state(arrays)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the fitted state to directory ``path`` atomically (temp dir, then rename)."""
+        self._check_fitted()
+        save_model_dir(Path(path), self._header(), self._write_payload)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        directory = Path(path)
+        header = read_header(directory)
+        if header["name"] != cls.name:
+            raise DatasetError(f"{directory}: holds detector {header['name']!r}, not {cls.name!r}")
+        det = cls(**header["params"])
+        det.task_ = header["task"]
+        det.entity_names_ = tuple(header["entity_names"])
+        det.image_size_ = (int(header["image_size"][0]), int(header["image_size"][1]))
+        det._read_payload(directory)
+        return det
+
+
+def save_model_dir(
+    path: Path, header: dict[str, Any], write_payload: Callable[[Path], None]
+) -> None:
+    """Atomically replace model directory ``path``: build it beside, then rename into place.
+
+    A ``calibration.json`` already in ``path`` is dropped, since it belonged to the old fit.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        (tmp / "detector.json").write_text(json.dumps(header, indent=2, sort_keys=True))
+        write_payload(tmp)
+        old = None
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def read_header(directory: Path) -> dict[str, Any]:
+    """Read and check ``detector.json`` of a saved model directory."""
+    f = Path(directory) / "detector.json"
+    if not f.is_file():
+        raise DatasetError(f"{directory}: not a saved model (no detector.json)")
+    try:
+        header = json.loads(f.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{f}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    for key in ("name", "format_version", "task", "entity_names", "image_size", "params"):
+        if key not in header:
+            raise DatasetError(f"{f}: missing field {key!r}")
+    if header["format_version"] != FORMAT_VERSION:
+        raise DatasetError(
+            f"{f}: format_version {header['format_version']} is not supported (expected {FORMAT_VERSION})"
+        )
+    return dict(header)
+
+
+# ---------------------------------------------------------------------------- checker
+def _other_task(ep: Episode) -> Episode:
+    names = (*ep.entity_names[:-1], ep.entity_names[-1] + "_other")
+    return ep.replace(task=ep.task + "_other", entity_names=names)
+
+
+def check_detector(
+    detector: BaseDetector,
+    episodes: Sequence[Episode],
+    *,
+    test_episodes: Sequence[Episode] | None = None,
+    n_prefix: int = 4,
+    tmp_dir: str | os.PathLike[str] | None = None,
+    rtol: float = 1e-9,
+    atol: float = 1e-9,
+) -> None:
+    """Check that an unfitted ``detector`` honours the Detector contract; raise CheckError if not.
+
+    Checks: scoring before fit raises :class:`NotFittedError`; ``fit`` returns self; scores are
+    finite with shape (T,); two fits from the same hyperparameters (and so the same seed) give
+    the same scores; prefix invariance ``score(ep.prefix(t))[-1] == score(ep)[t-1]``; changing
+    steps after t leaves ``score[:t]`` unchanged; ``stream`` reproduces ``score``; an episode of
+    another task's entity list is refused; save/load round-trips the scores.
+
+    Args:
+        detector: An unfitted detector.
+        episodes: Nominal episodes to fit on.
+        test_episodes: Episodes to score (defaults to ``episodes``).
+        n_prefix: How many prefix lengths to test per episode.
+        tmp_dir: Where to save the model for the round trip (a temp dir by default).
+        rtol, atol: Tolerances for the equality checks (floating-point reassociation only).
+    """
+    name = getattr(detector, "name", type(detector).__name__)
+    tests = list(test_episodes if test_episodes is not None else episodes)[:3]
+
+    def close(a: np.ndarray, b: np.ndarray) -> bool:
+        return bool(np.allclose(a, b, rtol=rtol, atol=atol))
+
+    try:
+        detector.clone().score(tests[0])
+    except NotFittedError:
+        pass
+    except Exception as exc:
+        raise CheckError(
+            f"{name}: scoring before fit raised {type(exc).__name__}, not NotFittedError"
+        ) from exc
+    else:
+        raise CheckError(f"{name}: scoring before fit did not raise")
+
+    fitted = detector.fit(list(episodes))
+    if fitted is not detector:
+        raise CheckError(f"{name}: fit did not return self")
+    twin = detector.clone().fit(list(episodes))
+    rng = np.random.default_rng(0)
+    for ep in tests:
+        s = detector.score(ep)
+        if s.shape != (ep.T,):
+            raise CheckError(f"{name}: score shape {s.shape} != ({ep.T},)")
+        if not np.isfinite(s).all():
+            raise CheckError(f"{name}: non-finite scores on episode {ep.episode_id!r}")
+        if not close(twin.score(ep), s):
+            raise CheckError(f"{name}: two fits with the same seed give different scores")
+        lengths = np.unique(np.r_[1, ep.T, rng.integers(1, ep.T + 1, size=max(0, n_prefix - 2))])
+        for t in lengths:
+            st = detector.score(ep.prefix(int(t)))
+            if not close(st[-1:], s[t - 1 : t]) or not close(st, s[:t]):
+                raise CheckError(
+                    f"{name}: prefix invariance broken on {ep.episode_id!r} at t={t}: "
+                    f"{st[-1]!r} != {s[t - 1]!r}"
+                )
+        # Causality: scramble the future after t; score[:t] must not move.
+        t = int(rng.integers(1, ep.T)) if ep.T > 1 else 1
+        pos = ep.positions.copy()
+        H, W = ep.image_size
+        pos[t:] = rng.uniform(0, [W, H], size=pos[t:].shape)
+        s2 = detector.score(ep.replace(positions=pos))
+        if not close(s2[:t], s[:t]):
+            raise CheckError(f"{name}: score[:{t}] changed when steps >= {t} changed (not causal)")
+        stream = detector.stream(ep)
+        online = np.array([stream.update(ep.positions[k], ep.valid[k]) for k in range(ep.T)])
+        if not close(online, s):
+            k = int(np.argmax(~np.isclose(online, s, rtol=rtol, atol=atol)))
+            raise CheckError(
+                f"{name}: stream differs from score at step {k}: {online[k]!r} != {s[k]!r}"
+            )
+
+    try:
+        detector.score(_other_task(tests[0]))
+    except EntityMismatchError:
+        pass
+    else:
+        raise CheckError(f"{name}: an episode of another task's entity list was not refused")
+
+    with tempfile.TemporaryDirectory(dir=tmp_dir) as d:
+        path = Path(d) / "model"
+        detector.save(path)
+        loaded = type(detector).load(path)
+        for ep in tests:
+            if not close(loaded.score(ep), detector.score(ep)):
+                raise CheckError(f"{name}: save/load changed the scores")
