@@ -84,8 +84,8 @@ def toy_episode(
         for j in range(2):
             objs[j].append(np.repeat(obj_pos[j][None], n_move + 1, 0))
         G = np.vstack(grip)
-        O = np.stack([np.vstack(o) for o in objs], axis=1)
-        return np.concatenate([O, G[:, None]], axis=1), np.array(carry_start), len(G)
+        objs_arr = np.stack([np.vstack(o) for o in objs], axis=1)
+        return np.concatenate([objs_arr, G[:, None]], axis=1), np.array(carry_start), len(G)
 
     pos, _, T = plan(fail_targets)
     nominal_pos, _, _ = plan(targets)
