@@ -183,7 +183,7 @@ class BaseDetector:
         }
 
     def _write_payload(self, directory: Path) -> None:
-        np.savez(directory / "arrays.npz", **self._state())
+        np.savez(directory / "arrays.npz", **self._state())  # type: ignore[arg-type]
 
     def _read_payload(self, directory: Path) -> None:
         path = directory / "arrays.npz"

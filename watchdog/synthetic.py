@@ -63,7 +63,8 @@ def toy_episode(
     def plan(tgts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]:
         n_move = max(4, round(14 / speed))
         n_carry = max(4, round(18 / speed))
-        grip, objs = [], [[], []]
+        grip: list[np.ndarray] = []
+        objs: list[list[np.ndarray]] = [[], []]
         obj_pos = [s.copy() for s in starts]
         g = home.copy()
         carry_start = [0, 0]

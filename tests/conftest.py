@@ -1,0 +1,47 @@
+"""Shared fixtures and small test-only detectors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from watchdog.detector import BaseDetector
+from watchdog.episode import Episode
+from watchdog.synthetic import toy_dataset
+
+
+class StepwiseNearestDetector(BaseDetector):
+    """Test-only causal detector: distance of step t to the nearest expert at the same step index."""
+
+    name = "test-stepwise"
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+
+    def _fit(self, episodes: list[Episode]) -> None:
+        T = max(ep.T for ep in episodes)
+        padded = [
+            np.concatenate(
+                [ep.normalized_positions, np.repeat(ep.normalized_positions[-1:], T - ep.T, 0)]
+            )
+            for ep in episodes
+        ]
+        self.experts_ = np.stack(padded)  # (K, T, C, 2)
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        t = np.minimum(np.arange(episode.T), self.experts_.shape[1] - 1)
+        d = np.linalg.norm(
+            self.experts_[:, t] - episode.normalized_positions[None], axis=-1
+        )  # (K, T, C)
+        return self.scale * d.mean(-1).min(0)
+
+    def _state(self) -> dict[str, np.ndarray]:
+        return {"experts": self.experts_}
+
+    def _set_state(self, arrays: dict[str, np.ndarray]) -> None:
+        self.experts_ = arrays["experts"]
+
+
+@pytest.fixture(scope="session")
+def toy_data() -> tuple[list[Episode], list[Episode]]:
+    return toy_dataset(12, 6, seed=3)

@@ -1,0 +1,284 @@
+"""The ``watchdog`` command line.
+
+Every command has ``--help``; bad input exits non-zero with one ``watchdog: error: ...`` line,
+never a traceback. Subcommands whose capability is not in this build answer "not available yet"
+with exit code 2 and print nothing else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, WatchdogError
+
+EXIT_ERROR = 1
+EXIT_NOT_AVAILABLE = 2
+
+
+class _NotAvailable(WatchdogError):
+    pass
+
+
+def _csv(s: str) -> list[str]:
+    return [x.strip() for x in s.split(",") if x.strip()]
+
+
+def _need(module: str, feature: str) -> None:
+    if importlib.util.find_spec(module) is None:
+        raise _NotAvailable(f"{feature} is not available yet in this build")
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd_generate(a: argparse.Namespace) -> int:
+    _need("watchdog.generate", "watchdog generate")
+    from .generate import generate_dataset
+
+    summary = generate_dataset(
+        task=a.task,
+        out=Path(a.out),
+        seed=a.seed,
+        n_train=a.train,
+        n_calib=a.calib,
+        n_test_per_mode=a.test_per_mode,
+        failures=None if a.failures is None else _csv(a.failures),
+        benign=None if a.benign is None else _csv(a.benign),
+        video=a.video,
+        perception=a.perception,
+        workers=a.workers,
+        executor=a.executor,
+        resume=a.resume,
+        overwrite=a.overwrite,
+        progress=True,
+    )
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    from .dataset import SPLITS, EpisodeFile
+
+    p = Path(a.path)
+    files = (
+        [(s, p / f"{s}.h5") for s in SPLITS if (p / f"{s}.h5").is_file()]
+        if p.is_dir()
+        else [(p.stem, p)]
+    )
+    if p.is_dir() and not files:
+        raise WatchdogError(f"{p}: no train.h5, calib.h5 or test.h5 in this directory")
+    manifest: dict[str, Any] = {"path": str(p), "splits": {}}
+    for split, f in files:
+        with EpisodeFile(f) as ef:
+            manifest["splits"][split] = {
+                "file": str(f),
+                "task": ef.task,
+                "entity_names": list(ef.entity_names),
+                "n_episodes": len(ef),
+                "meta": ef.meta,
+                "episodes": [ep.summary() for ep in ef],
+            }
+    if a.json:
+        print(json.dumps(manifest, indent=2))
+        return 0
+    for split, info in manifest["splits"].items():
+        print(
+            f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']} ({info['file']})"
+        )
+        for r in info["episodes"]:
+            onset = "-" if r["onset_step"] is None else r["onset_step"]
+            benign = ",".join(r["benign"]) or "-"
+            print(
+                f"  {r['episode_id']:<28} {r['failure']:<16} benign={benign:<14} onset={onset:<5} "
+                f"T={r['T']:<5} fps={r['fps']:g} seed={r['seed']} {r['sha256'][:12]}"
+            )
+    return 0
+
+
+def cmd_fit(a: argparse.Namespace) -> int:
+    from .dataset import load_episodes
+    from .registry import make_detector
+
+    params = json.loads(a.params) if a.params else {}
+    det = make_detector(a.detector, preset=a.preset, **params)
+    train = load_episodes(a.data, "train")
+    bad = [ep.episode_id for ep in train if ep.is_failure]
+    if bad:
+        raise ConfigError(f"{a.data}: training episodes must be nominal; failures found: {bad[:3]}")
+    det.fit(train)
+    det.save(a.out)
+    print(f"fitted {a.detector} on {len(train)} episodes -> {a.out}")
+    return 0
+
+
+def cmd_calibrate(a: argparse.Namespace) -> int:
+    from .dataset import load_episodes
+    from .pipeline import calibrate, load_model, save_calibration
+
+    det, _ = load_model(a.model)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cal = calibrate(det, load_episodes(a.data, "calib"), a.alpha)
+    for w in caught:
+        print(f"watchdog: warning: {w.message}", file=sys.stderr)
+    save_calibration(a.model, cal)
+    print(f"calibrated {det.name}: alpha={cal.alpha} n={cal.n_} threshold={cal.threshold_:.6g}")
+    return 0
+
+
+def cmd_evaluate(a: argparse.Namespace) -> int:
+    from .dataset import atomic_write_json, load_episodes
+    from .pipeline import evaluate, jsonable, load_model, write_scores
+    from .tables import overall_table, per_mode_table
+
+    det, cal = load_model(a.model)
+    if cal is None:
+        raise ConfigError(
+            f"{a.model}: model is not calibrated; run 'watchdog calibrate --model {a.model}' first"
+        )
+    test = load_episodes(a.data, "test")
+    record, scores = evaluate(det, cal, test)
+    if a.json:
+        atomic_write_json(Path(a.json), jsonable(record))
+    if a.scores:
+        write_scores(a.scores, test, scores, cal.threshold_)
+    print(overall_table([record]))
+    print()
+    print(per_mode_table([record]))
+    return 0
+
+
+def _delegate(module: str, feature: str) -> Callable[[argparse.Namespace], int]:
+    def run(a: argparse.Namespace) -> int:
+        _need(module, feature)
+        mod = importlib.import_module(module)
+        return int(mod.main(a))
+
+    return run
+
+
+# ----------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="watchdog", description="Object-centric failure detection for robot manipulation."
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    g = sub.add_parser("generate", help="generate a simulated nominal + failure dataset")
+    g.add_argument("--task", required=True, help="table_setting or conveyor_sorting")
+    g.add_argument("--out", required=True, help="output dataset directory")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--train", type=int, default=100, help="nominal training episodes")
+    g.add_argument("--calib", type=int, default=30, help="nominal calibration episodes")
+    g.add_argument(
+        "--test-per-mode",
+        type=int,
+        default=10,
+        help="test episodes per mode (nominal, each benign, each failure)",
+    )
+    g.add_argument(
+        "--failures",
+        default=None,
+        help="comma-separated failure modes (default: all of the task's)",
+    )
+    g.add_argument(
+        "--benign", default=None, help="comma-separated benign variations (default: all)"
+    )
+    g.add_argument(
+        "--video",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="render and write mp4s",
+    )
+    g.add_argument(
+        "--perception",
+        choices=("projection", "mask"),
+        default=None,
+        help="positions from camera projection or mask centroids (default: mask with --video)",
+    )
+    g.add_argument("--workers", type=int, default=1)
+    g.add_argument("--executor", choices=("process", "ray"), default="process")
+    g.add_argument(
+        "--resume", action="store_true", help="keep completed episodes of an interrupted run"
+    )
+    g.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    g.set_defaults(func=cmd_generate)
+
+    i = sub.add_parser(
+        "info", help="manifest of a dataset (per episode: id, failure, onset, T, digest)"
+    )
+    i.add_argument("path")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_info)
+
+    f = sub.add_parser("fit", help="fit a detector on nominal training episodes")
+    f.add_argument("--detector", required=True)
+    f.add_argument("--data", required=True, help="dataset directory (uses train.h5) or a file")
+    f.add_argument("--out", required=True, help="model directory to write")
+    f.add_argument("--preset", default=None)
+    f.add_argument("--params", default=None, help="JSON object of hyperparameters")
+    f.set_defaults(func=cmd_fit)
+
+    c = sub.add_parser("calibrate", help="conformal threshold from nominal calibration episodes")
+    c.add_argument("--model", required=True)
+    c.add_argument("--data", required=True, help="dataset directory (uses calib.h5) or a file")
+    c.add_argument("--alpha", type=float, default=0.05)
+    c.set_defaults(func=cmd_calibrate)
+
+    e = sub.add_parser("evaluate", help="score test episodes and report step/episode metrics")
+    e.add_argument("--model", required=True)
+    e.add_argument("--data", required=True, help="dataset directory (uses test.h5) or a file")
+    e.add_argument("--json", default=None, help="write the evaluate record here")
+    e.add_argument("--scores", default=None, help="write per-step scores (.npz) here")
+    e.set_defaults(func=cmd_evaluate)
+
+    b = sub.add_parser("benchmark", help="generate, fit, calibrate and evaluate several detectors")
+    b.add_argument("--task", required=True)
+    b.add_argument("--data", default=None)
+    b.add_argument("--detectors", required=True)
+    b.add_argument("--out", required=True)
+    b.add_argument("--alpha", type=float, default=0.05)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--min-aupr", type=float, default=None)
+    b.add_argument("--min-mcc", type=float, default=None)
+    b.add_argument("--train-sizes", default=None)
+    b.set_defaults(func=_delegate("watchdog.benchmark", "watchdog benchmark"))
+
+    for name, module, helptext in (
+        ("report", "watchdog.report", "static HTML report of a benchmark"),
+        ("track", "watchdog.track", "track entities in a video"),
+        ("monitor", "watchdog.monitor", "live sim rollout with online alarms"),
+        ("convert", "watchdog.convert", "convert between dataset formats"),
+    ):
+        s = sub.add_parser(name, help=helptext)
+        s.add_argument("args", nargs=argparse.REMAINDER)
+        s.set_defaults(func=_delegate(module, f"watchdog {name}"))
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    try:
+        return int(a.func(a))
+    except _NotAvailable as exc:
+        print(f"watchdog: {exc}", file=sys.stderr)
+        return EXIT_NOT_AVAILABLE
+    except WatchdogError as exc:
+        print(f"watchdog: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as exc:
+        print(f"watchdog: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("watchdog: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
