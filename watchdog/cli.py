@@ -246,7 +246,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--min-aupr", type=float, default=None)
     b.add_argument("--min-mcc", type=float, default=None)
-    b.add_argument("--train-sizes", default=None)
+    b.add_argument("--train-sizes", default=None, help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)")
+    b.add_argument("--train", type=int, default=100, help="sizes used when the dataset is generated")
+    b.add_argument("--calib", type=int, default=30)
+    b.add_argument("--test-per-mode", type=int, default=10)
+    b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
+    b.add_argument("--workers", type=int, default=1)
     b.set_defaults(func=_delegate("watchdog.benchmark", "watchdog benchmark"))
 
     for name, module, helptext in (

@@ -159,3 +159,12 @@ def evaluate_scores(
     if plain and benign:
         per_benign["none"] = block(plain)
     return {**block(everything), "per_failure": per_failure, "per_benign": per_benign}
+
+
+def pr_curve(labels: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(precision, recall) at each distinct threshold, from the highest score down."""
+    y = np.asarray(labels).astype(bool).ravel()
+    s = np.asarray(scores, dtype=np.float64).ravel()
+    P = max(int(y.sum()), 1)
+    tp, fp = _sorted_counts(y, s)
+    return np.r_[1.0, tp / (tp + fp)], np.r_[0.0, tp / P]

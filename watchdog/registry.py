@@ -21,6 +21,17 @@ DETECTOR_MODULES: dict[str, str] = {
     "ap-rms": "watchdog.trajectory_baselines",
     "ap-frechet": "watchdog.trajectory_baselines",
     "soft-dtw": "watchdog.trajectory_baselines",
+    "gnnt": "watchdog.gnnt",
+    "gnnt-traj": "watchdog.gnnt",
+    "gnnt-transformer-only": "watchdog.gnnt",
+    "gnnt-gnn-only": "watchdog.gnnt",
+    "gnnt-mlp": "watchdog.gnnt",
+    "gnnt-random-edges": "watchdog.gnnt",
+    "gnnt-flow": "watchdog.gnnt",
+    "ae-recon": "watchdog.learned_baselines",
+    "logpzo": "watchdog.learned_baselines",
+    "lopo": "watchdog.learned_baselines",
+    "fidel": "watchdog.fidel",
 }
 
 

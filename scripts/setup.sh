@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Shared set-up for demo.sh and test.sh: a .venv with CPU torch first, then the package.
+# Idempotent: pip runs again only when pyproject.toml changed since the last successful install.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  echo "[setup] creating .venv" >&2
+  "$PY" -m venv .venv
+fi
+VPY=.venv/bin/python
+stamp=.venv/.robot-watchdog-installed
+want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "[setup] installing dependencies (CPU torch first: an unpinned torch pulls a multi-GB CUDA build)" >&2
+  "$VPY" -m pip install -q --upgrade pip
+  if ! "$VPY" -c "import torch" 2>/dev/null; then
+    "$VPY" -m pip install -q torch==2.13.0
+  fi
+  "$VPY" -m pip install -q -e ".[sim,gnn,data,dist,dev]"
+  echo "$want" > "$stamp"
+fi
+
+# Headless Chromium renders the HTML report in its test (Debian package; root on this machine kind).
+if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+  echo "[setup] installing Debian chromium (for the report test)" >&2
+  (apt-get update -qq && apt-get install -y -qq chromium) >/dev/null 2>&1 || echo "[setup] chromium install failed" >&2
+fi
+
+# Offscreen rendering: EGL through the Mesa in the base image; fall back to OSMesa.
+if [ -z "${MUJOCO_GL:-}" ]; then
+  if MUJOCO_GL=egl "$VPY" -c "import mujoco; mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco/>'), 8, 8)" 2>/dev/null; then
+    export MUJOCO_GL=egl
+  else
+    if ! ldconfig -p | grep -q libOSMesa; then
+      echo "[setup] EGL unavailable; installing libosmesa6 for MUJOCO_GL=osmesa" >&2
+      (apt-get update -qq && apt-get install -y -qq libosmesa6) >/dev/null || true
+    fi
+    export MUJOCO_GL=osmesa
+  fi
+fi
+export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-$MUJOCO_GL}

@@ -1,0 +1,201 @@
+"""``watchdog benchmark``: generate if needed, fit each detector on train, calibrate on calib,
+score test, and write results.{json,csv,md} plus plots.
+
+Floors (``--min-aupr``, ``--min-mcc``) make it a detector regression test: the command exits
+with code 3 when any detector's overall step AUPR or max-MCC falls below them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import plots
+from .dataset import atomic_write_bytes, atomic_write_json, load_episodes
+from .episode import Episode
+from .errors import ConfigError, DatasetError
+from .pipeline import calibrate, evaluate, jsonable, write_scores
+from .registry import make_detector
+from .tables import COLUMNS, overall_table, per_mode_table
+
+EXIT_BELOW_FLOOR = 3
+
+
+def parse_detector(spec: str) -> tuple[str, str | None]:
+    """``name`` or ``name:preset``."""
+    name, _, preset = spec.partition(":")
+    return name, preset or None
+
+
+def _ensure_data(task: str, data: Path | None, out: Path, seed: int, sizes: dict[str, int], video: bool, workers: int) -> Path:
+    data_dir = Path(data) if data is not None else out / "data"
+    if (data_dir / "train.h5").is_file():
+        return data_dir
+    if data is not None and data_dir.exists():
+        raise DatasetError(f"{data_dir}: no train.h5 here; pass an existing dataset or omit --data")
+    from .generate import generate_dataset
+
+    generate_dataset(
+        task=task, out=data_dir, seed=seed, n_train=sizes["train"], n_calib=sizes["calib"],
+        n_test_per_mode=sizes["test_per_mode"], video=video, workers=workers, resume=True, progress=True,
+    )
+    return data_dir
+
+
+def _fit_eval(spec: str, train: list[Episode], calib: list[Episode], test: list[Episode], alpha: float, models: Path | None):
+    name, preset = parse_detector(spec)
+    det = make_detector(name, preset=preset)
+    t0 = time.perf_counter()
+    det.fit(train)
+    fit_s = time.perf_counter() - t0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # an inf threshold is reported in the JSON
+        cal = calibrate(det, calib, alpha)
+    t0 = time.perf_counter()
+    record, scores = evaluate(det, cal, test)
+    record["fit_seconds"] = fit_s
+    record["score_seconds"] = time.perf_counter() - t0
+    record["preset"] = preset
+    if models is not None:
+        from .pipeline import save_calibration
+
+        det.save(models / name)
+        save_calibration(models / name, cal)
+    return det, cal, record, scores
+
+
+def _csv_rows(records: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    keys = [(g, k) for _, g, k in COLUMNS]
+    w.writerow(["detector", "group", "mode", *(k for _, k in keys)])
+    for r in records:
+        blocks = [("overall", "all", r)]
+        blocks += [("failure", m, b) for m, b in r["per_failure"].items()]
+        blocks += [("benign", m, b) for m, b in r.get("per_benign", {}).items()]
+        for group, mode, b in blocks:
+            w.writerow([r["detector"], group, mode, *(b[g].get(k) for g, k in keys)])
+    return buf.getvalue()
+
+
+def run_benchmark(
+    task: str,
+    out: Path,
+    detectors: Sequence[str],
+    *,
+    data: Path | None = None,
+    alpha: float = 0.05,
+    seed: int = 0,
+    sizes: dict[str, int] | None = None,
+    train_sizes: Sequence[int] | None = None,
+    draws: int = 5,
+    video: bool = False,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Run the study and write its files into ``out``; returns the results.json content."""
+    if not detectors:
+        raise ConfigError("--detectors is empty")
+    sizes = {"train": 100, "calib": 30, "test_per_mode": 10, **(sizes or {})}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data_dir = _ensure_data(task, data, out, seed, sizes, video, workers)
+    train, calib, test = (load_episodes(data_dir, s) for s in ("train", "calib", "test"))
+    if train[0].task != task:
+        raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
+    records, all_scores = [], {}
+    for spec in detectors:
+        _, _, record, scores = _fit_eval(spec, train, calib, test, alpha, out / "models")
+        records.append(record)
+        all_scores[record["detector"]] = scores
+        write_scores(out / "scores" / f"{record['detector']}.npz", test, scores, record["threshold"] or np.inf)
+
+    results: dict[str, Any] = {
+        "task": task,
+        "seed": seed,
+        "alpha": alpha,
+        "data": str(data_dir),
+        "sizes": {"train": len(train), "calib": len(calib), "test": len(test),
+                  "test_per_mode": {m: sum(ep.failure == m or (m in ep.benign) for ep in test)
+                                    for m in sorted({ep.failure for ep in test} | {b for ep in test for b in ep.benign})}},
+        "results": records,
+    }
+    if train_sizes:
+        results["few_shot"] = _few_shot(detectors, train, calib, test, alpha, seed, train_sizes, draws)
+    results = jsonable(results)
+    atomic_write_json(out / "results.json", results)
+    atomic_write_bytes(out / "results.csv", _csv_rows(results["results"]).encode())
+    md = [f"# Benchmark: {task}", "", f"alpha={alpha}, seed={seed}, sizes={results['sizes']}", "",
+          "## Overall (step level; episode detection rate, false-alarm rate, median delay)", "",
+          overall_table(results["results"]), "", "## Per failure mode and benign variation", "",
+          per_mode_table(results["results"]), ""]
+    atomic_write_bytes(out / "results.md", "\n".join(md).encode())
+    _plots(out, results["results"], test, all_scores)
+    if train_sizes:
+        plots.few_shot_curve(out / "few_shot.png", {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()})
+    return results
+
+
+def _few_shot(detectors, train, calib, test, alpha, seed, train_sizes, draws) -> dict[str, dict[int, list[float]]]:
+    rng = np.random.default_rng([seed, 8])
+    curve: dict[str, dict[int, list[float]]] = {}
+    for n in train_sizes:
+        if not 1 <= n <= len(train):
+            raise ConfigError(f"--train-sizes: {n} is outside [1, {len(train)}] training episodes")
+    for spec in detectors:
+        for n in train_sizes:
+            for _ in range(draws):
+                sub = [train[i] for i in sorted(rng.choice(len(train), size=n, replace=False))]
+                _, _, rec, _ = _fit_eval(spec, sub, calib, test, alpha, None)
+                curve.setdefault(rec["detector"], {}).setdefault(n, []).append(rec["step"]["max_mcc"])
+    return curve
+
+
+def _plots(out: Path, records: list[dict[str, Any]], test: list[Episode], all_scores: dict[str, list[np.ndarray]]) -> None:
+    labels = np.concatenate([ep.labels for ep in test])
+    curves = {r["detector"]: (labels, np.concatenate(all_scores[r["detector"]])) for r in records}
+    aupr = {r["detector"]: r["step"]["aupr"] or 0.0 for r in records}
+    plots.pr_curves(out / "pr_curves.png", curves, aupr)
+    plots.metric_bars(out / "metrics_bars.png", records)
+    best = max(records, key=lambda r: r["step"]["aupr"] or 0.0)
+    thr = best["threshold"] if best["threshold"] is not None else np.inf
+    traces = out / "traces"
+    traces.mkdir(exist_ok=True)
+    shown: set[str] = set()
+    for i, ep in enumerate(test):
+        key = ep.failure if ep.is_failure else ("benign:" + ep.benign[0] if ep.benign else "nominal")
+        if key in shown:
+            continue
+        shown.add(key)
+        plots.score_trace(traces / f"{key.replace(':', '_')}.png", ep, all_scores[best["detector"]][i], thr, best["detector"])
+
+
+def main(a: argparse.Namespace) -> int:
+    dets = [d.strip() for d in a.detectors.split(",") if d.strip()]
+    train_sizes = [int(x) for x in a.train_sizes.split(",")] if a.train_sizes else None
+    results = run_benchmark(
+        a.task, Path(a.out), dets, data=Path(a.data) if a.data else None, alpha=a.alpha, seed=a.seed,
+        sizes={"train": a.train, "calib": a.calib, "test_per_mode": a.test_per_mode},
+        train_sizes=train_sizes, video=a.video, workers=a.workers,
+    )
+    print((Path(a.out) / "results.md").read_text())
+    below = []
+    for r in results["results"]:
+        aupr, mcc = r["step"]["aupr"] or 0.0, r["step"]["max_mcc"] or 0.0
+        if a.min_aupr is not None and aupr < a.min_aupr:
+            below.append(f"{r['detector']} AUPR {aupr:.3f} < {a.min_aupr}")
+        if a.min_mcc is not None and mcc < a.min_mcc:
+            below.append(f"{r['detector']} max-MCC {mcc:.3f} < {a.min_mcc}")
+    if below:
+        import sys
+
+        print("watchdog: error: below floor: " + "; ".join(below), file=sys.stderr)
+        return EXIT_BELOW_FLOOR
+    return 0

@@ -1,0 +1,115 @@
+"""The online monitor: a detector's stream plus the conformal threshold, one step at a time.
+
+On the same steps, ``OnlineMonitor.update`` returns exactly the batch ``detector.score`` values
+(tests check this for every detector), and its alarm is the sequential rule 1(S_t > η) of B.4.3.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .calibration import ConformalCalibrator
+from .detector import BaseDetector, StreamScorer
+from .episode import Episode
+from .errors import EpisodeError, NotFittedError
+
+
+@dataclass
+class Observation:
+    """One step of tracks: positions (C, 2) pixels and validity (C,)."""
+
+    positions: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass
+class MonitorLog:
+    scores: list[float] = field(default_factory=list)
+    alarms: list[bool] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    first_alarm: int | None = None
+
+
+class OnlineMonitor:
+    """Online failure monitor.
+
+    Args:
+        detector: A fitted detector.
+        calibrator: A fitted :class:`ConformalCalibrator`.
+
+    Example::
+
+        mon = OnlineMonitor(det, cal)
+        mon.reset(template_episode)
+        for t in range(T):
+            score, alarm = mon.update(Observation(pos[t], valid[t]))
+            if alarm: break  # the paper's safe-stop
+    """
+
+    def __init__(self, detector: BaseDetector, calibrator: ConformalCalibrator) -> None:
+        self.detector = detector
+        self.calibrator = calibrator
+        self._stream: StreamScorer | None = None
+        self._C = 0
+        self.log = MonitorLog()
+
+    def reset(self, template: Episode) -> None:
+        """Start a new episode; ``template`` gives the task, entities, image size and fps."""
+        if not hasattr(self.calibrator, "threshold_"):
+            raise NotFittedError("OnlineMonitor: the calibrator is not fitted")
+        self._stream = self.detector.stream(template)
+        self._C = template.C
+        self._names = template.entity_names
+        self._last = np.zeros((self._C, 2))
+        self.log = MonitorLog()
+
+    def update(self, observation: Observation | tuple[np.ndarray, np.ndarray] | dict[str, Any]) -> tuple[float, bool]:
+        """Consume one step; return (score, alarm)."""
+        if self._stream is None:
+            raise NotFittedError("OnlineMonitor: call reset(template) before update()")
+        if isinstance(observation, dict):
+            pos, valid = observation["positions"], observation["valid"]
+        elif isinstance(observation, Observation):
+            pos, valid = observation.positions, observation.valid
+        else:
+            pos, valid = observation
+        pos = np.asarray(pos, dtype=np.float64)
+        valid = np.asarray(valid, dtype=bool)
+        t = len(self.log.scores)
+        if pos.shape != (self._C, 2) or valid.shape != (self._C,):
+            raise EpisodeError(
+                f"observation at step {t}: positions must be ({self._C}, 2) and valid ({self._C},), "
+                f"got {pos.shape} and {valid.shape}"
+            )
+        bad = valid & ~np.isfinite(pos).all(-1)
+        if bad.any():
+            raise EpisodeError(f"observation at step {t}: non-finite coordinate for entity {self._names[int(np.argmax(bad))]!r}")
+        # Online tracks arrive causally: an invalid entity holds its last valid centroid (B.1's
+        # forward fill); the offline interpolation on reappearance would need the future.
+        fill = ~valid & ~np.isfinite(pos).all(-1)
+        if fill.any():
+            pos = pos.copy()
+            pos[fill] = self._last[fill]
+        self._last = np.where(valid[:, None], pos, self._last)
+        t0 = time.perf_counter()
+        score = float(self._stream.update(pos, valid))
+        self.log.latency_ms.append(1e3 * (time.perf_counter() - t0))
+        alarm = bool(score > self.calibrator.threshold_)
+        self.log.scores.append(score)
+        self.log.alarms.append(alarm)
+        if alarm and self.log.first_alarm is None:
+            self.log.first_alarm = t
+        return score, alarm
+
+    def run(self, episode: Episode, stop_at_alarm: bool = False) -> MonitorLog:
+        """Feed a recorded episode step by step."""
+        self.reset(episode)
+        for t in range(episode.T):
+            _, alarm = self.update((episode.positions[t], episode.valid[t]))
+            if alarm and stop_at_alarm:
+                break
+        return self.log

@@ -1,0 +1,129 @@
+"""``watchdog report --results DIR``: one static HTML page (no server) with the benchmark's
+tables, plots and annotated videos.
+
+Images and videos are referenced by relative paths inside DIR, so the folder can be copied or
+opened straight from disk. A small inline script counts images that failed to load into
+``<body data-broken-images=N>``, which the Chromium test reads from the rendered DOM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+from .dataset import atomic_write_bytes
+from .errors import DatasetError
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2rem auto;max-width:1100px;color:#222;background:#fff}
+table{border-collapse:collapse;margin:1rem 0;font-size:.85rem}
+th,td{border:1px solid #bbb;padding:.25rem .5rem;text-align:right}
+th:first-child,td:first-child{text-align:left}
+th{background:#eef}
+img{max-width:100%;border:1px solid #ddd;margin:.3rem}
+.grid{display:flex;flex-wrap:wrap;gap:.5rem}
+.grid figure{margin:0;width:48%}
+video{max-width:100%}
+"""
+
+_CHECK = """
+<script>
+window.addEventListener('load', function () {
+  var imgs = document.images, broken = 0;
+  for (var i = 0; i < imgs.length; i++) { if (!imgs[i].complete || imgs[i].naturalWidth === 0) broken++; }
+  document.body.setAttribute('data-broken-images', String(broken));
+  document.body.setAttribute('data-images', String(imgs.length));
+});
+</script>
+"""
+
+
+def markdown_table_to_html(md: str) -> str:
+    """Convert the pipe tables of ``tables.py`` to HTML (header, separator, rows)."""
+    rows = [r.strip() for r in md.strip().splitlines() if r.strip().startswith("|")]
+    if len(rows) < 2:
+        return ""
+    cells = [[html.escape(c.strip()) for c in r.strip("|").split("|")] for r in rows]
+    head = "".join(f"<th>{c}</th>" for c in cells[0])
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[2:])
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _tables_from_md(md: str) -> list[tuple[str, str]]:
+    """(heading, html table) for each '## heading' followed by a pipe table."""
+    out: list[tuple[str, str]] = []
+    heading, buf = "", []
+    for line in md.splitlines() + ["## end"]:
+        if line.startswith("## "):
+            if buf:
+                out.append((heading, markdown_table_to_html("\n".join(buf))))
+            heading, buf = line[3:].strip(), []
+        elif line.startswith("|"):
+            buf.append(line)
+    return out
+
+
+def build_report(results_dir: Path) -> Path:
+    """Write ``results_dir/report.html`` and return its path."""
+    d = Path(results_dir)
+    res_file = d / "results.json"
+    if not res_file.is_file():
+        raise DatasetError(f"{d}: no results.json (run 'watchdog benchmark --out {d}' first)")
+    try:
+        results: dict[str, Any] = json.loads(res_file.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{res_file}: invalid JSON ({exc.msg})") from None
+    md = (d / "results.md").read_text() if (d / "results.md").is_file() else ""
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<title>robot-watchdog report: {html.escape(results.get('task', ''))}</title>",
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>robot-watchdog benchmark: {html.escape(results.get('task', ''))}</h1>",
+        f"<p>α = {results.get('alpha')}, seed = {results.get('seed')}, sizes = "
+        f"{html.escape(json.dumps(results.get('sizes', {})))}</p>",
+    ]
+    for heading, table in _tables_from_md(md):
+        parts += [f"<h2>{html.escape(heading)}</h2>", table]
+    extra_md = sorted(p for p in d.glob("*.md") if p.name != "results.md")
+    for p in extra_md:
+        for heading, table in _tables_from_md(p.read_text()):
+            parts += [f"<h2>{html.escape(heading)}</h2>", table]
+    figs = [p for p in ("pr_curves.png", "metrics_bars.png", "few_shot.png") if (d / p).is_file()]
+    if figs:
+        parts.append("<h2>Plots</h2><div class='grid'>")
+        parts += [f"<figure><img src='{f}' alt='{f}'><figcaption>{f}</figcaption></figure>" for f in figs]
+        parts.append("</div>")
+    traces = sorted((d / "traces").glob("*.png")) if (d / "traces").is_dir() else []
+    if traces:
+        parts.append("<h2>Score vs time (best detector), per mode</h2><div class='grid'>")
+        for t in traces:
+            rel = t.relative_to(d).as_posix()
+            parts.append(f"<figure><img src='{rel}' alt='{t.stem}'><figcaption>{html.escape(t.stem)}</figcaption></figure>")
+        parts.append("</div>")
+    videos = sorted((d / "videos").glob("*.mp4")) if (d / "videos").is_dir() else []
+    if videos:
+        parts.append("<h2>Annotated episodes</h2><div class='grid'>")
+        for v in videos:
+            rel = v.relative_to(d).as_posix()
+            poster = v.with_suffix(".png")
+            ptag = f" poster='{poster.relative_to(d).as_posix()}'" if poster.is_file() else ""
+            parts.append(
+                f"<figure><video controls muted src='{rel}'{ptag}></video><figcaption>{html.escape(v.stem)}</figcaption></figure>"
+            )
+        parts.append("</div>")
+    parts += [_CHECK, "</body></html>"]
+    out = d / "report.html"
+    atomic_write_bytes(out, "\n".join(parts).encode())
+    return out
+
+
+def main(a: argparse.Namespace) -> int:
+    p = argparse.ArgumentParser(prog="watchdog report", description="Build a static HTML report of a benchmark.")
+    p.add_argument("--results", required=True, help="benchmark output directory")
+    args = p.parse_args(a.args)
+    out = build_report(Path(args.results))
+    print(f"report: {out}")
+    return 0
