@@ -228,6 +228,20 @@ def load_split(path: str | os.PathLike[str]) -> list[Episode]:
     return list(iter_episodes(path))
 
 
+def is_native(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a native dataset directory (split .h5 files) or a native .h5 file."""
+    p = Path(path)
+    if p.is_dir():
+        return any((p / f"{s}.h5").is_file() for s in SPLITS)
+    if not p.is_file():
+        return False
+    try:
+        with h5py.File(p, "r") as f:
+            return bool(f.attrs.get("schema") == SCHEMA)
+    except OSError:
+        return p.suffix in (".h5", ".hdf5")  # a broken native file: let EpisodeFile name the problem
+
+
 def resolve_split(path: str | os.PathLike[str], split: str) -> Path:
     """``DIR`` -> ``DIR/<split>.h5``; a file path is returned as is."""
     p = Path(path)
@@ -242,5 +256,16 @@ def resolve_split(path: str | os.PathLike[str], split: str) -> Path:
 
 
 def load_episodes(path: str | os.PathLike[str], split: str) -> list[Episode]:
-    """Episodes of ``split`` from a dataset directory, or all episodes of a single file."""
+    """Episodes of ``split`` from a dataset directory, or all episodes of a single file.
+
+    Paths in another supported format (LeRobot, robomimic; see :mod:`watchdog.formats`) are
+    detected and read through that format's reader.
+    """
+    p = Path(path)
+    if p.exists() and not is_native(p):
+        try:
+            from .formats import read_dataset
+        except ImportError:
+            raise DatasetError(f"{p}: not a robot-watchdog dataset (no train/calib/test .h5)") from None
+        return read_dataset(p, split)
     return load_split(resolve_split(path, split))
