@@ -110,9 +110,10 @@ def run_benchmark(
     train, calib, test = (load_episodes(data_dir, s) for s in ("train", "calib", "test"))
     if train[0].task != task:
         raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
-    records, all_scores = [], {}
+    records, all_scores, fitted = [], {}, {}
     for spec in detectors:
-        _, _, record, scores = _fit_eval(spec, train, calib, test, alpha, out / "models")
+        det, _, record, scores = _fit_eval(spec, train, calib, test, alpha, out / "models")
+        fitted[record["detector"]] = det
         records.append(record)
         all_scores[record["detector"]] = scores
         write_scores(out / "scores" / f"{record['detector']}.npz", test, scores, record["threshold"] or np.inf)
@@ -138,6 +139,7 @@ def run_benchmark(
           per_mode_table(results["results"]), ""]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
     _plots(out, results["results"], test, all_scores)
+    _videos(out, data_dir, results["results"], test, all_scores, fitted)
     if train_sizes:
         plots.few_shot_curve(out / "few_shot.png", {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()})
     return results
@@ -175,6 +177,40 @@ def _plots(out: Path, records: list[dict[str, Any]], test: list[Episode], all_sc
             continue
         shown.add(key)
         plots.score_trace(traces / f"{key.replace(':', '_')}.png", ep, all_scores[best["detector"]][i], thr, best["detector"])
+
+
+def episode_video(data_dir: Path, episode: Episode) -> Path | None:
+    """The rendered mp4 of an episode (``meta["video"]``, relative to the dataset), if any."""
+    v = episode.meta.get("video")
+    if not v:
+        return None
+    p = Path(v) if Path(v).is_absolute() else Path(data_dir) / v
+    return p if p.is_file() else None
+
+
+def _videos(out: Path, data_dir: Path, records: list[dict[str, Any]], test: list[Episode],
+            all_scores: dict[str, list[np.ndarray]], fitted: dict[str, Any]) -> None:
+    """One annotated mp4 per failure mode (and benign variation) for the best detector."""
+    from .video import annotate, read_video, write_video
+
+    best = max(records, key=lambda r: r["step"]["aupr"] or 0.0)
+    name = best["detector"]
+    thr = best["threshold"] if best["threshold"] is not None else np.inf
+    det = fitted[name]
+    done: set[str] = set()
+    for i, ep in enumerate(test):
+        key = ep.failure if ep.is_failure else ("benign_" + ep.benign[0] if ep.benign else "nominal")
+        src = episode_video(data_dir, ep)
+        if key in done or src is None:
+            continue
+        done.add(key)
+        ent = det.entity_scores(ep) / thr if hasattr(det, "entity_scores") and np.isfinite(thr) else None
+        frames = annotate(read_video(src), ep, all_scores[name][i], thr, ent)
+        write_video(out / "videos" / f"{key}.mp4", frames, fps=ep.fps)
+        import matplotlib.image as mpimg
+
+        mid = frames[len(frames) - 1] if ep.onset_step is None else frames[min(len(frames) - 1, ep.onset_step + int(ep.fps))]
+        mpimg.imsave(out / "videos" / f"{key}.png", mid)
 
 
 def main(a: argparse.Namespace) -> int:
