@@ -1,0 +1,330 @@
+"""Run a scene's scripted plan and record an :class:`~watchdog.episode.Episode`.
+
+Rollout loop, per control step ``k`` (``scene.control_dt`` apart)::
+
+    record a frame if one is due     (at k = 0 and then every 1/fps s)
+    controller.update(k)             (mocap pose, finger command, weld on closure / release)
+    for cb in step_callbacks: cb(k, ctx)
+    scene.step()                     (control_substeps physics steps)
+
+It stops ``scene.settle_s`` after the controller is done (or at ``scene.max_duration_s``) and
+always records the final state as the last frame.
+
+Hooks for failure injectors and benign variations (none of them needs a scene edit):
+
+* ``plan_hook(plan, scene) -> Plan | None``: edit or replace the nominal plan before it runs
+  (misplacement, swap, missed object, order violation, wrong bin; see :mod:`sim_tasks.plan`).
+* ``step_callbacks``: ``cb(step, ctx)`` every control step, after the controller and before the
+  physics; ``ctx`` is a :class:`StepContext` (``ctx.phase``, ``ctx.controller.drop()``,
+  ``ctx.mark(...)``, ``ctx.model`` / ``ctx.data``).
+* ``variation``: a :class:`~sim_tasks.mjcf.SceneVariation` (distractor, camera_shift, lighting);
+  the scene is rebuilt with it (cached).
+
+Randomness: the scene samples only from ``scene_rng(seed)`` (stream 0 of ``seed``). Injectors
+must draw their own parameters from another stream, e.g. ``np.random.default_rng([seed, 1])``,
+so the scene's episode is the same with and without them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from watchdog.episode import Episode, forward_fill
+from watchdog.errors import ConfigError
+
+from .camera import PinholeCamera
+from .controller import PhaseInfo, ScriptedController
+from .errors import SimError
+from .mjcf import SceneVariation
+from .plan import Plan
+from .render import FrameRenderer
+from .scene import Scene
+
+SCENE_STREAM = 0  # scene sampling uses np.random.default_rng([seed, SCENE_STREAM])
+
+
+def scene_rng(seed: int) -> np.random.Generator:
+    """The generator a rollout gives ``scene.reset`` for ``seed``."""
+    return np.random.default_rng([int(seed), SCENE_STREAM])
+
+
+@dataclasses.dataclass
+class StepContext:
+    """What a step callback sees (and may act on) at a control step.
+
+    Attributes:
+        scene: The scene (``scene.model`` / ``scene.data`` are the live physics).
+        controller: The scripted controller (``phase``, ``holding``, ``drop()``, ``plan``).
+        frame: Index of the next frame to be recorded: an action now shows from this frame on.
+        events: The episode's event log (also ``meta["events"]``).
+    """
+
+    scene: Scene
+    controller: ScriptedController
+    frame: int
+    events: list[dict[str, Any]]
+    step: int = 0
+
+    @property
+    def model(self) -> Any:
+        return self.scene.model
+
+    @property
+    def data(self) -> Any:
+        return self.scene.data
+
+    @property
+    def time(self) -> float:
+        return float(self.scene.data.time)
+
+    @property
+    def phase(self) -> PhaseInfo:
+        return self.controller.phase
+
+    def mark(self, event: str, **info: Any) -> None:
+        """Log an event (e.g. an injection) with this step and frame; ``info`` must be JSON-able."""
+        self.events.append({"step": self.step, "frame": self.frame, "event": event, **info})
+
+
+StepCallback = Callable[[int, StepContext], None]
+PlanHook = Callable[[Plan, Scene], "Plan | None"]
+FrameCallback = Callable[[int, np.ndarray, np.ndarray], None]
+
+_RENDERERS: dict[int, tuple[Any, FrameRenderer]] = {}
+
+
+def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRenderer:
+    """The scene's renderer, created once per (model, size, shadows) and reused."""
+    key = id(scene.model)
+    hit = _RENDERERS.get(key)
+    if hit is not None:
+        model, r = hit
+        if model is scene.model and (r.height, r.width) == (height, width) and r.shadows == shadows:
+            return r
+        r.close()
+    geom_entity = np.full(scene.model.ngeom, -1, dtype=np.int32)
+    ent_of_body = {int(b): i for i, b in enumerate(scene.entity_bodies[:-1])}
+    for g in range(scene.model.ngeom):
+        body = int(scene.model.geom_bodyid[g])
+        if body in ent_of_body:
+            geom_entity[g] = ent_of_body[body]
+        elif scene.model.body_rootid[body] == scene.gripper.hand:  # palm, wrist, fingers
+            geom_entity[g] = len(scene.entity_names) - 1
+    r = FrameRenderer(
+        scene.model,
+        scene.camera_name,
+        height,
+        width,
+        geom_entity,
+        len(scene.entity_names),
+        shadows=shadows,
+    )
+    if len(_RENDERERS) >= 4:  # free contexts of scenes that are probably gone
+        old_key = next(iter(_RENDERERS))
+        _RENDERERS.pop(old_key)[1].close()
+    _RENDERERS[key] = (scene.model, r)
+    return r
+
+
+def _video_writer(path: str, height: int, width: int, fps: float) -> Any:
+    import mediapy
+
+    if shutil.which("ffmpeg") is None:
+        try:
+            import imageio_ffmpeg
+
+            mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+        except Exception:
+            raise SimError(
+                f"video_path={path!r}: writing mp4 needs ffmpeg on PATH or the imageio-ffmpeg package"
+            ) from None
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    return mediapy.VideoWriter(path, shape=(height, width), fps=fps, codec="h264", crf=20)
+
+
+def rollout(
+    scene: Scene,
+    seed: int,
+    *,
+    render: bool = False,
+    image_size: tuple[int, int] = (256, 256),
+    fps: float | None = None,
+    video_path: str | os.PathLike[str] | None = None,
+    plan_hook: PlanHook | None = None,
+    step_callbacks: Sequence[StepCallback] = (),
+    variation: SceneVariation | None = None,
+    on_frame: FrameCallback | None = None,
+    shadows: bool = False,
+    min_mask_pixels: int = 4,
+    episode_id: str | None = None,
+) -> Episode:
+    """Simulate one episode of ``scene`` and record it.
+
+    Args:
+        scene: A scene instance (reused across episodes; its model is compiled once).
+        seed: Episode seed; the same seed and no hooks give bit-identical arrays.
+        render: Render RGB + segmentation; positions are then mask centroids, validity is
+            "mask has >= ``min_mask_pixels`` pixels" (occluded entities are forward-filled).
+            Without rendering, positions are camera projections of the world positions and
+            validity is "projects inside the image".
+        image_size: (H, W) of the camera image, pixels.
+        fps: Recording rate; None for ``scene.default_fps``. Frames are taken at the first
+            control step at or after each 1/fps instant (exact when fps divides the 60 Hz
+            control rate: 15, 20, 30, 60).
+        video_path: Write the RGB frames to this mp4 (needs ``render=True``).
+        plan_hook: ``hook(plan, scene)`` may edit the plan in place or return a new one.
+        step_callbacks: ``cb(step, ctx)`` called every control step (see :class:`StepContext`).
+        variation: Build the scene with these benign model changes.
+        on_frame: ``fn(frame_index, rgb (H, W, 3) uint8, entity_image (H, W) int32)`` for each
+            rendered frame (the arrays are reused: copy what you keep).
+        shadows: Render shadows (shadow map 1024).
+        min_mask_pixels: Smallest mask that counts as a valid observation.
+        episode_id: Defaults to ``"<scene>-<seed>"``.
+
+    Returns:
+        A nominal Episode: positions (T, C, 2), valid (T, C), world_positions (T, C, 3),
+        actions (T, 5) [mocap xyz, yaw, finger opening cmd], proprio (T, 6) [palm xyz, yaw,
+        finger opening, holding]; ``meta`` holds the camera, sampled params, plan, events,
+        success and the positions' source.
+    """
+    H, W = (int(v) for v in image_size)
+    if H <= 0 or W <= 0 or H > 640 or W > 640:
+        raise ConfigError(f"rollout: image_size {tuple(image_size)} must be within 1..640 pixels")
+    fps = float(scene.default_fps if fps is None else fps)
+    if not (math.isfinite(fps) and 0 < fps <= 1.0 / scene.control_dt + 1e-9):
+        raise ConfigError(f"rollout: fps {fps} must be in (0, {1.0 / scene.control_dt:g}]")
+    if video_path is not None and not render:
+        raise ConfigError(f"rollout: video_path={str(video_path)!r} needs render=True")
+    if min_mask_pixels < 1:
+        raise ConfigError(f"rollout: min_mask_pixels must be >= 1, got {min_mask_pixels}")
+    if variation is not None:
+        scene = scene.with_variation(variation)
+
+    params = scene.reset(scene_rng(seed))
+    plan = scene.make_plan()
+    if plan_hook is not None:
+        edited = plan_hook(plan, scene)
+        plan = plan if edited is None else edited
+        if not isinstance(plan, Plan):
+            raise SimError(f"plan_hook returned {type(plan).__name__}, expected Plan or None")
+    plan.validate(scene.objects)
+    plan_json = plan.to_json()
+
+    controller = ScriptedController(scene, plan)
+    events = controller.events
+    ctx = StepContext(scene, controller, 0, events)
+    cam = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
+    renderer = _renderer(scene, H, W, shadows) if render else None
+    writer = _video_writer(os.fspath(video_path), H, W, fps) if video_path is not None else None
+
+    C = len(scene.entity_names)
+    world: list[np.ndarray] = []
+    mask_xy: list[np.ndarray] = []
+    mask_n: list[np.ndarray] = []
+    actions: list[np.ndarray] = []
+    proprio: list[np.ndarray] = []
+    frame_steps: list[int] = []
+
+    def record(step: int) -> None:
+        world.append(scene.observe())
+        actions.append(scene.gripper.action())
+        proprio.append(scene.gripper.proprio())
+        frame_steps.append(step)
+        if renderer is not None:
+            renderer.update(scene.data)
+            rgb = renderer.render_rgb()
+            cent, counts, ent_img = renderer.entity_centroids()
+            mask_xy.append(cent)
+            mask_n.append(counts)
+            if writer is not None:
+                writer.add_image(rgb)
+            if on_frame is not None:
+                on_frame(len(world) - 1, rgb, ent_img)
+
+    dt = scene.control_dt
+    max_steps = int(round(scene.max_duration_s / dt))
+    settle_steps = int(round(scene.settle_s / dt))
+    done_at: int | None = None
+    frame = 0
+    truncated = True
+    try:
+        if writer is not None:
+            writer.__enter__()
+        for step in range(max_steps):
+            if step * dt >= frame / fps - 1e-9:
+                record(step)
+                frame += 1
+            ctx.frame, ctx.step = frame, step
+            for ev in events:  # stamp controller events with the frame they first show in
+                ev.setdefault("frame", frame)
+            controller.update(step)
+            for cb in step_callbacks:
+                cb(step, ctx)
+            scene.step()
+            if controller.done:
+                if done_at is None:
+                    done_at = step
+                elif step - done_at >= settle_steps:
+                    truncated = False
+                    break
+        record(step + 1)  # the final state
+        for ev in events:
+            ev.setdefault("frame", frame)
+    finally:
+        if writer is not None:
+            writer.__exit__(None, None, None)
+
+    world_a = np.stack(world)  # (T, C, 3)
+    proj, proj_valid = cam.project(world_a)  # (T, C, 2), (T, C)
+    if renderer is not None:
+        raw = np.stack(mask_xy)  # (T, C, 2), NaN where empty
+        valid = np.stack(mask_n) >= min_mask_pixels  # (T, C)
+        source = "mask"
+    else:
+        raw, valid = proj, proj_valid
+        source = "projection"
+    positions = forward_fill(np.where(valid[..., None], raw, np.nan), valid)
+    breakdown = scene.success_breakdown()
+    meta = {
+        "positions_source": source,
+        "camera": cam.to_json(),
+        "params": params,
+        "plan": plan_json,
+        "events": events,
+        "success": all(breakdown.values()),
+        "success_breakdown": breakdown,
+        "class_names": list(scene.class_names),
+        "control_dt": dt,
+        "timestep": scene.timestep,
+        "frame_steps": [frame_steps[0], frame_steps[-1], len(frame_steps)],
+        "truncated": truncated,
+        "variation": None if scene.variation is None else scene.variation.to_json(),
+        "min_mask_pixels": min_mask_pixels if render else None,
+        "video_path": None if video_path is None else os.fspath(video_path),
+        "action_names": ["mocap_x", "mocap_y", "mocap_z", "mocap_yaw", "finger_opening_cmd"],
+        "proprio_names": ["palm_x", "palm_y", "palm_z", "palm_yaw", "finger_opening", "holding"],
+    }
+    return Episode(
+        task=scene.name,
+        entity_names=scene.entity_names,
+        entity_classes=np.asarray(scene.entity_classes),
+        positions=positions,
+        valid=valid,
+        labels=np.zeros(len(world), dtype=np.int8),
+        image_size=(H, W),
+        fps=fps,
+        benign=() if scene.variation is None else scene.variation.names(),
+        seed=int(seed),
+        episode_id=episode_id or f"{scene.name}-{seed}",
+        meta=meta,
+        world_positions=world_a,
+        actions=np.stack(actions),
+        proprio=np.stack(proprio),
+    )
