@@ -1,0 +1,514 @@
+"""GnnT: predictive spatio-temporal graph transformer (paper §3.2, B.2, Table 6) and ablations.
+
+Detectors (each registered under its ``name``; one code path, the ablations are config
+switches set by the class-level ``variant``, paper A.1-A.4):
+
+========================  ==========================================================  =========
+name                      variant                                                     paper
+========================  ==========================================================  =========
+``gnnt``                  2 × GATv2(edge_dim=5) + 4-layer Transformer + MLP head      §3.2, B.2
+``gnnt-traj``             no graph, linear tokens, time PE only, MSE loss only        A.1 Tab 1
+``gnnt-transformer-only`` graph encoder replaced by a linear projection               A.3 Tab 3
+``gnnt-gnn-only``         Transformer replaced by an MLP over the time axis           A.3 Tab 3
+``gnnt-mlp``              no GNN, no Transformer: MLP over the flattened window       A.3 Tab 3
+``gnnt-random-edges``     uniform random edge set, no edge features, no edge loss     A.2 Tab 2
+``gnnt-flow``             zuko MAF density head on the latent; score = NLL            A.4 Tab 4
+========================  ==========================================================  =========
+
+Presets: ``paper`` (Table 6: m = 20, L = 15, d_h = 128, GATv2 2 × 8 heads, Transformer 4 × 8
+heads, AdamW 1e-3 / 1e-4, batch 256, 100 epochs), ``cpu`` (narrower and fewer epochs, so 100
+table-setting episodes train in minutes on 2 cores; see ``scripts/bench_gnnt.py``) and
+``tiny`` (unit tests).
+
+Failure score (prediction heads). With ``ŷ_s[k]`` the position of step ``s + k`` predicted from
+the window ending at ``s`` (k = 1..L), the score of step t is::
+
+    e_i(t)   = mean_{k = 1..min(L, t)}  ‖ŷ_{t-k}[k]_i − p_{t,i}‖ / σ_{k,i}
+    score(t) = max_{i valid at t} e_i(t)  (+ w_e · mean_{pairs valid at t} mean_k |d̂_ij − d_ij| / σ^e_k)
+
+i.e. the mean error of all predictions that target step t, made at steps t−L..t−1, in
+image-normalised units divided by the held-out nominal RMS error ``σ_{k,i}`` of horizon k and
+entity i (``score_normalize``; 1 otherwise), reduced over the valid entities by max (or mean,
+``score_reduce``); the optional edge term (``score_edge_weight`` w_e, 0 by default) compares
+predicted and observed pairwise distances. It uses steps ``<= t`` only: the predictions come
+from windows ending before t and the window of step s holds steps ``s−m+1..s``, padded by
+repeating frame 0 before the first full window. ``score(0) = 0`` (nothing predicts step 0), and
+a step without valid entities scores 0. ``gnnt-flow`` scores step t by the NLL of the window
+ending at t. Progress ``t / T_max`` uses the fitted T_max (longest training episode), clipped
+to 1, so scores are exactly prefix-invariant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from .episode import Episode
+from .errors import ConfigError
+from .nn.common import TorchDetector, TrainConfig, WindowTensors, chunks
+from .nn.gnnt_model import GnnTNet, random_edge_index
+from .windows import progress, window_frame_index
+
+SCALE_FLOOR = 1e-4  # normalised units (≈ 0.01 px at 128 px): no division by a zero RMS
+
+__all__ = [
+    "PRESETS",
+    "GnnT",
+    "GnnTConfig",
+    "GnnTFlow",
+    "GnnTGnnOnly",
+    "GnnTMLP",
+    "GnnTRandomEdges",
+    "GnnTTrajectory",
+    "GnnTTransformerOnly",
+    "prediction_scores",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class GnnTConfig(TrainConfig):
+    """GnnT architecture, loss and score settings (defaults = paper Table 6).
+
+    Attributes:
+        window: Observation window m.
+        horizon: Prediction horizon L.
+        hidden: Hidden dimension d_h.
+        class_dim: Size of the learned class embedding e_i (B.2: 16).
+        noise_std: σ of the Gaussian noise added to input coordinates in training (B.2: 0.01).
+        spatial: "gat" (EGAT, B.2), "linear" (W [x ‖ e] + b, A.1/A.3) or "raw" (A.3 MLP).
+        gat_layers, gat_heads: GATv2 depth and heads (2, 8).
+        edges: "full" (all ordered pairs, §3.1) or "random" (A.2).
+        edge_features: Feed the 5-d edge features to GATv2 (``edge_dim=5``).
+        temporal: "transformer" (B.2), "mlp" (GNN-only, A.3) or "scene-mlp" (plain MLP, A.3).
+        transformer_layers, transformer_heads, ff_mult, dropout: Transformer encoder (4, 8).
+        pos_enc: Which of "time", "entity", "progress" PEs are added (Eq. 2).
+        residual: The head predicts displacements from the current position.
+        head: "predict" (future positions) or "flow" (latent density, A.4).
+        lambda_pos, lambda_edge: Loss weights λ_p, λ_e (§3.2).
+        flow_transforms, flow_hidden, flow_weight: MAF head (A.4) and its loss weight.
+        score_reduce: "max" or "mean" over entities.
+        score_normalize: Divide errors by the held-out nominal RMS error per horizon and entity.
+        score_edge_weight: Weight w_e of the pairwise-distance error in the score.
+    """
+
+    window: int = 20
+    horizon: int = 15
+    hidden: int = 128
+    class_dim: int = 16
+    noise_std: float = 0.01
+    spatial: str = "gat"
+    gat_layers: int = 2
+    gat_heads: int = 8
+    edges: str = "full"
+    edge_features: bool = True
+    temporal: str = "transformer"
+    transformer_layers: int = 4
+    transformer_heads: int = 8
+    ff_mult: int = 4
+    dropout: float = 0.1
+    pos_enc: tuple[str, ...] = ("time", "entity", "progress")
+    residual: bool = True
+    head: str = "predict"
+    lambda_pos: float = 1.0
+    lambda_edge: float = 1.0
+    flow_transforms: int = 3
+    flow_hidden: int = 128
+    flow_weight: float = 1.0
+    score_reduce: str = "max"
+    score_normalize: bool = True
+    score_edge_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from .nn.common import _positive
+
+        _positive(self, "window", "horizon", "hidden", "gat_layers", "gat_heads")
+        _positive(self, "transformer_layers", "transformer_heads", "ff_mult", "flow_transforms")
+        choices = {
+            "spatial": ("gat", "linear", "raw"),
+            "edges": ("full", "random"),
+            "temporal": ("transformer", "mlp", "scene-mlp"),
+            "head": ("predict", "flow"),
+            "score_reduce": ("max", "mean"),
+        }
+        for key, ok in choices.items():
+            if getattr(self, key) not in ok:
+                raise ConfigError(
+                    f"GnnTConfig.{key} must be one of {ok}, got {getattr(self, key)!r}"
+                )
+        bad = set(self.pos_enc) - {"time", "entity", "progress"}
+        if bad:
+            raise ConfigError(f"GnnTConfig.pos_enc has unknown entries {sorted(bad)}")
+        if self.spatial == "gat" and self.hidden % self.gat_heads:
+            raise ConfigError(
+                f"hidden={self.hidden} is not divisible by gat_heads={self.gat_heads}"
+            )
+        if self.temporal == "transformer" and self.hidden % self.transformer_heads:
+            raise ConfigError(
+                f"hidden={self.hidden} is not divisible by transformer_heads={self.transformer_heads}"
+            )
+        if self.spatial == "raw" and self.temporal != "scene-mlp":
+            raise ConfigError("spatial='raw' (2-d tokens) needs temporal='scene-mlp'")
+        if not 0 <= self.dropout < 1 or self.noise_std < 0:
+            raise ConfigError("dropout must be in [0, 1) and noise_std >= 0")
+        if min(self.lambda_pos, self.lambda_edge, self.score_edge_weight) < 0:
+            raise ConfigError("loss and score weights must be >= 0")
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},  # Table 6
+    "cpu": {
+        "hidden": 32,
+        "gat_heads": 4,
+        "transformer_layers": 2,
+        "transformer_heads": 4,
+        "ff_mult": 2,
+        "dropout": 0.0,
+        "epochs": 15,
+        "patience": 4,
+        "train_stride": 2,
+        "flow_hidden": 64,
+        "flow_transforms": 2,
+    },
+    "tiny": {
+        "window": 6,
+        "horizon": 4,
+        "hidden": 16,
+        "gat_heads": 2,
+        "transformer_layers": 1,
+        "transformer_heads": 2,
+        "ff_mult": 2,
+        "dropout": 0.0,
+        "batch_size": 64,
+        "epochs": 2,
+        "patience": None,
+        "val_fraction": 0.25,
+        "flow_transforms": 1,
+        "flow_hidden": 16,
+    },
+}
+
+
+def _pair_index(C: int) -> tuple[np.ndarray, np.ndarray]:
+    i, j = np.triu_indices(C, k=1)
+    return i, j
+
+
+def _errors_at(
+    pred: np.ndarray, pos: np.ndarray, k: int, scale: np.ndarray, edge_scale: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Normalised node (…, C) and pair (…, P) errors of horizon-k predictions ``pred`` (…, C, 2)."""
+    node = np.linalg.norm(pred - pos, axis=-1) / scale[k - 1]
+    if edge_scale is None:
+        return node, None
+    i, j = _pair_index(pos.shape[-2])
+    dh = np.linalg.norm(pred[..., i, :] - pred[..., j, :], axis=-1)
+    do = np.linalg.norm(pos[..., i, :] - pos[..., j, :], axis=-1)
+    return node, np.abs(dh - do) / edge_scale[k - 1]
+
+
+def _reduce(
+    node: np.ndarray, edge: np.ndarray | None, n: np.ndarray, valid: np.ndarray, cfg: Any
+) -> np.ndarray:
+    """Mean over the n predictions, reduce over valid entities (and pairs); 0 where undefined."""
+    cnt = np.maximum(n, 1)[..., None]
+    e = node / cnt
+    any_valid = valid.any(-1)
+    if cfg.score_reduce == "max":
+        s = np.where(valid, e, -np.inf).max(-1)
+    else:
+        s = np.where(valid, e, 0.0).sum(-1) / np.maximum(valid.sum(-1), 1)
+    s = np.where(any_valid & (n > 0), s, 0.0)
+    if edge is not None and cfg.score_edge_weight > 0:
+        i, j = _pair_index(valid.shape[-1])
+        pv = valid[..., i] & valid[..., j]
+        pe = np.where(pv, edge / cnt, 0.0).sum(-1) / np.maximum(pv.sum(-1), 1)
+        s = s + cfg.score_edge_weight * np.where(n > 0, pe, 0.0)
+    return np.asarray(s, dtype=np.float64)
+
+
+def prediction_scores(
+    yhat: np.ndarray,
+    pos: np.ndarray,
+    valid: np.ndarray,
+    scale: np.ndarray,
+    edge_scale: np.ndarray,
+    cfg: Any,
+) -> np.ndarray:
+    """Causal prediction-error score of every step (module docstring).
+
+    Shapes::
+
+        yhat        (S, L, C, 2)  predictions made at steps 0..S-1 (S >= T - 1)
+        pos         (T, C, 2)     observed, image-normalised, float64
+        valid       (T, C)
+        scale       (L, C)        σ_{k,i}
+        edge_scale  (L,)          σ^e_k
+        return      (T,)
+    """
+    T, C = valid.shape
+    L = yhat.shape[1]
+    use_edge = cfg.score_edge_weight > 0 and C > 1
+    node = np.zeros((T, C))
+    edge = np.zeros((T, C * (C - 1) // 2)) if use_edge else None
+    n = np.zeros(T)
+    for k in range(1, min(L, T - 1) + 1):  # predictions of step t made at t - k
+        e, pe = _errors_at(
+            yhat[: T - k, k - 1], pos[k:], k, scale, edge_scale if use_edge else None
+        )
+        node[k:] += e
+        if edge is not None and pe is not None:
+            edge[k:] += pe
+        n[k:] += 1
+    return _reduce(node, edge, n, valid, cfg)
+
+
+class _GnnTStream:
+    """Incremental scorer: caches per-frame spatial embeddings and the last L predictions.
+
+    Each update costs one spatial pass on one frame and one temporal + head pass on one window.
+    """
+
+    def __init__(self, det: GnnT, template: Episode) -> None:
+        self.det = det
+        self.model = det.model_
+        self.cfg = self.model.cfg
+        H, W = template.image_size
+        self.wh = np.array([W, H], dtype=np.float64)
+        self.emb: list[torch.Tensor] = []  # last m spatial embeddings, oldest first
+        self.first: torch.Tensor | None = None
+        self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
+        self.t = 0
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
+        cfg, model = self.cfg, self.model
+        p = np.asarray(positions, dtype=np.float64) / self.wh  # same op as normalized_positions
+        v = np.asarray(valid, dtype=bool)
+        pt = torch.as_tensor(p, dtype=torch.float32)[None]
+        with torch.inference_mode():
+            h = model.spatial(pt, torch.tensor(v)[None])[0]
+            if self.first is None:
+                self.first = h
+            self.emb.append(h)
+            if len(self.emb) > cfg.window:
+                self.emb.pop(0)
+            win = torch.stack([self.first] * (cfg.window - len(self.emb)) + self.emb)[None]
+            prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
+            tokens = model.temporal(win, prog)
+            if model.flow is not None:
+                score = float(model.nll(tokens)[0])
+            else:
+                score = self._score_now(p, v)
+                yhat = model.predict(tokens, pt)[0].numpy().astype(np.float64)
+                self.preds.insert(0, yhat)
+                del self.preds[cfg.horizon :]
+        self.t += 1
+        return score
+
+    def _score_now(self, p: np.ndarray, v: np.ndarray) -> float:
+        det, cfg = self.det, self.cfg
+        C = p.shape[0]
+        use_edge = cfg.score_edge_weight > 0 and C > 1
+        node = np.zeros(C)
+        edge = np.zeros(C * (C - 1) // 2) if use_edge else None
+        n = 0
+        for k, pred in enumerate(self.preds, start=1):  # same order as prediction_scores
+            e, pe = _errors_at(pred[k - 1], p, k, det.scale_, det.edge_scale_ if use_edge else None)
+            node += e
+            if edge is not None and pe is not None:
+                edge += pe
+            n += 1
+        return float(_reduce(node, edge, np.asarray(n, float), v, cfg))
+
+
+class GnnT(TorchDetector):
+    """GnnT failure detector (paper §3.2): prediction error of a GATv2 + Transformer model.
+
+    Args: see :class:`~watchdog.nn.common.TorchDetector` (preset, config, epochs, seed, device,
+    progress); ``config`` overrides fields of :class:`GnnTConfig`.
+
+    Fitted attributes: ``model_`` (CPU float32 :class:`~watchdog.nn.gnnt_model.GnnTNet`),
+    ``t_max_``, ``entity_classes_``, ``scale_`` (L, C), ``edge_scale_`` (L,), ``history_``.
+
+    Shapes::
+
+        score(episode)  (T,)
+        stream.update   positions (C, 2) pixels, valid (C,) -> float
+    """
+
+    name: ClassVar[str] = "gnnt"
+    config_cls = GnnTConfig
+    presets: ClassVar[Mapping[str, Mapping[str, Any]]] = PRESETS
+
+    scale_: np.ndarray
+    edge_scale_: np.ndarray
+
+    def _window_spec(self, cfg: Any) -> tuple[int, int]:
+        return cfg.window, cfg.horizon
+
+    def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> GnnTNet:
+        rand = random_edge_index(C, self.seed) if cfg.edges == "random" else None
+        return GnnTNet(cfg, torch.tensor(self.entity_classes_), self.n_classes_, rand)
+
+    def _loss(
+        self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
+    ) -> torch.Tensor:
+        cfg = model.cfg
+        x = batch["x"]
+        if gen is not None and cfg.noise_std > 0:  # B.2: x + ε, ε ~ N(0, σ² I), training only
+            x = x + cfg.noise_std * torch.randn(x.shape, generator=gen).to(x.device)
+        yhat, tokens = model(x, batch["xv"], batch["progress"])
+        y, yv = batch["y"], batch["yv"]
+        loss = cfg.lambda_pos * _position_loss(yhat, y, yv)
+        if cfg.lambda_edge > 0 and y.shape[2] > 1:
+            loss = loss + cfg.lambda_edge * _edge_loss(yhat, y, yv)
+        if model.flow is not None:  # A.4, Eq. 4 on the (detached) latent, per dimension
+            loss = loss + cfg.flow_weight * model.nll(tokens.detach()).mean() / cfg.hidden
+        return loss
+
+    def _after_fit(self, cfg: Any, model: Any, held_out: WindowTensors) -> None:
+        """σ_{k,i} and σ^e_k: RMS errors of the held-out nominal windows per horizon (score)."""
+        L, C = cfg.horizon, len(self.entity_classes_)
+        self.scale_ = np.ones((L, C))
+        self.edge_scale_ = np.ones(L)
+        if not cfg.score_normalize or model.flow is not None:
+            return
+        sq, cnt = np.zeros((L, C)), np.zeros((L, C))
+        esq, ecnt = np.zeros(L), np.zeros(L)
+        i, j = _pair_index(C)
+        with torch.inference_mode():
+            for sl in chunks(held_out.n, 1024):
+                b = held_out.batch(torch.arange(sl.start, sl.stop))
+                yhat, _ = model(b["x"], b["xv"], b["progress"])
+                yh, y = yhat.double().numpy(), b["y"].double().numpy()
+                yv = b["yv"].numpy()
+                e2 = ((yh - y) ** 2).sum(-1)
+                sq += np.where(yv, e2, 0).sum(0)
+                cnt += yv.sum(0)
+                if C > 1:
+                    dh = np.linalg.norm(yh[..., i, :] - yh[..., j, :], axis=-1)
+                    do = np.linalg.norm(y[..., i, :] - y[..., j, :], axis=-1)
+                    pv = yv[..., i] & yv[..., j]
+                    esq += np.where(pv, (dh - do) ** 2, 0).sum((0, 2))
+                    ecnt += pv.sum((0, 2))
+        rms = np.sqrt(sq / np.maximum(cnt, 1))
+        fallback = np.sqrt(sq.sum() / max(cnt.sum(), 1))
+        self.scale_ = np.maximum(np.where(cnt > 0, rms, fallback), SCALE_FLOOR)
+        self.edge_scale_ = np.maximum(np.sqrt(esq / np.maximum(ecnt, 1)), SCALE_FLOOR)
+
+    def _extra_tensors(self) -> dict[str, torch.Tensor]:
+        return {
+            "scale": torch.as_tensor(self.scale_),
+            "edge_scale": torch.as_tensor(self.edge_scale_),
+        }
+
+    def _load_extra(self, tensors: dict[str, torch.Tensor]) -> None:
+        self.scale_ = tensors["scale"].double().numpy()
+        self.edge_scale_ = tensors["edge_scale"].double().numpy()
+
+    # ------------------------------------------------------------ scoring
+    def _score(self, episode: Episode) -> np.ndarray:
+        model = self.model_
+        cfg = model.cfg
+        T = episode.T
+        pos64 = episode.normalized_positions
+        pos = torch.as_tensor(pos64, dtype=torch.float32)
+        idx = torch.as_tensor(window_frame_index(T, cfg.window))
+        prog = torch.as_tensor(progress(np.arange(T), self.t_max_), dtype=torch.float32)
+        flow = model.flow is not None
+        S = T if flow else max(T - 1, 1)  # the last step's prediction targets no observed step
+        out = np.zeros(S) if flow else np.zeros((S, cfg.horizon, episode.C, 2))
+        with torch.inference_mode():
+            h = model.spatial(pos, torch.tensor(episode.valid))  # once per frame
+            for sl in chunks(S, 256):  # all windows stacked, in chunks
+                tokens = model.temporal(h[idx[sl]], prog[sl])
+                if flow:
+                    out[sl] = model.nll(tokens).double().numpy()
+                else:
+                    out[sl] = model.predict(tokens, pos[sl]).double().numpy()
+        if flow:
+            return out
+        return prediction_scores(out, pos64, episode.valid, self.scale_, self.edge_scale_, cfg)
+
+    def stream(self, template: Episode) -> _GnnTStream:
+        """Incremental scorer equal to ``score`` (to float32 batching reassociation)."""
+        self._check_episode(template)
+        return _GnnTStream(self, template)
+
+
+def _position_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> torch.Tensor:
+    """L_pos: MSE over valid future positions, (B, L, C, 2)."""
+    m = yv.to(yhat.dtype)
+    return (((yhat - y) ** 2).sum(-1) * m).sum() / (2 * m.sum()).clamp_min(1.0)
+
+
+def _edge_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> torch.Tensor:
+    """L_edge: predicted vs observed pairwise offsets and distances over valid pairs."""
+    C = y.shape[2]
+    i, j = (torch.as_tensor(a, device=y.device) for a in _pair_index(C))
+    oh, o = yhat[:, :, j] - yhat[:, :, i], y[:, :, j] - y[:, :, i]
+    dh = torch.sqrt((oh**2).sum(-1) + 1e-12)
+    d = torch.sqrt((o**2).sum(-1) + 1e-12)
+    m = (yv[:, :, i] & yv[:, :, j]).to(yhat.dtype)
+    per = ((oh - o) ** 2).sum(-1) / 2 + (dh - d) ** 2
+    return (per * m).sum() / (2 * m.sum()).clamp_min(1.0)
+
+
+# ---------------------------------------------------------------------------- ablations
+class GnnTTrajectory(GnnT):
+    """Trajectory Transformer (A.1, Table 1): no graph, h = W [x ‖ e] + b, time PE, MSE only."""
+
+    name: ClassVar[str] = "gnnt-traj"
+    variant: ClassVar[Mapping[str, Any]] = {
+        "spatial": "linear",
+        "pos_enc": ("time",),
+        "lambda_edge": 0.0,
+    }
+
+
+class GnnTTransformerOnly(GnnT):
+    """Transformer-only (A.3, Table 3): the graph encoder replaced by a linear projection."""
+
+    name: ClassVar[str] = "gnnt-transformer-only"
+    variant: ClassVar[Mapping[str, Any]] = {"spatial": "linear"}
+
+
+class GnnTGnnOnly(GnnT):
+    """GNN-only (A.3, Table 3): GATv2 per frame, then an MLP over the time-concatenated tokens."""
+
+    name: ClassVar[str] = "gnnt-gnn-only"
+    variant: ClassVar[Mapping[str, Any]] = {"temporal": "mlp"}
+
+
+class GnnTMLP(GnnT):
+    """Plain MLP (A.3, Table 3): the window's kinematics flattened, no GNN, no Transformer."""
+
+    name: ClassVar[str] = "gnnt-mlp"
+    variant: ClassVar[Mapping[str, Any]] = {
+        "spatial": "raw",
+        "temporal": "scene-mlp",
+        "pos_enc": (),
+    }
+
+
+class GnnTRandomEdges(GnnT):
+    """Random edges (A.2, Table 2 "w/o Edge model"): E pairs drawn uniformly from V × V (fixed
+    by the seed), GATv2 without edge features, no edge-consistency loss."""
+
+    name: ClassVar[str] = "gnnt-random-edges"
+    variant: ClassVar[Mapping[str, Any]] = {
+        "edges": "random",
+        "edge_features": False,
+        "lambda_edge": 0.0,
+    }
+
+
+class GnnTFlow(GnnT):
+    """Density head (A.4, Table 4): a zuko MAF on the mean last-step token; score = NLL."""
+
+    name: ClassVar[str] = "gnnt-flow"
+    variant: ClassVar[Mapping[str, Any]] = {"head": "flow"}

@@ -1,0 +1,306 @@
+"""Learned one-class baselines on flattened observation windows (paper §4.2, Table 8, C.2).
+
+All three are trained on nominal windows only and score step t from the window of the m steps
+ending at t (warm-up: frame 0 repeated), as FAIL-Detect [10] and the AE-Recon baseline [41] do
+with observation features. The window feature ``O`` is the flattened (m, C, 2) image-normalised
+positions, standardised per dimension with the training mean and std (std floored at
+``std_floor``).
+
+* ``ae-recon``: an MLP autoencoder ``D -> latent -> D``; score = mean squared reconstruction
+  error over the valid entries of the window.
+* ``logpzo``: flow matching from data (τ = 0) to N(0, I) noise (τ = 1) on the path
+  ``x_τ = (1 − τ) O + τ z``, target velocity ``z − O``. One Euler step takes O to its noise
+  ``Z_O = O + v(O, 0)``; score = ``‖O + v(O, 0)‖²`` (FAIL-Detect logpZO).
+* ``lopo``: the same flow-matching model; score = −log p(O) by integrating the probability-flow
+  ODE from τ = 0 to 1 with ``ode_steps`` Euler steps and Hutchinson's trace estimator for the
+  divergence, ``−log p(O) = ½‖x_1‖² + D/2 log 2π − ∫ div v dτ`` (FAIL-Detect lopO). The
+  Rademacher probe vectors are drawn once from the seed at fit time and saved with the
+  weights, so scoring is deterministic.
+
+Shapes::
+
+    windows  (B, m, C, 2) -> O (B, D), D = 2 m C
+    score    (T,)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from .episode import Episode
+from .errors import ConfigError
+from .nn.common import TorchDetector, TrainConfig, WindowTensors, _positive, chunks, mlp, sinusoid
+from .windows import window_frame_index
+
+__all__ = [
+    "PRESETS",
+    "AERecon",
+    "LogpZO",
+    "LopO",
+    "WindowModelConfig",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowModelConfig(TrainConfig):
+    """Hyperparameters of the window baselines (training defaults as paper Table 6).
+
+    Attributes:
+        window: Observation window m (as GnnT's, 20).
+        hidden: Width of the MLP layers.
+        depth: Number of hidden layers.
+        latent: Autoencoder bottleneck (ae-recon).
+        time_dim: Sinusoidal embedding size of the flow time τ (logpzo, lopo).
+        ode_steps: Euler steps of the lopO likelihood ODE.
+        n_probes: Hutchinson probe vectors per ODE step (lopo).
+        std_floor: Floor of the per-dimension feature std (image-normalised units).
+    """
+
+    window: int = 20
+    hidden: int = 256
+    depth: int = 3
+    latent: int = 32
+    time_dim: int = 32
+    ode_steps: int = 10
+    n_probes: int = 2
+    std_floor: float = 1e-2
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _positive(self, "window", "hidden", "depth", "latent", "time_dim", "ode_steps", "n_probes")
+        if not self.std_floor > 0:
+            raise ConfigError(f"std_floor must be > 0, got {self.std_floor}")
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "cpu": {"hidden": 128, "epochs": 15, "patience": 4, "train_stride": 2},
+    "tiny": {
+        "window": 6,
+        "hidden": 32,
+        "depth": 2,
+        "latent": 8,
+        "time_dim": 8,
+        "ode_steps": 3,
+        "n_probes": 1,
+        "batch_size": 64,
+        "epochs": 2,
+        "patience": None,
+        "val_fraction": 0.25,
+    },
+}
+
+
+class WindowFeatures(nn.Module):
+    """(B, m, C, 2) windows -> (B, D) standardised flat features; (B, m, C) valid -> (B, D)."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    def fit(self, feats: torch.Tensor, floor: float) -> None:
+        f = feats.double()
+        self.mean.copy_(f.mean(0).float())
+        self.std.copy_(f.std(0, unbiased=False).clamp_min(floor).float())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.reshape(x.shape[0], -1) - self.mean) / self.std
+
+    @staticmethod
+    def mask(xv: torch.Tensor) -> torch.Tensor:
+        return xv[..., None].expand(*xv.shape, 2).reshape(xv.shape[0], -1)
+
+
+class AENet(nn.Module):
+    """MLP autoencoder over window features."""
+
+    def __init__(self, cfg: Any, dim: int) -> None:
+        super().__init__()
+        self.features = WindowFeatures(dim)
+        hid = [cfg.hidden] * cfg.depth
+        self.encoder = mlp([dim, *hid, cfg.latent])
+        self.decoder = mlp([cfg.latent, *hid, dim])
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return self.decoder(self.encoder(f))
+
+
+class VelocityNet(nn.Module):
+    """Flow-matching velocity field v(x, τ) over window features (SiLU MLP)."""
+
+    def __init__(self, cfg: Any, dim: int) -> None:
+        super().__init__()
+        self.features = WindowFeatures(dim)
+        self.time_dim = cfg.time_dim
+        self.net = mlp([dim + cfg.time_dim, *[cfg.hidden] * cfg.depth, dim], act=nn.SiLU)
+
+    def forward(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        emb = sinusoid(tau * 1000.0, self.time_dim)
+        return self.net(torch.cat([x, emb], dim=-1))
+
+
+class _WindowStream:
+    """Rolling window of the last m frames; one window-score pass per step."""
+
+    def __init__(self, det: WindowDetector, template: Episode) -> None:
+        self.det = det
+        H, W = template.image_size
+        self.wh = np.array([W, H], dtype=np.float64)
+        self.m = det.resolved_config().window
+        self.frames: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.first: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
+        p = torch.as_tensor(np.asarray(positions, dtype=np.float64) / self.wh, dtype=torch.float32)
+        v = torch.tensor(np.asarray(valid, dtype=bool))
+        if self.first is None:
+            self.first = (p, v)
+        self.frames.append((p, v))
+        if len(self.frames) > self.m:
+            self.frames.pop(0)
+        win = [self.first] * (self.m - len(self.frames)) + self.frames
+        x = torch.stack([f[0] for f in win])[None]
+        xv = torch.stack([f[1] for f in win])[None]
+        return float(self.det._window_scores(x, xv)[0])
+
+
+class WindowDetector(TorchDetector):
+    """Base of the window baselines: features, batched and streamed window scoring."""
+
+    name: ClassVar[str] = "window-base"
+    config_cls = WindowModelConfig
+    presets: ClassVar[Mapping[str, Mapping[str, Any]]] = PRESETS
+
+    def _window_spec(self, cfg: Any) -> tuple[int, int]:
+        return cfg.window, 0
+
+    def _net(self, cfg: Any, dim: int) -> nn.Module:
+        raise NotImplementedError
+
+    def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> nn.Module:
+        dim = 2 * cfg.window * C
+        model: Any = self._net(cfg, dim)
+        if train is not None:
+            x = train.batch(torch.arange(train.n))["x"]
+            model.features.fit(x.reshape(train.n, -1).cpu(), cfg.std_floor)
+        return model
+
+    def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        """(B, m, C, 2), (B, m, C) -> (B,) float64 scores of the windows."""
+        raise NotImplementedError
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        cfg = self.resolved_config()
+        pos = torch.as_tensor(episode.normalized_positions, dtype=torch.float32)
+        valid = torch.tensor(episode.valid)
+        idx = torch.as_tensor(window_frame_index(episode.T, cfg.window))
+        out = np.zeros(episode.T)
+        for sl in chunks(episode.T, 256):  # all windows stacked, in chunks
+            out[sl] = self._window_scores(pos[idx[sl]], valid[idx[sl]])
+        return out
+
+    def stream(self, template: Episode) -> _WindowStream:
+        """Incremental scorer equal to ``score`` (to float32 batching reassociation)."""
+        self._check_episode(template)
+        return _WindowStream(self, template)
+
+
+class AERecon(WindowDetector):
+    """AE-Recon [41]: window autoencoder, score = masked reconstruction MSE."""
+
+    name: ClassVar[str] = "ae-recon"
+
+    def _net(self, cfg: Any, dim: int) -> nn.Module:
+        return AENet(cfg, dim)
+
+    @staticmethod
+    def _errors(model: Any, x: torch.Tensor, xv: torch.Tensor) -> torch.Tensor:
+        f = model.features(x)
+        m = WindowFeatures.mask(xv).to(f.dtype)
+        return (((model(f) - f) ** 2) * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+
+    def _loss(
+        self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
+    ) -> torch.Tensor:
+        return self._errors(model, batch["x"], batch["xv"]).mean()
+
+    def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        with torch.inference_mode():
+            return self._errors(self.model_, x, xv).double().numpy()
+
+
+class _FlowMatching(WindowDetector):
+    """Shared flow-matching training (data at τ = 0, N(0, I) at τ = 1)."""
+
+    def _net(self, cfg: Any, dim: int) -> nn.Module:
+        return VelocityNet(cfg, dim)
+
+    def _loss(
+        self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
+    ) -> torch.Tensor:
+        f = model.features(batch["x"])
+        if gen is None:  # evaluation: a fixed draw, so the held-out loss is deterministic
+            gen = torch.Generator().manual_seed(0)
+        z = torch.randn(f.shape, generator=gen).to(f.device)
+        tau = torch.rand(f.shape[0], generator=gen).to(f.device)
+        xt = (1 - tau[:, None]) * f + tau[:, None] * z
+        return ((model(xt, tau) - (z - f)) ** 2).mean()
+
+
+class LogpZO(_FlowMatching):
+    """logpZO (FAIL-Detect [10]): score = ‖O + v(O, 0)‖², the one-step noise estimate's norm."""
+
+    name: ClassVar[str] = "logpzo"
+
+    def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        model = self.model_
+        with torch.inference_mode():
+            f = model.features(x)
+            z = f + model(f, torch.zeros(f.shape[0]))
+            return (z.double() ** 2).sum(-1).numpy()
+
+
+class LopO(_FlowMatching):
+    """lopO (FAIL-Detect [10]): score = −log p(O), ODE integration + seeded Hutchinson probes."""
+
+    name: ClassVar[str] = "lopo"
+
+    def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> nn.Module:
+        model = super()._build_model(cfg, C, train)
+        dim = 2 * cfg.window * C
+        gen = torch.Generator().manual_seed(self.seed + 1)
+        probes = torch.randint(0, 2, (cfg.ode_steps, cfg.n_probes, dim), generator=gen) * 2 - 1
+        model.register_buffer("probes", probes.to(torch.float32))  # saved with the weights
+        return model
+
+    def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        model = self.model_
+        steps, n_probes, D = model.probes.shape
+        with torch.no_grad():
+            xk = model.features(x)
+        div = torch.zeros(xk.shape[0], dtype=torch.float64)
+        with torch.enable_grad():
+            for k in range(steps):  # Euler: x_{k+1} = x_k + v(x_k, τ_k) / steps
+                xr = xk.detach().requires_grad_(True)
+                v = model(xr, torch.full((xr.shape[0],), k / steps))
+                tr = torch.zeros(xr.shape[0])
+                for p in range(n_probes):
+                    eps = model.probes[k, p].expand_as(v)
+                    (g,) = torch.autograd.grad(v, xr, eps, retain_graph=p < n_probes - 1)
+                    tr = tr + (g * eps).sum(-1)  # εᵀ (∂v/∂x) ε
+                div += tr.detach().double() / (n_probes * steps)
+                xk = (xr + v / steps).detach()
+        x1 = xk.double()
+        nll = 0.5 * (x1**2).sum(-1) + 0.5 * D * math.log(2 * math.pi) - div
+        return nll.numpy()
