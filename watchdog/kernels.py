@@ -298,7 +298,7 @@ class PolylineIndex:
         b: np.ndarray,
         group: np.ndarray,
         owner: np.ndarray | None = None,
-        k: int = 16,
+        k: int = 8,
     ) -> None:
         self.a = np.ascontiguousarray(a, dtype=np.float64)
         self.b = np.ascontiguousarray(b, dtype=np.float64)
@@ -321,7 +321,7 @@ class PolylineIndex:
         group: Sequence[int],
         owner: Sequence[int] | None = None,
         max_segment: float | None = None,
-        k: int = 16,
+        k: int = 8,
     ) -> PolylineIndex:
         """Build from (L_i, 2) vertex arrays (L_i >= 1; a single vertex is a point).
 
@@ -366,27 +366,59 @@ class PolylineIndex:
     ) -> np.ndarray:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         group = np.asarray(group, dtype=np.int64).reshape(-1)
-        N, S = len(points), self.n_segments
-        out = np.full(N, np.inf)
-        todo = np.arange(N)
+        out = np.full(len(points), np.inf)
+        for lo in range(0, len(points), self.CHUNK):
+            sl = slice(lo, lo + self.CHUNK)
+            ex = None if exclude is None else np.asarray(exclude, np.int64).reshape(-1)[sl]
+            out[sl] = self._query_chunk(points[sl], group[sl], ex)
+        return out
+
+    CHUNK = 4096
+
+    def _candidates(
+        self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, rows: np.ndarray, idx: np.ndarray
+    ) -> np.ndarray:
+        """Exact distances of points p[rows] to segments idx, inf where not admissible."""
+        d = segment_distance(p[rows], self.a[idx], self.b[idx])
+        bad = self.group[idx] != g[rows]
+        if ex is not None:
+            bad |= self.owner[idx] == ex[rows]
+        d[bad] = np.inf
+        return d
+
+    def _query_chunk(self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None) -> np.ndarray:
+        n, S = len(p), self.n_segments
+        q = p.copy()
+        q[:, 0] += g * self.GROUP_SPACING
+        out = np.full(n, np.inf)
+        todo = np.arange(n)
         k = min(self.k, S)
         while todo.size:
-            p = points[todo]  # (n, 2)
-            g = group[todo]  # (n,)
-            q = p.copy()
-            q[:, 0] += g * self.GROUP_SPACING
-            dmid, idx = self._tree.query(q, k=k)
-            dmid = dmid.reshape(len(todo), k)
-            idx = idx.reshape(len(todo), k)  # (n, k)
-            d = segment_distance(p[:, None, :], self.a[idx], self.b[idx])  # (n, k)
-            bad = self.group[idx] != g[:, None]
-            if exclude is not None:
-                bad |= self.owner[idx] == exclude[todo][:, None]
-            d[bad] = np.inf
-            U = d.min(axis=1)
+            # 1. k nearest midpoints: an upper bound U, exact when U <= d_k - h_max.
+            dmid, idx = self._tree.query(q[todo], k=k)
+            dmid, idx = dmid.reshape(len(todo), k), idx.reshape(len(todo), k)
+            rows = np.repeat(np.arange(len(todo)), k)
+            d = self._candidates(
+                p[todo], g[todo], None if ex is None else ex[todo], rows, idx.ravel()
+            )
+            U = d.reshape(len(todo), k).min(axis=1)
             done = np.ones(len(todo), bool) if k >= S else U <= dmid[:, -1] - self.h_max
             out[todo[done]] = U[done]
-            todo = todo[~done]
+            # 2. finite but uncertified U: every segment closer than U has its midpoint within
+            # U + h_max, so one ball query gives the exact candidate set.
+            ball = ~done & np.isfinite(U)
+            if ball.any():
+                sub = todo[ball]
+                lists = self._tree.query_ball_point(q[sub], U[ball] + self.h_max + 1e-9)
+                lens = np.fromiter((len(x) for x in lists), np.int64, count=len(sub))
+                flat = np.fromiter((i for x in lists for i in x), np.int64, count=int(lens.sum()))
+                rows = np.repeat(np.arange(len(sub)), lens)
+                d = self._candidates(p[sub], g[sub], None if ex is None else ex[sub], rows, flat)
+                best = np.full(len(sub), np.inf)
+                np.minimum.at(best, rows, d)
+                out[sub] = best
+            # 3. no admissible candidate among the k (all of another owner): widen k.
+            todo = todo[~done & ~np.isfinite(U)]
             k = min(4 * k, S)
         return out
 
