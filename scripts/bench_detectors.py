@@ -20,19 +20,18 @@ Pinned to one core (thread env vars are set before NumPy loads). Detectors are l
 
 from __future__ import annotations
 
-import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402  (after the thread settings)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -68,7 +67,6 @@ def bench_episode(seed: int, C: int = 8, T: int = 600, jitter: float = 0.1) -> E
     ``jitter = 0`` gives exactly T steps.
     """
     rng = np.random.default_rng([seed, 17])
-    size = 256.0
     n_obj = C - 1
     shift = rng.uniform(-12, 12, size=2)
     anchor = np.array([128.0, 100.0]) + shift
@@ -102,7 +100,7 @@ def bench_episode(seed: int, C: int = 8, T: int = 600, jitter: float = 0.1) -> E
     pos += rng.normal(0, 0.3, size=pos.shape)
     return Episode(
         task="bench_pick_place",
-        entity_names=tuple(f"obj{i}" for i in range(n_obj)) + ("gripper",),
+        entity_names=(*(f"obj{i}" for i in range(n_obj)), "gripper"),
         entity_classes=np.arange(C),
         positions=pos,
         valid=np.ones((T_eff, C), bool),
