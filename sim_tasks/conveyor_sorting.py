@@ -62,8 +62,8 @@ class ConveyorSorting(Scene):
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 30.0
 
-    camera_eye: ClassVar[tuple[float, float, float]] = (0.03, -0.38, 1.05)
-    camera_target: ClassVar[tuple[float, float, float]] = (0.03, 0.07, 0.05)
+    camera_eye: ClassVar[tuple[float, float, float]] = (0.0, -0.22, 1.25)
+    camera_target: ClassVar[tuple[float, float, float]] = (0.0, 0.12, 0.05)
     camera_fovy: ClassVar[float] = 45.0
 
     bins: ClassVar[dict[str, tuple[float, float, float]]] = {

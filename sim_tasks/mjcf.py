@@ -102,9 +102,8 @@ def gripper_body(home: Sequence[float]) -> str:
     <body name="gripper_mocap" mocap="true" pos="{f(home)}"/>
     <body name="hand" pos="{f(home)}" gravcomp="1">
       <freejoint name="hand_free"/>
-      <geom name="palm" type="box" size="0.05 0.022 0.012" rgba="0.18 0.18 0.2 1" mass="0.3"/>
-      <geom name="wrist" type="cylinder" size="0.02 0.05" pos="0 0 0.062" rgba="0.3 0.3 0.33 1" mass="0.1"/>
-      <geom name="wrist_cap" type="box" size="0.035 0.03 0.012" pos="0 0 0.118" rgba="0.18 0.18 0.2 1" mass="0.05"/>
+      <geom name="palm" type="box" size="0.05 0.022 0.012" rgba="0.3 0.3 0.34 1" mass="0.3"/>
+      <geom name="wrist" type="cylinder" size="0.02 0.06" pos="0 0 0.072" rgba="0.62 0.63 0.66 1" mass="0.1"/>
       <body name="finger_left" gravcomp="1">
         <joint name="finger_left" type="slide" axis="-1 0 0" range="0 {f(r)}" damping="20" armature="0.01"/>
         <geom name="finger_left" type="box" size="0.006 0.013 0.035" pos="{f([-(g + 0.006), 0, -0.047])}"

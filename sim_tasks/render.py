@@ -116,12 +116,8 @@ class FrameRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
         return self._rgb[::-1]
 
-    def render_entities(self) -> np.ndarray:
-        """(H, W) int32 entity index per pixel (-1: background or non-entity) of the last update."""
-        flat = self._render_seg_flat()
-        return flat.reshape(self.height, self.width)[::-1]
-
-    def _render_seg_flat(self) -> np.ndarray:
+    def _seg_pass(self) -> int:
+        """Draw the segmentation pass into ``self._seg``; returns the scene's geom count."""
         _gl_context()
         flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
@@ -132,29 +128,57 @@ class FrameRenderer:
             flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
             flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
         mujoco.mjr_readPixels(self._seg, None, self._rect, self._ctx)
-        seg = self._seg.reshape(-1, 3).astype(np.int32)
-        segid = seg[:, 0] | (seg[:, 1] << 8) | (seg[:, 2] << 16)  # segid + 1; 0 = background
-        n = self._scene.ngeom
-        lut = np.full(n + 2, -1, dtype=np.int32)
-        for i in range(n):
-            g = self._scene.geoms[i]
-            if g.objtype == self._geom_type and g.segid >= 0:
-                lut[g.segid + 1] = self._geom_entity[g.objid]
-        return lut[np.minimum(segid, n + 1)]
+        return int(self._scene.ngeom)
 
-    def entity_centroids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _segid_to_entity(self, n: int) -> np.ndarray:
+        """(n + 2,) entity index per id colour (segid + 1; 0 = background), -1 for none."""
+        lut = np.full(n + 2, -1, dtype=np.int64)
+        geom_type = self._geom_type
+        for g in self._scene.geoms[:n]:
+            if g.objtype == geom_type and g.segid >= 0:
+                lut[g.segid + 1] = self._geom_entity[g.objid]
+        return lut
+
+    def _segids(self, n: int) -> np.ndarray:
+        """(H * W,) id colour per pixel in read-back (bottom-up) order."""
+        if n < 255:  # ids fit in the red channel (the usual case: a few dozen geoms)
+            return self._seg[:, :, 0].ravel()
+        seg = self._seg.reshape(-1, 3).astype(np.int64)
+        return np.minimum(seg[:, 0] | (seg[:, 1] << 8) | (seg[:, 2] << 16), n + 1)
+
+    def render_entities(self) -> np.ndarray:
+        """Segmentation of the last ``update``: (H, W) int64 entity index per pixel, -1 elsewhere."""
+        n = self._seg_pass()
+        return self._entity_image(n)
+
+    def _entity_image(self, n: int) -> np.ndarray:
+        lut = self._segid_to_entity(n)
+        return lut[self._segids(n)].reshape(self.height, self.width)[::-1]
+
+    def entity_centroids(self, *, with_image: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Segmentation render of the last update, reduced per entity.
+
+        Per-id pixel counts and coordinate sums come from three ``bincount`` calls over the raw
+        id image; they are then summed per entity through the (tiny) id -> entity table.
 
         Returns:
             centroids: (C, 2) mask centroids (x = column, y = row); NaN where the mask is empty.
             counts: (C,) pixels per entity.
-            entity_image: (H, W) int32 entity index per pixel (-1 elsewhere).
+            entity_image: (H, W) entity index per pixel (-1 elsewhere) if ``with_image``.
         """
-        flat = self._render_seg_flat()
-        idx = flat + 1  # 0 = no entity
-        counts = np.bincount(idx, minlength=self.C + 1)[1:]
-        sx = np.bincount(idx, weights=self._cols, minlength=self.C + 1)[1:]
-        sy = np.bincount(idx, weights=self._rows, minlength=self.C + 1)[1:]
+        n = self._seg_pass()
+        ids = self._segids(n)
+        m = n + 2
+        cnt = np.bincount(ids, minlength=m)[:m]
+        sx = np.bincount(ids, weights=self._cols, minlength=m)[:m]
+        sy = np.bincount(ids, weights=self._rows, minlength=m)[:m]
+        lut = self._segid_to_entity(n)
+        keep = lut >= 0
+        ent = lut[keep]
+        C = self.C
+        counts = np.bincount(ent, weights=cnt[keep], minlength=C)[:C]
         with np.errstate(invalid="ignore", divide="ignore"):
-            cent = np.stack([sx / counts, sy / counts], axis=-1)
-        return cent, counts, flat.reshape(self.height, self.width)[::-1]
+            cx = np.bincount(ent, weights=sx[keep], minlength=C)[:C] / counts
+            cy = np.bincount(ent, weights=sy[keep], minlength=C)[:C] / counts
+        image = lut[ids].reshape(self.height, self.width)[::-1] if with_image else None
+        return np.stack([cx, cy], axis=-1), counts.astype(np.int64), image

@@ -146,7 +146,15 @@ def _video_writer(path: str, height: int, width: int, fps: float) -> Any:
                 f"video_path={path!r}: writing mp4 needs ffmpeg on PATH or the imageio-ffmpeg package"
             ) from None
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    return mediapy.VideoWriter(path, shape=(height, width), fps=fps, codec="h264", crf=20)
+    # ultrafast x264: encoding runs in ffmpeg's own process and must not become the bottleneck
+    return mediapy.VideoWriter(
+        path,
+        shape=(height, width),
+        fps=fps,
+        codec="h264",
+        crf=18,
+        ffmpeg_args=["-preset", "ultrafast", "-threads", "1"],
+    )
 
 
 def rollout(
@@ -163,6 +171,7 @@ def rollout(
     on_frame: FrameCallback | None = None,
     shadows: bool = False,
     min_mask_pixels: int = 4,
+    max_frames: int | None = None,
     episode_id: str | None = None,
 ) -> Episode:
     """Simulate one episode of ``scene`` and record it.
@@ -186,6 +195,7 @@ def rollout(
             rendered frame (the arrays are reused: copy what you keep).
         shadows: Render shadows (shadow map 1024).
         min_mask_pixels: Smallest mask that counts as a valid observation.
+        max_frames: Stop after this many frames (previews, quick tests); ``meta["truncated"]``.
         episode_id: Defaults to ``"<scene>-<seed>"``.
 
     Returns:
@@ -202,6 +212,8 @@ def rollout(
         raise ConfigError(f"rollout: fps {fps} must be in (0, {1.0 / scene.control_dt:g}]")
     if video_path is not None and not render:
         raise ConfigError(f"rollout: video_path={str(video_path)!r} needs render=True")
+    if max_frames is not None and max_frames < 1:
+        raise ConfigError(f"rollout: max_frames must be >= 1, got {max_frames}")
     if min_mask_pixels < 1:
         raise ConfigError(f"rollout: min_mask_pixels must be >= 1, got {min_mask_pixels}")
     if variation is not None:
@@ -224,57 +236,61 @@ def rollout(
     renderer = _renderer(scene, H, W, shadows) if render else None
     writer = _video_writer(os.fspath(video_path), H, W, fps) if video_path is not None else None
 
-    C = len(scene.entity_names)
     world: list[np.ndarray] = []
     mask_xy: list[np.ndarray] = []
     mask_n: list[np.ndarray] = []
     actions: list[np.ndarray] = []
     proprio: list[np.ndarray] = []
-    frame_steps: list[int] = []
 
-    def record(step: int) -> None:
+    def record() -> None:
         world.append(scene.observe())
         actions.append(scene.gripper.action())
         proprio.append(scene.gripper.proprio())
-        frame_steps.append(step)
         if renderer is not None:
             renderer.update(scene.data)
             rgb = renderer.render_rgb()
-            cent, counts, ent_img = renderer.entity_centroids()
+            cent, counts, ent_img = renderer.entity_centroids(with_image=on_frame is not None)
             mask_xy.append(cent)
             mask_n.append(counts)
             if writer is not None:
                 writer.add_image(rgb)
             if on_frame is not None:
+                assert ent_img is not None
                 on_frame(len(world) - 1, rgb, ent_img)
 
     dt = scene.control_dt
-    max_steps = int(round(scene.max_duration_s / dt))
-    settle_steps = int(round(scene.settle_s / dt))
+    max_steps = round(scene.max_duration_s / dt)
+    settle_steps = round(scene.settle_s / dt)
     done_at: int | None = None
     frame = 0
+    steps_done = 0  # control steps simulated so far
+    stamped = 0  # events[:stamped] carry their frame index
     truncated = True
     try:
         if writer is not None:
             writer.__enter__()
         for step in range(max_steps):
             if step * dt >= frame / fps - 1e-9:
-                record(step)
+                if max_frames is not None and frame >= max_frames - 1:
+                    break  # the final record below is frame max_frames - 1
+                record()
                 frame += 1
             ctx.frame, ctx.step = frame, step
-            for ev in events:  # stamp controller events with the frame they first show in
-                ev.setdefault("frame", frame)
             controller.update(step)
             for cb in step_callbacks:
                 cb(step, ctx)
+            while stamped < len(events):  # stamp events with the first frame that can show them
+                events[stamped].setdefault("frame", frame)
+                stamped += 1
             scene.step()
+            steps_done = step + 1
             if controller.done:
                 if done_at is None:
                     done_at = step
                 elif step - done_at >= settle_steps:
                     truncated = False
                     break
-        record(step + 1)  # the final state
+        record()  # the final state
         for ev in events:
             ev.setdefault("frame", frame)
     finally:
@@ -303,7 +319,7 @@ def rollout(
         "class_names": list(scene.class_names),
         "control_dt": dt,
         "timestep": scene.timestep,
-        "frame_steps": [frame_steps[0], frame_steps[-1], len(frame_steps)],
+        "control_steps": steps_done,
         "truncated": truncated,
         "variation": None if scene.variation is None else scene.variation.to_json(),
         "min_mask_pixels": min_mask_pixels if render else None,

@@ -68,9 +68,9 @@ class TableSetting(Scene):
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 50.0
 
-    camera_eye: ClassVar[tuple[float, float, float]] = (0.04, -0.66, 0.70)
-    camera_target: ClassVar[tuple[float, float, float]] = (0.04, 0.0, 0.0)
-    camera_fovy: ClassVar[float] = 44.0
+    camera_eye: ClassVar[tuple[float, float, float]] = (0.06, -0.38, 0.92)
+    camera_target: ClassVar[tuple[float, float, float]] = (0.06, 0.06, 0.0)
+    camera_fovy: ClassVar[float] = 48.0
 
     def mjcf(self) -> str:
         objects = f"""
@@ -97,15 +97,14 @@ class TableSetting(Scene):
         return (
             mjcf.header(self.name, timestep=self.timestep)
             + f"""  <asset>
-    <texture name="wood" type="2d" builtin="flat" width="64" height="64" rgb1="0.62 0.46 0.3" rgb2="0.55 0.4 0.26" mark="random" random="0.15"/>
-    <material name="table" texture="wood" texrepeat="6 6" specular="0.1"/>
+    <material name="table" rgba="0.62 0.47 0.31 1" specular="0.1" shininess="0.2"/>
   </asset>
   <worldbody>
     <light name="key" pos="0.2 -0.4 1.6" dir="-0.1 0.25 -1" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
     {mjcf.camera(self.camera_name, self.camera_eye, self.camera_target, self.camera_fovy)}
     <geom name="floor" class="visual" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
     <geom name="table_top" type="plane" size="0.48 0.36 0.01" material="table"/>
-    <geom name="table_edge" class="visual" type="box" pos="0 0 -0.025" size="0.48 0.36 0.025" rgba="0.45 0.32 0.2 1"/>
+    <geom name="table_edge" class="visual" type="box" pos="0 0 -0.027" size="0.48 0.36 0.025" rgba="0.45 0.32 0.2 1"/>
 {mjcf.gripper_body(_HOME)}
 {objects}
   </worldbody>
