@@ -94,6 +94,8 @@ def convert(
 def main(a: argparse.Namespace | Sequence[str]) -> int:
     """Entry point of ``watchdog convert`` (``a.args``: the remaining argv strings)."""
     argv = list(a.args) if isinstance(a, argparse.Namespace) else list(a)
+    if argv[:1] == ["--"]:  # ``watchdog convert -- --from ...``: argparse REMAINDER keeps it
+        argv = argv[1:]
     ns = build_parser().parse_args(argv)
     summary = convert(
         ns.src,
