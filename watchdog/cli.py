@@ -62,9 +62,13 @@ def cmd_generate(a: argparse.Namespace) -> int:
 
 
 def cmd_info(a: argparse.Namespace) -> int:
-    from .dataset import SPLITS, EpisodeFile
+    from .dataset import SPLITS, EpisodeFile, is_native
 
     p = Path(a.path)
+    if p.exists() and not is_native(p):
+        from .formats import info_manifest
+
+        return _print_manifest(info_manifest(p), a.json)
     files = (
         [(s, p / f"{s}.h5") for s in SPLITS if (p / f"{s}.h5").is_file()]
         if p.is_dir()
@@ -83,13 +87,16 @@ def cmd_info(a: argparse.Namespace) -> int:
                 "meta": ef.meta,
                 "episodes": [ep.summary() for ep in ef],
             }
-    if a.json:
+    return _print_manifest(manifest, a.json)
+
+
+def _print_manifest(manifest: dict[str, Any], as_json: bool) -> int:
+    if as_json:
         print(json.dumps(manifest, indent=2))
         return 0
     for split, info in manifest["splits"].items():
-        print(
-            f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']} ({info['file']})"
-        )
+        where = f" ({info['file']})" if "file" in info else ""
+        print(f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}")
         for r in info["episodes"]:
             onset = "-" if r["onset_step"] is None else r["onset_step"]
             benign = ",".join(r["benign"]) or "-"
