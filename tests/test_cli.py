@@ -65,7 +65,7 @@ def test_fit_calibrate_evaluate(capsys, toy_dir, tmp_path):
     [
         (["fit", "--detector", "nope", "--data", "{d}", "--out", "{t}/m"], "unknown detector 'nope'"),
         (["fit", "--detector", "tpc", "--data", "{t}/missing", "--out", "{t}/m"], "no such dataset"),
-        (["info", "{t}"], "no train.h5"),
+        (["info", "{t}"], "no train/calib/test .h5"),
         (["evaluate", "--model", "{t}", "--data", "{d}"], "not a saved model"),
         (["calibrate", "--model", "{t}/m2", "--data", "{d}", "--alpha", "2"], "not a saved model"),
     ],
