@@ -165,12 +165,13 @@ def test_sim_rollout_round_trips(tmp_path):
 
 
 # ----------------------------------------------------------------------------- v2.1 / BotFails
-def _mp4(path: Path, n: int, h: int = 128, w: int = 128) -> None:
+def _mp4(path: Path, n: int, h: int = 128, w: int = 128, fps: float = FPS, step: int = 3) -> None:
+    """An mp4 of ``n`` flat gray frames, frame k at level ``step * k`` (mod 240)."""
     cv2 = pytest.importorskip("cv2")
     path.parent.mkdir(parents=True, exist_ok=True)
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (w, h))
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
     for i in range(n):
-        out.write(np.full((h, w, 3), (i * 3) % 255, np.uint8))
+        out.write(np.full((h, w, 3), (i * step) % 240, np.uint8))
     out.release()
 
 
@@ -491,7 +492,7 @@ def test_v3_copies_episode_videos(tmp_path, splits):
     src = tmp_path / "src"
     eps = []
     for i, ep in enumerate(splits["test"][:2]):
-        _mp4(src / f"ep{i}.mp4", ep.T, 48, 64)
+        _mp4(src / f"ep{i}.mp4", ep.T, 48, 64, ep.fps)
         eps.append(ep.replace(meta={**ep.meta, "videos": {"front": f"ep{i}.mp4"}}))
     dst = tmp_path / "lr"
     write_dataset({"test": eps}, dst, "lerobot", video_root=src)
@@ -533,3 +534,52 @@ def test_errors_are_watchdog_errors(tmp_path):
     (tmp_path / "meta").mkdir()
     with pytest.raises(WatchdogError):
         read_dataset(tmp_path, "train")
+
+
+def test_v3_episodes_sharing_a_video_file_are_cut(tmp_path, splits):
+    """LeRobot v3 packs episodes into one mp4; converting cuts each episode's span out."""
+    cv2 = pytest.importorskip("cv2")
+    eps = splits["train"][:2]
+    d = tmp_path / "packed"
+    write_dataset({"train": eps}, d, "lerobot")
+    key = "observation.images.top"
+    total = sum(e.T for e in eps)
+    _mp4(
+        d / lr.VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0), total, 48, 64, 15, 20
+    )
+    info_f = d / "meta" / "info.json"
+    info = json.loads(info_f.read_text())
+    info["video_path"] = lr.VIDEO_PATH
+    info["features"][key] = {
+        "dtype": "video",
+        "shape": [48, 64, 3],
+        "names": ["height", "width", "channels"],
+    }
+    info_f.write_text(json.dumps(info))
+    f = d / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    t = pq.read_table(f)
+    t0 = eps[0].T / eps[0].fps
+    for name, vals in (
+        ("chunk_index", [0, 0]),
+        ("file_index", [0, 0]),
+        ("from_timestamp", [0.0, t0]),
+        ("to_timestamp", [t0, total / eps[0].fps]),
+    ):
+        t = t.append_column(f"videos/{key}/{name}", pa.array(vals))
+    pq.write_table(t, f)
+    out = tmp_path / "cut"
+    write_dataset(read_splits(d), out, "lerobot")
+    for i, ep in enumerate(eps):
+        v = out / lr.VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=i)
+        cap = cv2.VideoCapture(str(v))
+        frames = []
+        while True:
+            ok, fr = cap.read()
+            if not ok:
+                break
+            frames.append(fr.mean())
+        cap.release()
+        assert len(frames) == ep.T
+        k0 = 0 if i == 0 else eps[0].T  # frame k has level 20k mod 240; re-encoding costs ~6
+        want = [(20 * k0) % 240, (20 * (k0 + ep.T - 1)) % 240]
+        assert abs(frames[0] - want[0]) < 10 and abs(frames[-1] - want[1]) < 10

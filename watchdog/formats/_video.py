@@ -60,14 +60,34 @@ def is_whole_file(ref: VideoRef, info: dict[str, Any]) -> bool:
     return abs(ref.to_timestamp - info["frames"] / info["fps"]) <= 1.0 / info["fps"]
 
 
-def export(ref: VideoRef, dst: Path, n_frames: int, fps: float) -> dict[str, Any]:
-    """Write the episode's video to ``dst``: a copy when ``ref`` is a whole file, else the span
-    ``[from_timestamp, from_timestamp + n_frames / fps)`` re-encoded (mpeg4). Returns the probe
-    of ``dst``."""
+def export(
+    ref: VideoRef, dst: Path, n_frames: int, fps: float, size: tuple[int, int]
+) -> dict[str, Any]:
+    """Write the episode's video to ``dst`` and return ``{"frames", "fps", "height", "width",
+    "codec"}`` of it.
+
+    A whole file (``from_timestamp`` 0 and no end, or an end at the file's end) is copied as is;
+    a span of a longer file (LeRobot v3 packs episodes) is cut to ``n_frames`` frames from
+    ``from_timestamp`` and re-encoded (mpeg4). ``size`` (H, W) stands in when OpenCV cannot
+    read a copied file.
+    """
     if not ref.path.is_file():
         raise DatasetError(f"{ref.path}: missing video file")
-    info = probe(ref.path)
     dst.parent.mkdir(parents=True, exist_ok=True)
+    declared_whole = ref.from_timestamp <= 1e-6 and ref.to_timestamp is None
+    try:
+        info = probe(ref.path)
+    except DatasetError:
+        if not declared_whole:
+            raise
+        shutil.copyfile(ref.path, dst)
+        return {
+            "frames": n_frames,
+            "fps": fps,
+            "height": size[0],
+            "width": size[1],
+            "codec": "unknown",
+        }
     if is_whole_file(ref, info):
         shutil.copyfile(ref.path, dst)
         return info
@@ -78,8 +98,13 @@ def export(ref: VideoRef, dst: Path, n_frames: int, fps: float) -> dict[str, Any
         str(dst), cv2.VideoWriter_fourcc(*"mp4v"), fps, (info["width"], info["height"])
     )
     try:
-        written = 0
         i = 0
+        if start > 0 and cap.set(cv2.CAP_PROP_POS_FRAMES, start):
+            i = round(cap.get(cv2.CAP_PROP_POS_FRAMES))
+            if i != start:  # inexact seek: decode from the beginning instead
+                cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                i = 0
+        written = 0
         while written < n_frames:
             ok, frame = cap.read()
             if not ok:

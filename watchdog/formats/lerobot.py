@@ -232,7 +232,7 @@ class _Source:
         self.tasks = self._load_tasks()
         self.rows = self._load_episode_rows()
         self.video_keys = [k for k, ft in self.features.items() if ft.get("dtype") == "video"]
-        self._tables: dict[Path, Any] = {}
+        self._tables: dict[Path, tuple[dict[str, np.ndarray], dict[int, np.ndarray]]] = {}
         langs = {self._language(r) for r in self.rows} - {None}
         self.common_language: str | None = langs.pop() if len(langs) == 1 else None
 
@@ -345,42 +345,52 @@ class _Source:
             rel = tpl.format(episode_chunk=idx // self.chunks_size, episode_index=idx)
         return self.root / rel
 
-    def _table(self, f: Path) -> Any:
+    def _columns(self, f: Path) -> tuple[dict[str, np.ndarray], dict[int, np.ndarray]]:
+        """The wanted columns of one data file as numpy, and episode_index -> row numbers
+        (both cached: a v3 file holds many episodes)."""
         if f not in self._tables:
             _, pq = _arrow()
             if not f.is_file():
                 raise DatasetError(f"{f}: missing data file")
+            wanted = {
+                *_INDEX_COLUMNS,
+                TRACKS,
+                TRACKS_VALID,
+                WORLD,
+                STATE,
+                ACTION,
+                NEXT_SUCCESS,
+                *LABEL_COLUMNS,
+            }
             try:
                 names = pq.read_schema(f).names
-                wanted = {
-                    *_INDEX_COLUMNS,
-                    TRACKS,
-                    TRACKS_VALID,
-                    WORLD,
-                    STATE,
-                    ACTION,
-                    NEXT_SUCCESS,
-                    *LABEL_COLUMNS,
-                }
-                self._tables[f] = pq.read_table(f, columns=[c for c in names if c in wanted])
+                t = pq.read_table(f, columns=[c for c in names if c in wanted])
             except Exception as exc:
                 raise DatasetError(f"{f}: unreadable parquet ({exc})") from None
-        return self._tables[f]
+            cols = {c: _to_numpy(t.column(c), c, f) for c in t.column_names}
+            groups: dict[int, np.ndarray] = {}
+            if "episode_index" in cols:
+                ep_col = cols["episode_index"].astype(np.int64)
+                order = np.argsort(ep_col, kind="stable")
+                uniq, starts = np.unique(ep_col[order], return_index=True)
+                for e, rows in zip(uniq, np.split(order, starts[1:]), strict=True):
+                    groups[int(e)] = rows
+            self._tables[f] = (cols, groups)
+        cols, groups = self._tables[f]
+        return cols, groups
 
     def frames(self, row: Mapping[str, Any]) -> dict[str, np.ndarray]:
         """The per-frame columns of one episode, ordered by frame_index: name -> (T,) or (T, D)."""
         idx = int(row["episode_index"])
         f = self.data_file(row)
-        t = self._table(f)
+        cols, groups = self._columns(f)
         where = f"{f}: episode {idx}"
-        cols = t.column_names
         if "episode_index" in cols:
-            ep_col = _to_numpy(t.column("episode_index"), "episode_index", f)
-            sel = np.flatnonzero(ep_col == idx)
+            sel = groups.get(idx, np.zeros(0, np.int64))
         else:
-            sel = np.arange(t.num_rows)
+            sel = np.arange(len(next(iter(cols.values()))) if cols else 0)
         if "frame_index" in cols:
-            fi = _to_numpy(t.column("frame_index"), "frame_index", f)[sel]
+            fi = cols["frame_index"][sel]
             order = np.argsort(fi, kind="stable")
             sel, fi = sel[order], fi[order]
             if not np.array_equal(fi, np.arange(len(fi))):
@@ -388,10 +398,7 @@ class _Source:
         T = int(row["length"])
         if len(sel) != T:
             raise DatasetError(f"{where}: {len(sel)} frames, the episode metadata says {T}")
-        out: dict[str, np.ndarray] = {}
-        for c in cols:
-            out[c] = _to_numpy(t.column(c), c, f)[sel]
-        return out
+        return {c: a[sel] for c, a in cols.items()}
 
     def videos(self, row: Mapping[str, Any]) -> dict[str, VideoRef]:
         idx = int(row["episode_index"])
@@ -1037,14 +1044,17 @@ def write(
                 )
                 from . import _video
 
-                vinfo = _video.export(ref, vf, ep.T, fps)
+                vinfo = _video.export(ref, vf, ep.T, fps, ep.image_size)
                 row[f"videos/{key}/chunk_index"] = i // CHUNKS_SIZE
                 row[f"videos/{key}/file_index"] = i % CHUNKS_SIZE
                 row[f"videos/{key}/from_timestamp"] = 0.0
                 row[f"videos/{key}/to_timestamp"] = (
                     vinfo["frames"] / vinfo["fps"] if vinfo["fps"] > 0 else ep.T / fps
                 )
-                ep_stats[key] = _video.frame_stats(vf)
+                try:
+                    ep_stats[key] = _video.frame_stats(vf)
+                except DatasetError:  # a codec OpenCV cannot decode: no image statistics
+                    pass
                 if key not in features:
                     features[key] = {
                         "dtype": "video",
@@ -1129,26 +1139,29 @@ def write(
 
 
 def _write_episode_table(pa: Any, pq: Any, rows: list[dict[str, Any]], f: Path) -> None:
+    """The v3 episodes table; a key some rows lack (e.g. undecodable video stats) is null there."""
+    keys: dict[str, Any] = {}
+    for r in rows:
+        for k, v in r.items():
+            keys.setdefault(k, v)
     types: dict[str, Any] = {}
-    for key in rows[0]:
-        if key == "tasks" or key == NS + "benign":
+    for key, example in keys.items():
+        if key in ("tasks", NS + "benign"):
             types[key] = pa.list_(pa.string())
-        elif (key.startswith(("videos/",)) and key.endswith("timestamp")) or key == NS + "fps":
+        elif (key.startswith("videos/") and key.endswith("timestamp")) or key == NS + "fps":
             types[key] = pa.float64()
         elif key in (NS + "image_size", NS + "entity_classes"):
             types[key] = pa.list_(pa.int64())
         elif key.startswith("stats/"):
-            depth = np.ndim(rows[0][key])
-            leaf = pa.int64() if key.endswith("/count") else pa.float64()
-            t = leaf
-            for _ in range(depth):
+            t = pa.int64() if key.endswith("/count") else pa.float64()
+            for _ in range(np.ndim(example)):
                 t = pa.list_(t)
             types[key] = t
-        elif key.startswith(NS) and key != NS + "onset_step" and key != NS + "seed":
+        elif key.startswith(NS) and key not in (NS + "onset_step", NS + "seed"):
             types[key] = pa.string()
         else:
             types[key] = pa.int64()
-    cols = {k: pa.array([r[k] for r in rows], type=t) for k, t in types.items()}
+    cols = {k: pa.array([r.get(k) for r in rows], type=t) for k, t in types.items()}
     f.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.table(cols), f)
 
