@@ -33,7 +33,9 @@ from sim_tasks._gl import mujoco  # noqa: E402
 from sim_tasks.rollout import _renderer  # noqa: E402
 
 
-def raw_limit(scene: sim_tasks.Scene, n_control: int, n_frames: int, size: int) -> tuple[float, float]:
+def raw_limit(
+    scene: sim_tasks.Scene, n_control: int, n_frames: int, size: int
+) -> tuple[float, float]:
     """Seconds for ``n_control`` control steps of bare physics and ``n_frames`` bare renders."""
     scene.reset(sim_tasks.scene_rng(0))
     m, d = scene.model, scene.data
@@ -69,7 +71,9 @@ def main() -> None:
     ap.add_argument("--docs", action="store_true", help="save docs/sim_<scene>_{first,last}.png")
     args = ap.parse_args()
     size = args.size
-    print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}  mujoco {mujoco.__version__}  image {size}x{size}")
+    print(
+        f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}  mujoco {mujoco.__version__}  image {size}x{size}"
+    )
     for name in args.scenes:
         scene = sim_tasks.make_scene(name)
         sim_tasks.rollout(scene, 0, render=True, image_size=(size, size))  # warm-up: GL context
@@ -95,14 +99,22 @@ def main() -> None:
         raw_phys, raw_rend = raw_limit(scene, n_control, T, size)
         raw = raw_phys + raw_rend
         print(f"\n== {name}: T = {T} frames at {reps[0].fps:g} fps ({T / reps[0].fps:.1f} s)")
-        print(f"  physics only          {1 / phys_s:7.2f} episodes/s  ({phys_s * 1e3:6.1f} ms/episode)")
-        print(f"  render {size}² rgb+seg   {1 / rend_s:7.2f} episodes/s  ({rend_s * 1e3:6.1f} ms/episode)")
-        print(f"  render + mp4          {1 / video_s:7.2f} episodes/s  ({video_s * 1e3:6.1f} ms/episode)")
+        print(
+            f"  physics only          {1 / phys_s:7.2f} episodes/s  ({phys_s * 1e3:6.1f} ms/episode)"
+        )
+        print(
+            f"  render {size}² rgb+seg   {1 / rend_s:7.2f} episodes/s  ({rend_s * 1e3:6.1f} ms/episode)"
+        )
+        print(
+            f"  render + mp4          {1 / video_s:7.2f} episodes/s  ({video_s * 1e3:6.1f} ms/episode)"
+        )
         print(
             f"  raw limit             {1 / raw:7.2f} episodes/s  (mj_step {raw_phys * 1e3:.1f} ms"
             f" + render {raw_rend * 1e3:.1f} ms)"
         )
-        print(f"  ratio to raw limit:   rgb+seg {raw / rend_s:5.1%}   with mp4 {raw / video_s:5.1%}")
+        print(
+            f"  ratio to raw limit:   rgb+seg {raw / rend_s:5.1%}   with mp4 {raw / video_s:5.1%}"
+        )
 
         ok = sum(sim_tasks.rollout(scene, s).meta["success"] for s in range(args.seeds))
         print(f"  success               {ok}/{args.seeds} nominal seeds ({ok / args.seeds:.0%})")
@@ -114,7 +126,7 @@ def main() -> None:
                 0,
                 render=True,
                 image_size=(size, size),
-                on_frame=lambda i, rgb, _ent: frames.__setitem__(i, rgb.copy()),
+                on_frame=lambda i, rgb, _ent, keep=frames: keep.__setitem__(i, rgb.copy()),
             )
             import mediapy
 

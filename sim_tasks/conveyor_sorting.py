@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import mjcf
+from .mjcf import SceneVariation
 from .plan import PickPlace, Plan
 from .scene import Scene
 
@@ -113,7 +114,7 @@ class ConveyorSorting(Scene):
 """
         )
 
-    def __init__(self, variation: mjcf.SceneVariation | None = None) -> None:
+    def __init__(self, variation: SceneVariation | None = None) -> None:
         super().__init__(variation)
         self._belt = self.model.geom("belt").id
 
@@ -171,14 +172,13 @@ class ConveyorSorting(Scene):
         return BELT_TOP
 
     def in_bin(self, obj: str) -> str | None:
-        """The bin an object is in, or None."""
+        """The bin an object lies in (inside its walls, not held; it may rest on another item)."""
+        if self.gripper.holding == obj:
+            return None
         p = self.body_pos(obj)
         for name, (bx, by) in BINS.items():
-            if (
-                abs(p[0] - bx) < _BIN_INNER[0]
-                and abs(p[1] - by) < _BIN_INNER[1]
-                and p[2] < _BIN_HEIGHT
-            ):
+            inside = abs(p[0] - bx) < _BIN_INNER[0] and abs(p[1] - by) < _BIN_INNER[1]
+            if inside and p[2] < _BIN_HEIGHT + 0.05:
                 return name
         return None
 

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._gl import mujoco
 from .mjcf import GRIPPER_FINGER_GAP, GRIPPER_MAX_STROKE
@@ -47,7 +48,7 @@ class Gripper:
         self.cmd_yaw = 0.0
 
     # ----------------------------------------------------------------- commands
-    def command(self, pos: Sequence[float], yaw: float, opening: float) -> None:
+    def command(self, pos: ArrayLike, yaw: float, opening: float) -> None:
         """Set the mocap pose (palm centre xyz, yaw) and the total finger opening, metres."""
         d = self.data
         d.mocap_pos[self.mocap] = pos

@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._gl import mujoco
 from .errors import SimError
@@ -33,14 +34,15 @@ GRIPPER_MAX_STROKE = 0.075  # per-finger slide range, metres
 GRIPPER_REACH = 0.082  # palm centre to fingertip bottom, metres
 
 
-def f(values: Sequence[float] | float) -> str:
+def f(values: ArrayLike) -> str:
     """Format numbers for MJCF attributes."""
-    if isinstance(values, (int, float)):
-        return f"{values:.6g}"
-    return " ".join(f"{v:.6g}" for v in values)
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 0:
+        return f"{float(arr):.6g}"
+    return " ".join(f"{v:.6g}" for v in arr.ravel())
 
 
-def look_at_quat(eye: Sequence[float], target: Sequence[float]) -> np.ndarray:
+def look_at_quat(eye: ArrayLike, target: ArrayLike) -> np.ndarray:
     """(4,) wxyz quaternion of a MuJoCo camera at ``eye`` looking at ``target``, image up ~ +z.
 
     MuJoCo cameras look along their local -z with +y up in the image.
@@ -79,7 +81,7 @@ def header(model_name: str, *, timestep: float, offsize: int = 640) -> str:
 """
 
 
-def camera(name: str, eye: Sequence[float], target: Sequence[float], fovy: float) -> str:
+def camera(name: str, eye: ArrayLike, target: ArrayLike, fovy: float) -> str:
     """A fixed camera looking at ``target``; the target is kept in ``user`` for re-aiming."""
     return (
         f'<camera name="{name}" pos="{f(eye)}" quat="{f(look_at_quat(eye, target))}" '
@@ -87,7 +89,7 @@ def camera(name: str, eye: Sequence[float], target: Sequence[float], fovy: float
     )
 
 
-def gripper_body(home: Sequence[float]) -> str:
+def gripper_body(home: ArrayLike) -> str:
     """The mocap target and the free-floating two-finger parallel gripper (entity ``gripper``).
 
     Fetch pattern: a ``mocap`` body welded to a free ``hand`` body. The hand has gravity

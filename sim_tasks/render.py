@@ -155,7 +155,9 @@ class FrameRenderer:
         lut = self._segid_to_entity(n)
         return lut[self._segids(n)].reshape(self.height, self.width)[::-1]
 
-    def entity_centroids(self, *, with_image: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def entity_centroids(
+        self, *, with_image: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Segmentation render of the last update, reduced per entity.
 
         Per-id pixel counts and coordinate sums come from three ``bincount`` calls over the raw

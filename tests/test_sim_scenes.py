@@ -59,7 +59,10 @@ def test_episode_fields(nominal, name) -> None:
     assert ep.fps == sim_tasks.SCENES[name].default_fps
     json.dumps(ep.meta)  # JSON-serialisable
     cam = ep.meta["camera"]
-    assert np.asarray(cam["K"]).shape == (3, 3) and np.asarray(cam["world_to_camera"]).shape == (4, 4)
+    assert np.asarray(cam["K"]).shape == (3, 3) and np.asarray(cam["world_to_camera"]).shape == (
+        4,
+        4,
+    )
     assert set(ep.meta["params"]) >= {"start", "speed"}
     # nominal episodes keep every entity in view
     assert ep.valid.all()
@@ -71,7 +74,9 @@ def test_episode_lengths(nominal) -> None:
     cs = [e.T / e.fps for e in nominal["conveyor_sorting"]]
     assert 15 < min(ts) and max(ts) < 40, ts
     assert 7 < min(cs) and max(cs) < 16, cs
-    assert not any(e.meta["truncated"] for e in nominal["table_setting"] + nominal["conveyor_sorting"])
+    assert not any(
+        e.meta["truncated"] for e in nominal["table_setting"] + nominal["conveyor_sorting"]
+    )
 
 
 @pytest.mark.parametrize("name", SCENE_NAMES)
