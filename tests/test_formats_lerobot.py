@@ -338,7 +338,14 @@ def test_botfails_converts_and_fits(botfails, tmp_path, capsys):
     assert _digests(again) == _digests(read_splits(root))
     # fit straight from the BotFails root (load_episodes dispatches to the reader)
     model = tmp_path / "m"
-    assert cli_main(["fit", "--detector", "tpc", "--data", str(root), "--out", str(model)]) == 0
+    for argv in (
+        ["fit", "--detector", "tpc", "--data", str(root), "--out", str(model)],
+        ["calibrate", "--model", str(model), "--data", str(root), "--alpha", "0.2"],
+        ["evaluate", "--model", str(model), "--data", str(v3), "--json", str(tmp_path / "r.json")],
+    ):
+        assert cli_main(argv) == 0, capsys.readouterr().err
+    rec = json.loads((tmp_path / "r.json").read_text())
+    assert "anomaly" in rec["per_failure"]
 
 
 def test_botfails_without_tracks_needs_perception(tmp_path):
