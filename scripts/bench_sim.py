@@ -82,38 +82,46 @@ def main() -> None:
         eps = [sim_tasks.rollout(scene, s) for s in range(args.physics_episodes)]
         phys_s = (time.perf_counter() - t0) / len(eps)
 
-        seeds = range(100, 100 + args.render_episodes)
-        t0 = time.perf_counter()
-        reps = [sim_tasks.rollout(scene, s, render=True, image_size=(size, size)) for s in seeds]
-        rend_s = (time.perf_counter() - t0) / len(reps)
+        # Per seed, interleaved so that the three runs share the machine's load at that moment:
+        # generation with rendering, generation with rendering + mp4, and the raw limit.
+        gen, vid, raw, Ts, raw_parts = [], [], [], [], []
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            for s in seeds:
+            for s in range(100, 100 + args.render_episodes):
+                t0 = time.perf_counter()
+                ep = sim_tasks.rollout(scene, s, render=True, image_size=(size, size))
+                gen.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
                 sim_tasks.rollout(
                     scene, s, render=True, image_size=(size, size), video_path=f"{tmp}/{s}.mp4"
                 )
-            video_s = (time.perf_counter() - t0) / len(seeds)
-
-        T = int(np.mean([e.T for e in reps]))
-        n_control = int(np.mean([e.meta["control_steps"] for e in reps]))
-        raw_phys, raw_rend = raw_limit(scene, n_control, T, size)
-        raw = raw_phys + raw_rend
-        print(f"\n== {name}: T = {T} frames at {reps[0].fps:g} fps ({T / reps[0].fps:.1f} s)")
+                vid.append(time.perf_counter() - t0)
+                p, r = raw_limit(scene, ep.meta["control_steps"], ep.T, size)
+                raw.append(p + r)
+                raw_parts.append((p, r))
+                Ts.append(ep.T)
+        gen_a, vid_a, raw_a = np.array(gen), np.array(vid), np.array(raw)
+        fps = scene.default_fps
+        T = float(np.mean(Ts))
+        rp, rr = np.mean(raw_parts, axis=0)
+        print(f"\n== {name}: T = {T:.0f} frames at {fps:g} fps ({T / fps:.1f} s of simulated time)")
         print(
             f"  physics only          {1 / phys_s:7.2f} episodes/s  ({phys_s * 1e3:6.1f} ms/episode)"
         )
         print(
-            f"  render {size}² rgb+seg   {1 / rend_s:7.2f} episodes/s  ({rend_s * 1e3:6.1f} ms/episode)"
+            f"  render {size}² rgb+seg   {1 / gen_a.mean():7.2f} episodes/s  "
+            f"({gen_a.mean() * 1e3:6.1f} ms/episode)"
         )
         print(
-            f"  render + mp4          {1 / video_s:7.2f} episodes/s  ({video_s * 1e3:6.1f} ms/episode)"
+            f"  render + mp4          {1 / vid_a.mean():7.2f} episodes/s  "
+            f"({vid_a.mean() * 1e3:6.1f} ms/episode)"
         )
         print(
-            f"  raw limit             {1 / raw:7.2f} episodes/s  (mj_step {raw_phys * 1e3:.1f} ms"
-            f" + render {raw_rend * 1e3:.1f} ms)"
+            f"  raw limit             {1 / raw_a.mean():7.2f} episodes/s  "
+            f"(mj_step {rp * 1e3:.1f} ms + render {rr * 1e3:.1f} ms)"
         )
         print(
-            f"  ratio to raw limit:   rgb+seg {raw / rend_s:5.1%}   with mp4 {raw / video_s:5.1%}"
+            f"  ratio to raw limit    rgb+seg {np.median(raw_a / gen_a):5.1%}   "
+            f"with mp4 {np.median(raw_a / vid_a):5.1%}   (median over {len(gen)} seeds)"
         )
 
         ok = sum(sim_tasks.rollout(scene, s).meta["success"] for s in range(args.seeds))

@@ -1,16 +1,14 @@
 """Choose MuJoCo's offscreen GL backend, then import mujoco.
 
-MuJoCo binds its GL backend when it is first imported, from the ``MUJOCO_GL`` environment
-variable, so this module must run before anything else imports mujoco. ``sim_tasks/__init__``
+MuJoCo binds its GL backend from the ``MUJOCO_GL`` environment variable when it is first
+imported, so this module must run before anything else imports mujoco; ``sim_tasks/__init__``
 imports it first. Policy:
 
-* ``MUJOCO_GL`` set by the user: honoured as is.
-* unset: ``egl`` (headless, works with Mesa's llvmpipe); if importing mujoco with EGL fails, retry
-  once with ``osmesa``.
-* neither works: :class:`~sim_tasks.errors.SimError` naming ``MUJOCO_GL``.
-
-Errors that only appear when a GL context is created (at the first render) are turned into the
-same one-line error by :func:`gl_error`.
+* ``MUJOCO_GL`` set by the user: honoured as is (an invalid value fails at import, naming it).
+* unset: ``egl`` (headless; works with Mesa's llvmpipe). If the EGL backend cannot be loaded or
+  its context cannot be created, fall back once to ``osmesa``.
+* neither works: the first *render* raises :class:`~sim_tasks.errors.SimError` naming
+  ``MUJOCO_GL``. Physics-only rollouts never need GL and keep working.
 """
 
 from __future__ import annotations
@@ -18,56 +16,75 @@ from __future__ import annotations
 import os
 import sys
 import types
+from typing import Any
 
 from .errors import SimError
 
-_FALLBACK = "osmesa"
-
-
-def _purge() -> None:
-    """Forget a half-imported mujoco / PyOpenGL so the next import starts clean."""
-    for name in list(sys.modules):
-        if name == "mujoco" or name.startswith(("mujoco.", "OpenGL")):
-            del sys.modules[name]
+_USER_CHOICE = os.environ.get("MUJOCO_GL")
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _import_mujoco() -> types.ModuleType:
-    user_choice = os.environ.get("MUJOCO_GL")
-    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         import mujoco
-
-        return mujoco
-    except Exception as exc:  # ImportError, AttributeError from PyOpenGL, OSError from ctypes
-        first = exc
-    if user_choice is None:
-        _purge()
-        os.environ["MUJOCO_GL"] = _FALLBACK
-        # mujoco.egl pinned PyOpenGL to EGL; osmesa needs its own platform.
-        if os.environ.get("PYOPENGL_PLATFORM", "").lower() == "egl":
-            os.environ["PYOPENGL_PLATFORM"] = _FALLBACK
-        try:
-            import mujoco
-
-            return mujoco
-        except Exception as exc:
-            raise SimError(
-                f"MUJOCO_GL: importing mujoco failed with egl ({first}) and with osmesa ({exc}); "
-                "install Mesa EGL or libosmesa6, or set MUJOCO_GL=disable to run without rendering"
-            ) from None
-    raise SimError(
-        f"MUJOCO_GL={user_choice!r}: importing mujoco failed ({first}); try MUJOCO_GL=egl or "
-        "MUJOCO_GL=osmesa"
-    ) from None
+    except Exception as exc:  # e.g. RuntimeError for an invalid MUJOCO_GL value
+        raise SimError(
+            f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: importing mujoco failed ({exc}); "
+            "use MUJOCO_GL=egl or MUJOCO_GL=osmesa"
+        ) from None
+    return mujoco
 
 
 mujoco = _import_mujoco()
 
+_failures: list[str] = []
 
-def gl_error(exc: BaseException) -> SimError:
-    """One-line error for a GL context that could not be created or used."""
-    backend = os.environ.get("MUJOCO_GL", "")
+
+def _is_missing(cls: Any) -> bool:
+    """mujoco >= 4 swallows backend import errors and leaves a placeholder class."""
+    return cls is None or getattr(cls, "__name__", "") == "_MissingGLContext"
+
+
+def _osmesa_context_class() -> Any:
+    """Load MuJoCo's OSMesa backend in place of EGL (PyOpenGL must be re-imported for it)."""
+    for name in list(sys.modules):
+        if name.startswith(("OpenGL", "mujoco.egl", "mujoco.osmesa")):
+            del sys.modules[name]
+    os.environ["MUJOCO_GL"] = "osmesa"
+    os.environ["PYOPENGL_PLATFORM"] = "osmesa"
+    from mujoco.osmesa import GLContext
+
+    return GLContext
+
+
+def gl_error(exc: BaseException | str) -> SimError:
+    """One-line error for offscreen rendering that is unavailable."""
+    what = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
     return SimError(
-        f"MUJOCO_GL={backend!r}: offscreen rendering is unavailable ({type(exc).__name__}: {exc}); "
-        "set MUJOCO_GL=egl or MUJOCO_GL=osmesa before importing mujoco"
+        f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: offscreen rendering is unavailable "
+        f"({what}); set MUJOCO_GL=egl (Mesa EGL) or MUJOCO_GL=osmesa (libosmesa6) before "
+        "importing mujoco"
     )
+
+
+def create_context(width: int, height: int) -> Any:
+    """A current GL context, with the egl -> osmesa fallback when the user chose no backend."""
+    cls: Any = getattr(mujoco, "GLContext", None)
+    attempts: list[str] = []
+    if not _is_missing(cls):
+        try:
+            ctx = cls(width, height)
+            ctx.make_current()
+            return ctx
+        except Exception as exc:
+            attempts.append(f"{os.environ.get('MUJOCO_GL')}: {type(exc).__name__}: {exc}")
+    else:
+        attempts.append(f"{os.environ.get('MUJOCO_GL')}: backend could not be loaded")
+    if _USER_CHOICE is None and os.environ.get("MUJOCO_GL") == "egl":
+        try:
+            ctx = _osmesa_context_class()(width, height)
+            ctx.make_current()
+            return ctx
+        except Exception as exc:
+            attempts.append(f"osmesa: {type(exc).__name__}: {exc}")
+    raise gl_error("; ".join(a.splitlines()[0] for a in attempts))

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ._gl import gl_error, mujoco
+from ._gl import create_context, mujoco
 
 _GL: Any = None
 
@@ -23,15 +23,7 @@ _GL: Any = None
 def _gl_context() -> Any:
     global _GL
     if _GL is None:
-        cls = getattr(mujoco, "GLContext", None)
-        if cls is None:
-            raise gl_error(RuntimeError("mujoco was imported without an offscreen GL backend"))
-        try:
-            ctx = cls(640, 480)
-            ctx.make_current()
-        except Exception as exc:
-            raise gl_error(exc) from None
-        _GL = ctx
+        _GL = create_context(640, 480)
     _GL.make_current()
     return _GL
 

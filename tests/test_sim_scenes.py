@@ -158,3 +158,20 @@ def test_bad_mujoco_gl_is_a_clear_error() -> None:
     assert r.returncode != 0
     assert "MUJOCO_GL" in r.stderr.strip().splitlines()[-1]
     assert issubclass(sim_tasks.SimError, WatchdogError)
+
+
+def test_no_gl_backend_fails_only_when_rendering() -> None:
+    code = (
+        "import sim_tasks\n"
+        "s = sim_tasks.make_scene('conveyor_sorting')\n"
+        "assert sim_tasks.rollout(s, 0, max_frames=3).T == 3\n"
+        "try:\n"
+        "    sim_tasks.rollout(s, 0, render=True, max_frames=3)\n"
+        "except sim_tasks.SimError as e:\n"
+        "    print(e)\n"
+    )
+    env = {"MUJOCO_GL": "disable", "PATH": "/usr/bin:/bin"}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    (line,) = r.stdout.strip().splitlines()
+    assert "MUJOCO_GL" in line and "offscreen rendering is unavailable" in line
