@@ -96,7 +96,9 @@ def _print_manifest(manifest: dict[str, Any], as_json: bool) -> int:
         return 0
     for split, info in manifest["splits"].items():
         where = f" ({info['file']})" if "file" in info else ""
-        print(f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}")
+        print(
+            f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}"
+        )
         for r in info["episodes"]:
             onset = "-" if r["onset_step"] is None else r["onset_step"]
             benign = ",".join(r["benign"]) or "-"
@@ -167,6 +169,16 @@ def _delegate(module: str, feature: str) -> Callable[[argparse.Namespace], int]:
         return int(mod.main(a))
 
     return run
+
+
+# Subcommands that parse their own arguments (argparse's REMAINDER would refuse a leading
+# option such as ``convert --from lerobot ...``, so main() hands them argv untouched).
+DELEGATED: dict[str, tuple[str, str]] = {
+    "report": ("watchdog.report", "static HTML report of a benchmark"),
+    "track": ("watchdog.track", "track entities in a video, or compare a tracker with ground truth"),
+    "monitor": ("watchdog.monitor", "live sim rollout with online alarms and safe-stop"),
+    "convert": ("watchdog.convert", "convert between dataset formats (native, lerobot, robomimic)"),
+}
 
 
 # ----------------------------------------------------------------------------- parser
@@ -253,21 +265,20 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--min-aupr", type=float, default=None)
     b.add_argument("--min-mcc", type=float, default=None)
-    b.add_argument("--train-sizes", default=None, help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)")
-    b.add_argument("--train", type=int, default=100, help="sizes used when the dataset is generated")
+    b.add_argument(
+        "--train-sizes", default=None, help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)"
+    )
+    b.add_argument(
+        "--train", type=int, default=100, help="sizes used when the dataset is generated"
+    )
     b.add_argument("--calib", type=int, default=30)
     b.add_argument("--test-per-mode", type=int, default=10)
     b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
     b.add_argument("--workers", type=int, default=1)
     b.set_defaults(func=_delegate("watchdog.benchmark", "watchdog benchmark"))
 
-    for name, module, helptext in (
-        ("report", "watchdog.report", "static HTML report of a benchmark"),
-        ("track", "watchdog.track", "track entities in a video"),
-        ("monitor", "watchdog.monitor", "live sim rollout with online alarms"),
-        ("convert", "watchdog.convert", "convert between dataset formats"),
-    ):
-        s = sub.add_parser(name, help=helptext)
+    for name, (module, helptext) in DELEGATED.items():
+        s = sub.add_parser(name, help=helptext, add_help=False)
         s.add_argument("args", nargs=argparse.REMAINDER)
         s.set_defaults(func=_delegate(module, f"watchdog {name}"))
     return p
@@ -275,7 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    a = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in DELEGATED:
+        module, _ = DELEGATED[argv[0]]
+        a = argparse.Namespace(command=argv[0], args=argv[1:], func=_delegate(module, f"watchdog {argv[0]}"))
+    else:
+        a = parser.parse_args(argv)
     try:
         return int(a.func(a))
     except _NotAvailable as exc:
