@@ -4,8 +4,10 @@
 Sections (``--sections``, default all):
 
 * ``latency``: fit on K experts of a synthetic C-entity, T-step task, then feed held-out episodes
-  one step at a time through ``stream()`` and time every ``update``; p50 / p99 in ms per step.
-  Each number is the median over ``--repeats`` episodes.
+  one step at a time through ``stream()`` and time every ``update``; p50 / p99 in ms per step,
+  wall clock and thread CPU time (the latter excludes preemption by other processes, which on
+  a shared 2-core VM can add ~10-20 ms to 1-2 % of the steps). Each number is the median over
+  ``--repeats`` episodes.
 * ``fit``: fit time against K (at T) and against T (at K = ``--fit-k-at-t``); median of
   ``--repeats`` fits.
 * ``aupr``: step-level AUPR (``sklearn.metrics.average_precision_score``) on the analytic toy
@@ -119,37 +121,39 @@ def bench_latency(names: list[str], K: int, T: int, C: int, repeats: int) -> dic
     out = {}
     for name in names:
         det = make(name).fit(experts)
-        p50, p99, mean = [], [], []
+        rows: dict[str, list[float]] = {k: [] for k in ("p50", "p99", "mean", "cpu_p50", "cpu_p99")}
         for ep in tests:
             stream = det.stream(ep)
-            dt = np.empty(ep.T)
+            wall, cpu = np.empty(ep.T), np.empty(ep.T)
             for t in range(ep.T):
-                t0 = time.perf_counter()
+                c0, t0 = time.thread_time(), time.perf_counter()
                 stream.update(ep.positions[t], ep.valid[t])
-                dt[t] = time.perf_counter() - t0
-            p50.append(np.percentile(dt, 50) * 1e3)
-            p99.append(np.percentile(dt, 99) * 1e3)
-            mean.append(dt.mean() * 1e3)
-        out[name] = {
-            "p50_ms": float(np.median(p50)),
-            "p99_ms": float(np.median(p99)),
-            "mean_ms": float(np.median(mean)),
-        }
+                wall[t], cpu[t] = time.perf_counter() - t0, time.thread_time() - c0
+            rows["p50"].append(np.percentile(wall, 50) * 1e3)
+            rows["p99"].append(np.percentile(wall, 99) * 1e3)
+            rows["mean"].append(wall.mean() * 1e3)
+            rows["cpu_p50"].append(np.percentile(cpu, 50) * 1e3)
+            rows["cpu_p99"].append(np.percentile(cpu, 99) * 1e3)
+        out[name] = {f"{k}_ms": float(np.median(v)) for k, v in rows.items()}
+        r = out[name]
         print(
-            f"latency {name:11s} C={C} K={K} T={T}: p50 {out[name]['p50_ms']:.3f} ms, "
-            f"p99 {out[name]['p99_ms']:.3f} ms per step",
+            f"latency {name:11s} C={C} K={K} T={T}: wall p50 {r['p50_ms']:.3f} p99 "
+            f"{r['p99_ms']:.3f} | thread-CPU p50 {r['cpu_p50_ms']:.3f} p99 {r['cpu_p99_ms']:.3f} "
+            "ms per step",
             flush=True,
         )
     return out
 
 
-def _fit_time(name: str, experts: list[Episode], repeats: int) -> float:
-    times = []
+def _fit_time(name: str, experts: list[Episode], repeats: int) -> tuple[float, float]:
+    """Median (wall, process CPU) seconds of ``repeats`` fits."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         make(name).fit(experts)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def bench_fit(
@@ -160,11 +164,18 @@ def bench_fit(
         vs_k = {}
         for K in Ks:
             vs_k[K] = _fit_time(name, [bench_episode(i, C, T) for i in range(K)], repeats)
-            print(f"fit {name:11s} K={K:4d} T={T}: {vs_k[K]:.3f} s", flush=True)
+            print(
+                f"fit {name:11s} K={K:4d} T={T}: wall {vs_k[K][0]:.3f} s, cpu {vs_k[K][1]:.3f} s",
+                flush=True,
+            )
         vs_t = {}
         for TT in Ts:
             vs_t[TT] = _fit_time(name, [bench_episode(i, C, TT) for i in range(K_at_T)], repeats)
-            print(f"fit {name:11s} K={K_at_T} T={TT:4d}: {vs_t[TT]:.3f} s", flush=True)
+            print(
+                f"fit {name:11s} K={K_at_T} T={TT:4d}: wall {vs_t[TT][0]:.3f} s, "
+                f"cpu {vs_t[TT][1]:.3f} s",
+                flush=True,
+            )
         out[name] = {"vs_K": vs_k, "vs_T": vs_t}
     return out
 

@@ -6,8 +6,29 @@
 Typical use::
 
     import sim_tasks
-    scene = sim_tasks.make_scene("table_setting")
+    scene = sim_tasks.make_scene("table_setting")          # compile once, reuse
+    ep = sim_tasks.rollout(scene, seed=0)                   # physics only, ~0.1-0.2 s
     ep = sim_tasks.rollout(scene, seed=0, render=True, video_path="runs/ts0.mp4")
+
+Scenes (:data:`SCENES`): ``table_setting`` (plate, fork, knife, glass, gripper; 15 fps, ~20-30 s)
+and ``conveyor_sorting`` (plastic, can, gripper; 30 fps, ~9-14 s).
+
+Hooks for failure injectors and benign variations (no scene edits needed):
+
+* plan edits -- ``rollout(..., plan_hook=fn)``; ``fn(plan, scene)`` edits the
+  :class:`Plan` of :class:`PickPlace` tasks (``offset_target``, ``swap_targets``, ``remove``,
+  ``reorder``, ``set_target``) or returns a new one. ``scene.bins`` gives the sorting bins.
+* step callbacks -- ``rollout(..., step_callbacks=[cb])``; ``cb(step, ctx)`` runs every 60 Hz
+  control step with a :class:`StepContext`: ``ctx.phase`` (:class:`PhaseInfo`: task, object,
+  phase name, ``carrying``), ``ctx.controller.drop()``, ``ctx.mark(event, **info)`` (logged to
+  ``meta["events"]`` with its frame index), ``ctx.model`` / ``ctx.data``.
+* model variations -- ``rollout(..., variation=SceneVariation(...))`` or
+  ``make_scene(name, variation)``: :class:`Distractor` bodies, ``camera_shift``, lighting, or any
+  ``edit(spec)`` on the :class:`mujoco.MjSpec` before compilation.
+* randomness -- scenes draw only from ``scene_rng(seed)`` (stream :data:`SCENE_STREAM`);
+  injectors use their own stream, e.g. ``np.random.default_rng([seed, 1])``.
+* ground truth -- ``scene.success()``, ``scene.success_breakdown()`` (also in ``ep.meta``),
+  ``ep.world_positions``; events (grasp, release, drop, ...) in ``ep.meta["events"]``.
 """
 
 from __future__ import annotations

@@ -96,9 +96,7 @@ def _print_manifest(manifest: dict[str, Any], as_json: bool) -> int:
         return 0
     for split, info in manifest["splits"].items():
         where = f" ({info['file']})" if "file" in info else ""
-        print(
-            f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}"
-        )
+        print(f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}")
         for r in info["episodes"]:
             onset = "-" if r["onset_step"] is None else r["onset_step"]
             benign = ",".join(r["benign"]) or "-"

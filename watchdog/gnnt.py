@@ -170,7 +170,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dropout": 0.0,
         "epochs": 15,
         "patience": 4,
-        "train_stride": 2,
+        "train_stride": 1,
+        "segment": 32,
         "flow_hidden": 64,
         "flow_transforms": 2,
     },
@@ -279,8 +280,8 @@ class _GnnTStream:
         self.cfg = self.model.cfg
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
-        self.emb: list[torch.Tensor] = []  # last m spatial embeddings, oldest first
-        self.first: torch.Tensor | None = None
+        self.emb: list[tuple[torch.Tensor, torch.Tensor]] = []  # last m (embedding, valid)
+        self.first: tuple[torch.Tensor, torch.Tensor] | None = None
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
         self.t = 0
 
@@ -289,16 +290,19 @@ class _GnnTStream:
         p = np.asarray(positions, dtype=np.float64) / self.wh  # same op as normalized_positions
         v = np.asarray(valid, dtype=bool)
         pt = torch.as_tensor(p, dtype=torch.float32)[None]
+        vt = torch.tensor(v)[None]
         with torch.inference_mode():
-            h = model.spatial(pt, torch.tensor(v)[None])[0]
+            h = model.spatial(pt, vt)[0]
             if self.first is None:
-                self.first = h
-            self.emb.append(h)
+                self.first = (h, vt[0])
+            self.emb.append((h, vt[0]))
             if len(self.emb) > cfg.window:
                 self.emb.pop(0)
-            win = torch.stack([self.first] * (cfg.window - len(self.emb)) + self.emb)[None]
+            items = [self.first] * (cfg.window - len(self.emb)) + self.emb
+            win = torch.stack([e[0] for e in items])[None]
+            wvalid = torch.stack([e[1] for e in items])[None]
             prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
-            tokens = model.temporal(win, prog)
+            tokens = model.temporal(win, prog, wvalid)
             if model.flow is not None:
                 score = float(model.nll(tokens)[0])
             else:
@@ -358,10 +362,10 @@ class GnnT(TorchDetector):
         self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
     ) -> torch.Tensor:
         cfg = model.cfg
-        x = batch["x"]
+        fpos = batch["fpos"]  # the distinct frames of the batch's windows
         if gen is not None and cfg.noise_std > 0:  # B.2: x + ε, ε ~ N(0, σ² I), training only
-            x = x + cfg.noise_std * torch.randn(x.shape, generator=gen).to(x.device)
-        yhat, tokens = model(x, batch["xv"], batch["progress"])
+            fpos = fpos + cfg.noise_std * torch.randn(fpos.shape, generator=gen).to(fpos.device)
+        yhat, tokens = model(fpos, batch["fvalid"], batch["inv"], batch["progress"])
         y, yv = batch["y"], batch["yv"]
         loss = cfg.lambda_pos * _position_loss(yhat, y, yv)
         if cfg.lambda_edge > 0 and y.shape[2] > 1:
@@ -383,7 +387,7 @@ class GnnT(TorchDetector):
         with torch.inference_mode():
             for sl in chunks(held_out.n, 1024):
                 b = held_out.batch(torch.arange(sl.start, sl.stop))
-                yhat, _ = model(b["x"], b["xv"], b["progress"])
+                yhat, _ = model(b["fpos"], b["fvalid"], b["inv"], b["progress"])
                 yh, y = yhat.double().numpy(), b["y"].double().numpy()
                 yv = b["yv"].numpy()
                 e2 = ((yh - y) ** 2).sum(-1)
@@ -422,10 +426,11 @@ class GnnT(TorchDetector):
         flow = model.flow is not None
         S = T if flow else max(T - 1, 1)  # the last step's prediction targets no observed step
         out = np.zeros(S) if flow else np.zeros((S, cfg.horizon, episode.C, 2))
+        valid = torch.tensor(episode.valid)
         with torch.inference_mode():
-            h = model.spatial(pos, torch.tensor(episode.valid))  # once per frame
+            h = model.spatial(pos, valid)  # once per frame
             for sl in chunks(S, 256):  # all windows stacked, in chunks
-                tokens = model.temporal(h[idx[sl]], prog[sl])
+                tokens = model.temporal(h[idx[sl]], prog[sl], valid[idx[sl]])
                 if flow:
                     out[sl] = model.nll(tokens).double().numpy()
                 else:

@@ -20,6 +20,10 @@ Shared preprocessing for AP-RMS and AP-Fréchet (C.2.1 step 1, made causal):
   length ≈ S̄_c) gets ≈ ``n_resample`` points, matched index by index with each expert.
 * invalid steps (forward-filled positions) are skipped: they emit no point.
 
+``frame="scene"`` (not in the paper, off by default) first subtracts the initial scene centroid
+(:class:`~watchdog.kernels.SceneFrame`), as TPC's option of the same name; it lets the
+benchmark compare TPC and the baselines in the same frame.
+
 Shapes::
 
     positions (T, C, 2) normalised; score (T,)
@@ -449,7 +453,8 @@ class SoftDTW(_FramedDetector):
 
     Sequences are the raw valid positions of each entity at steps ``t ≡ 0 (mod stride)``, with
     ``stride = ceil(T_ref / max_len)`` (T_ref the median expert length): the causal version of
-    the paper's linear downsampling to ``T_max``. Per sampled step and entity c, with the i rows
+    the paper's linear downsampling to ``T_max``. No static filter: DTW absorbs pauses, and the
+    paper applies none. Per sampled step and entity c, with the i rows
     seen so far ``p_1..p_i``::
 
         R^(k)[i, j] = soft-DTW(p_{1:i}, v^(k)_{1:j}), squared Euclidean cost, γ   (Eq. 18-19)

@@ -59,6 +59,9 @@ class TrainConfig:
         grad_clip: Max global gradient norm; None disables.
         train_stride: Use every ``train_stride``-th window start of each episode.
         max_windows_per_epoch: Cap on windows drawn per epoch (a random subset); None = all.
+        segment: Batches are made of shuffled runs of ``segment`` consecutive windows of one
+            episode (1 = independently shuffled windows). Runs share frames, so a per-frame
+            encoder (GnnT's GATv2) runs once per distinct frame of the batch.
     """
 
     epochs: int = 100
@@ -70,13 +73,14 @@ class TrainConfig:
     grad_clip: float | None = 1.0
     train_stride: int = 1
     max_windows_per_epoch: int | None = None
+    segment: int = 1
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, list):  # JSON round trip: lists back to tuples
                 object.__setattr__(self, f.name, tuple(v))
-        _positive(self, "epochs", "batch_size", "train_stride")
+        _positive(self, "epochs", "batch_size", "train_stride", "segment")
         if not self.lr > 0 or self.weight_decay < 0:
             raise ConfigError(
                 f"lr must be > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}"
@@ -157,6 +161,9 @@ class WindowTensors:
         progress  (B,)          float32 in [0, 1]
         y         (B, L, C, 2)  float32 future positions (L may be 0)
         yv        (B, L, C)     bool
+        fpos      (F, C, 2)     the F distinct frames of the batch's windows
+        fvalid    (F, C)
+        inv       (B, m)        rows of ``fpos`` forming each window (x == fpos[inv])
     """
 
     def __init__(self, ws: WindowSet, device: torch.device) -> None:
@@ -166,17 +173,42 @@ class WindowTensors:
         self.fidx = torch.as_tensor(ws.frame_index, device=device)
         self.tidx = torch.as_tensor(ws.target_index, device=device)
         self.prog = torch.as_tensor(ws.progress, dtype=torch.float32, device=device)
+        self.episode = torch.as_tensor(ws.episode)
 
     def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         idx = idx.to(self.fidx.device)
         f, t = self.fidx[idx], self.tidx[idx]
+        uniq, inv = torch.unique(f, return_inverse=True)
         return {
             "x": self.pos[f],
             "xv": self.valid[f],
             "progress": self.prog[idx],
             "y": self.pos[t],
             "yv": self.valid[t],
+            "fpos": self.pos[uniq],
+            "fvalid": self.valid[uniq],
+            "inv": inv,
         }
+
+    def epoch_order(self, segment: int, gen: torch.Generator) -> torch.Tensor:
+        """A shuffled order of all windows: runs of ``segment`` consecutive windows (same
+        episode) in random order, each run starting at a random phase per epoch."""
+        if segment <= 1:
+            return torch.randperm(self.n, generator=gen)
+        phase = int(torch.randint(0, segment, (1,), generator=gen))
+        pos = torch.arange(self.n)
+        # a new run starts at each episode start and every ``segment`` windows (shifted)
+        start = torch.ones(self.n, dtype=torch.bool)
+        start[1:] = self.episode[1:] != self.episode[:-1]
+        first = torch.zeros(self.n, dtype=torch.int64)
+        first[start] = pos[start]
+        first = torch.cummax(first, 0).values
+        run = (pos - first + phase) // segment
+        key = self.episode * (self.n + 1) + run  # run id, unique across episodes
+        _, run_id = torch.unique(key, return_inverse=True)
+        n_runs = int(run_id.max()) + 1 if self.n else 0
+        perm = torch.randperm(n_runs, generator=gen)
+        return torch.argsort(perm[run_id] * (self.n + 1) + pos)
 
 
 class TorchDetector(BaseDetector):
@@ -309,7 +341,7 @@ class TorchDetector(BaseDetector):
             bar = tqdm(range(cfg.epochs), desc=self.name, disable=not self.progress, leave=False)
             for epoch in bar:
                 model.train()
-                perm = torch.randperm(train.n, generator=gen)
+                perm = train.epoch_order(cfg.segment, gen)
                 if cfg.max_windows_per_epoch is not None:
                     perm = perm[: cfg.max_windows_per_epoch]
                 total = 0.0

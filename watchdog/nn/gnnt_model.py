@@ -160,8 +160,14 @@ class GnnTNet(nn.Module):
             h = F.elu(conv(h, ei, ea))  # v^(l+1) = ELU(EGAT(v^(l), E_t))
         return h.reshape(G, C, -1)
 
-    def temporal(self, h: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
-        """(B, m, C, d_s) window embeddings, (B,) progress -> (B, C, d_h) last-step tokens."""
+    def temporal(
+        self, h: torch.Tensor, progress: torch.Tensor, valid: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(B, m, C, d_s) window embeddings, (B,) progress -> (B, C, d_h) last-step tokens.
+
+        ``valid`` (B, m, C): tokens of missing entities are not attended to (a window with no
+        valid token attends to all of them).
+        """
         cfg = self.cfg
         B, m, C, _ = h.shape
         if cfg.temporal == "scene-mlp":
@@ -179,7 +185,11 @@ class GnnTNet(nn.Module):
             pe = sinusoid(progress * PROGRESS_SCALE, z.shape[-1])  # PE_global(t / T_max)
             z = z + pe[:, None, None, :]
         if self.encoder is not None:
-            out = self.encoder(z.reshape(B, m * C, -1))  # flattened m × C tokens (B.2)
+            pad = None
+            if valid is not None and not bool(valid.all()):
+                pad = ~valid.reshape(B, m * C)
+                pad = pad & ~pad.all(dim=1, keepdim=True)
+            out = self.encoder(z.reshape(B, m * C, -1), src_key_padding_mask=pad)  # m·C tokens
             return out[:, -C:]
         assert self.time_mlp is not None
         return self.time_mlp(z.permute(0, 2, 1, 3).reshape(B, C, -1))
@@ -198,13 +208,24 @@ class GnnTNet(nn.Module):
         return -self.flow().log_prob(tokens.mean(dim=1))
 
     def forward(
-        self, pos: torch.Tensor, valid: torch.Tensor, progress: torch.Tensor
+        self,
+        fpos: torch.Tensor,
+        fvalid: torch.Tensor,
+        inv: torch.Tensor,
+        progress: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Windows (B, m, C, 2) -> (yhat (B, L, C, 2), tokens (B, C, d_h))."""
-        B, m, C, _ = pos.shape
-        h = self.spatial(pos.reshape(B * m, C, 2), valid.reshape(B * m, C))
-        tokens = self.temporal(h.reshape(B, m, C, -1), progress)
-        return self.predict(tokens, pos[:, -1]), tokens
+        """Windows given as distinct frames and an index -> (yhat, tokens).
+
+        Shapes::
+
+            fpos (F, C, 2), fvalid (F, C), inv (B, m) rows of fpos, progress (B,)
+            -> yhat (B, L, C, 2), tokens (B, C, d_h)
+
+        The spatial encoder runs once per distinct frame, however many windows share it.
+        """
+        h = self.spatial(fpos, fvalid)
+        tokens = self.temporal(h[inv], progress, fvalid[inv])
+        return self.predict(tokens, fpos[inv[:, -1]]), tokens
 
 
 def random_edge_index(C: int, seed: int) -> torch.Tensor:
