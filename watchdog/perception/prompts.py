@@ -14,6 +14,7 @@ append the robot end-effector as one more object, since B.1 tracks it "as an add
 from __future__ import annotations
 
 import dataclasses
+import re
 
 from ..errors import UnknownNameError
 
@@ -70,6 +71,10 @@ class TaskPrompt:
         entity_names: Entity order of the episodes of this task (the order the initialiser
             returns boxes in); defaults to the prompt order.
         paper_task: The Table 5 task whose object list this prompt uses.
+        class_names: Coarse classes; default one per distinct entity base name (``sweet_2`` ->
+            ``sweet``).
+        entity_classes: (C,) class index per entity of ``entity_names`` (the semantic
+            embedding of B.2); default from ``class_names``.
     """
 
     task: str
@@ -77,12 +82,21 @@ class TaskPrompt:
     objects: tuple[PromptObject, ...]
     entity_names: tuple[str, ...] = ()
     paper_task: str = ""
+    class_names: tuple[str, ...] = ()
+    entity_classes: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        set_ = object.__setattr__
         if not self.entity_names:
-            object.__setattr__(self, "entity_names", tuple(o.entity for o in self.objects))
+            set_(self, "entity_names", tuple(o.entity for o in self.objects))
         if sorted(self.entity_names) != sorted(o.entity for o in self.objects):
             raise ValueError(f"prompt {self.task!r}: entity_names do not match the objects")
+        if not self.class_names:
+            bases = [re.sub(r"_\d+$", "", e) for e in self.entity_names]
+            set_(self, "class_names", tuple(dict.fromkeys(bases)))
+            set_(self, "entity_classes", tuple(self.class_names.index(b) for b in bases))
+        if len(self.entity_classes) != len(self.entity_names):
+            raise ValueError(f"prompt {self.task!r}: entity_classes must have one per entity")
 
     @property
     def n(self) -> int:
@@ -127,6 +141,8 @@ PROMPTS: dict[str, TaskPrompt] = {
         ),
         entity_names=("plate", "fork", "knife", "glass", "gripper"),
         paper_task="domotic_setTheTable",
+        class_names=("dish", "utensil", "glass", "gripper"),  # as sim_tasks.TableSetting
+        entity_classes=(0, 1, 1, 2, 3),
     ),
     "conveyor_sorting": TaskPrompt(
         task="conveyor_sorting",
@@ -139,6 +155,8 @@ PROMPTS: dict[str, TaskPrompt] = {
         ),
         entity_names=("plastic", "can", "gripper"),
         paper_task="sort_trash_conveyor",
+        class_names=("plastic", "metal", "gripper"),  # as sim_tasks.ConveyorSorting
+        entity_classes=(0, 1, 2),
     ),
     # Table 5, verbatim object lists (BotFails / FIPER tasks).
     "domotic_groceriesSorting": TaskPrompt(
