@@ -227,7 +227,6 @@ def rollout(
         if not isinstance(plan, Plan):
             raise SimError(f"plan_hook returned {type(plan).__name__}, expected Plan or None")
     plan.validate(scene.objects)
-    plan_json = plan.to_json()
 
     controller = ScriptedController(scene, plan)
     events = controller.events
@@ -298,13 +297,12 @@ def rollout(
             writer.__exit__(None, None, None)
 
     world_a = np.stack(world)  # (T, C, 3)
-    proj, proj_valid = cam.project(world_a)  # (T, C, 2), (T, C)
     if renderer is not None:
         raw = np.stack(mask_xy)  # (T, C, 2), NaN where empty
         valid = np.stack(mask_n) >= min_mask_pixels  # (T, C)
         source = "mask"
     else:
-        raw, valid = proj, proj_valid
+        raw, valid = cam.project(world_a)  # (T, C, 2), (T, C)
         source = "projection"
     positions = forward_fill(np.where(valid[..., None], raw, np.nan), valid)
     breakdown = scene.success_breakdown()
@@ -312,7 +310,7 @@ def rollout(
         "positions_source": source,
         "camera": cam.to_json(),
         "params": params,
-        "plan": plan_json,
+        "plan": plan.to_json(),  # as it stood at the end (step callbacks may edit it)
         "events": events,
         "success": all(breakdown.values()),
         "success_breakdown": breakdown,
