@@ -139,7 +139,7 @@ def run_benchmark(
           per_mode_table(results["results"]), ""]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
     _plots(out, results["results"], test, all_scores)
-    _videos(out, data_dir, results["results"], test, all_scores, fitted)
+    _videos(out, results["results"], test, all_scores, fitted)
     if train_sizes:
         plots.few_shot_curve(out / "few_shot.png", {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()})
     return results
@@ -179,16 +179,7 @@ def _plots(out: Path, records: list[dict[str, Any]], test: list[Episode], all_sc
         plots.score_trace(traces / f"{key.replace(':', '_')}.png", ep, all_scores[best["detector"]][i], thr, best["detector"])
 
 
-def episode_video(data_dir: Path, episode: Episode) -> Path | None:
-    """The rendered mp4 of an episode (``meta["video"]``, relative to the dataset), if any."""
-    v = episode.meta.get("video")
-    if not v:
-        return None
-    p = Path(v) if Path(v).is_absolute() else Path(data_dir) / v
-    return p if p.is_file() else None
-
-
-def _videos(out: Path, data_dir: Path, records: list[dict[str, Any]], test: list[Episode],
+def _videos(out: Path, records: list[dict[str, Any]], test: list[Episode],
             all_scores: dict[str, list[np.ndarray]], fitted: dict[str, Any]) -> None:
     """One annotated mp4 per failure mode (and benign variation) for the best detector."""
     from .video import annotate, read_video, write_video
@@ -200,7 +191,7 @@ def _videos(out: Path, data_dir: Path, records: list[dict[str, Any]], test: list
     done: set[str] = set()
     for i, ep in enumerate(test):
         key = ep.failure if ep.is_failure else ("benign_" + ep.benign[0] if ep.benign else "nominal")
-        src = episode_video(data_dir, ep)
+        src = ep.video_path()
         if key in done or src is None:
             continue
         done.add(key)

@@ -198,6 +198,7 @@ class EpisodeFile:
                 seed=json.loads(a["seed"]),
                 episode_id=str(a["episode_id"]),
                 meta=json.loads(a["meta"]),
+                root=str(self.path.parent.resolve()),
                 **arrays,
             )
         except EpisodeError as exc:

@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,6 +65,8 @@ class Episode:
         world_positions: Optional (T, C, 3) ground-truth positions in metres.
         actions: Optional (T, A) commands.
         proprio: Optional (T, P) proprioception.
+        root: Directory that relative paths in ``meta`` (``meta["video"]``) refer to; set by
+            the readers, not stored, and not part of the digest.
     """
 
     task: str
@@ -83,6 +86,7 @@ class Episode:
     world_positions: np.ndarray | None = None
     actions: np.ndarray | None = None
     proprio: np.ndarray | None = None
+    root: str | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -237,6 +241,16 @@ class Episode:
             actions=None if self.actions is None else self.actions[:t],
             proprio=None if self.proprio is None else self.proprio[:t],
         )
+
+    def video_path(self) -> Path | None:
+        """The episode's RGB mp4 (``meta["video"]``, resolved against ``root``), if it exists."""
+        v = self.meta.get("video")
+        if not isinstance(v, str) or not v:
+            return None
+        p = Path(v)
+        if not p.is_absolute() and self.root is not None:
+            p = Path(self.root) / p
+        return p if p.is_file() else None
 
     def replace(self, **changes: Any) -> Episode:
         """A validated copy with some fields changed."""

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .episode import Episode
-from .errors import NotAvailableError
+from .errors import DatasetError, NotAvailableError
 
 
 def ensure_ffmpeg() -> None:
@@ -29,11 +29,27 @@ def ensure_ffmpeg() -> None:
 
 
 def read_video(path: str | os.PathLike[str]) -> np.ndarray:
-    """(T, H, W, 3) uint8 frames."""
-    import mediapy
+    """(T, H, W, 3) uint8 RGB frames, decoded with OpenCV's bundled FFmpeg.
 
-    ensure_ffmpeg()
-    return np.asarray(mediapy.read_video(str(path)))
+    (mediapy's reader parses ffmpeg's banner, which the imageio-ffmpeg binary's version breaks.)
+    """
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise DatasetError(f"{path}: cannot open video")
+    frames = []
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    finally:
+        cap.release()
+    if not frames:
+        raise DatasetError(f"{path}: video has no readable frames")
+    return np.stack(frames)
 
 
 def write_video(path: str | os.PathLike[str], frames: np.ndarray, fps: float) -> None:
