@@ -29,8 +29,9 @@ the window ending at ``s`` (k = 1..L), the score of step t is::
 i.e. the mean error of all predictions that target step t, made at steps t−L..t−1, in
 image-normalised units divided by the held-out nominal RMS error ``σ_{k,i}`` of horizon k and
 entity i (``score_normalize``; 1 otherwise), reduced over the valid entities by max (or mean,
-``score_reduce``); the optional edge term (``score_edge_weight`` w_e, 0 by default) compares
-predicted and observed pairwise distances. It uses steps ``<= t`` only: the predictions come
+``score_reduce``); the edge term (``score_edge_weight`` w_e = 1 by default, 0 for the
+ablations trained without the edge model) compares predicted and observed pairwise distances,
+normalised the same way, so a spike shows in both L_pos and L_edge terms (B.2, Hypothesis). It uses steps ``<= t`` only: the predictions come
 from windows ending before t and the window of step s holds steps ``s−m+1..s``, padded by
 repeating frame 0 before the first full window. ``score(0) = 0`` (nothing predicts step 0), and
 a step without valid entities scores 0. ``gnnt-flow`` scores step t by the NLL of the window
@@ -120,7 +121,7 @@ class GnnTConfig(TrainConfig):
     flow_weight: float = 1.0
     score_reduce: str = "max"
     score_normalize: bool = True
-    score_edge_weight: float = 0.0
+    score_edge_weight: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -472,6 +473,7 @@ class GnnTTrajectory(GnnT):
         "spatial": "linear",
         "pos_enc": ("time",),
         "lambda_edge": 0.0,
+        "score_edge_weight": 0.0,
     }
 
 
@@ -509,6 +511,7 @@ class GnnTRandomEdges(GnnT):
         "edges": "random",
         "edge_features": False,
         "lambda_edge": 0.0,
+        "score_edge_weight": 0.0,
     }
 
 

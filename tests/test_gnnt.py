@@ -1,0 +1,247 @@
+"""GnnT and its ablations: the detector contract, overfitting, configs, checkpoints, score."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("torch_geometric")
+pytest.importorskip("zuko")
+
+from watchdog.detector import check_detector  # noqa: E402
+from watchdog.episode import Episode, forward_fill  # noqa: E402
+from watchdog.errors import ConfigError, DatasetError, EntityMismatchError  # noqa: E402
+from watchdog.gnnt import (  # noqa: E402
+    GnnT,
+    GnnTConfig,
+    GnnTFlow,
+    GnnTGnnOnly,
+    GnnTMLP,
+    GnnTRandomEdges,
+    GnnTTrajectory,
+    GnnTTransformerOnly,
+    prediction_scores,
+)
+from watchdog.nn.common import pick_device  # noqa: E402
+from watchdog.registry import make_detector  # noqa: E402
+from watchdog.synthetic import toy_dataset  # noqa: E402
+from watchdog.windows import build_windows, split_episodes, window_frame_index  # noqa: E402
+
+VARIANTS = [
+    GnnT,
+    GnnTTrajectory,
+    GnnTTransformerOnly,
+    GnnTGnnOnly,
+    GnnTMLP,
+    GnnTRandomEdges,
+    GnnTFlow,
+]
+
+# The torch models score all windows of an episode stacked in one batch, the stream one window
+# at a time and a prefix in a smaller batch: float32 matmuls reassociate with the batch shape,
+# so these agree to ~1e-7 relative, not bit for bit. Everything else (causality, determinism,
+# save/load) holds exactly; 1e-5 / 1e-6 is far below any score difference that matters.
+RTOL, ATOL = 1e-5, 1e-6
+
+
+def _with_gap(ep: Episode, entity: int, start: int, stop: int) -> Episode:
+    """``ep`` with one entity unobserved over [start, stop) (forward-filled, as the tracker)."""
+    valid = ep.valid.copy()
+    valid[start:stop, entity] = False
+    pos = ep.positions.copy()
+    pos[start:stop, entity] = np.nan
+    return ep.replace(
+        positions=forward_fill(pos, valid), valid=valid, episode_id=ep.episode_id + "-gap"
+    )
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[list[Episode], list[Episode]]:
+    nom, fail = toy_dataset(5, 2, seed=11)
+    tests = [fail[0], _with_gap(nom[4], 0, 5, 30), fail[1]]
+    return nom[:4], tests
+
+
+@pytest.mark.parametrize("cls", VARIANTS, ids=lambda c: c.name)
+def test_check_detector(cls, data, tmp_path):
+    train, tests = data
+    check_detector(
+        cls(preset="tiny", progress=False),
+        train,
+        test_episodes=tests,
+        tmp_dir=tmp_path,
+        rtol=RTOL,
+        atol=ATOL,
+    )
+
+
+def test_overfits_a_tiny_batch():
+    """One short episode, one batch per epoch, no noise: the loss falls at least 10×."""
+    (ep,), _ = toy_dataset(1, 0, seed=5)
+    det = GnnT(
+        preset="tiny",
+        config={"batch_size": 512, "noise_std": 0.0, "val_fraction": 0.0, "lr": 3e-3},
+        epochs=150,
+        progress=False,
+    ).fit([ep])
+    losses = [h["train_loss"] for h in det.history_]
+    assert losses[-1] <= losses[0] / 10, (losses[0], losses[-1])
+
+
+def test_variants_are_config_switches():
+    assert GnnT(preset="tiny").resolved_config().spatial == "gat"
+    traj = GnnTTrajectory(preset="tiny").resolved_config()
+    assert (traj.spatial, traj.pos_enc, traj.lambda_edge) == ("linear", ("time",), 0.0)
+    assert GnnTGnnOnly().resolved_config().temporal == "mlp"
+    assert GnnTMLP().resolved_config().spatial == "raw"
+    rnd = GnnTRandomEdges().resolved_config()
+    assert (rnd.edges, rnd.edge_features) == ("random", False)
+    assert GnnTFlow().resolved_config().head == "flow"
+    # paper preset = Table 6
+    p = GnnT().resolved_config()
+    assert (p.window, p.horizon, p.hidden, p.gat_layers, p.gat_heads) == (20, 15, 128, 2, 8)
+    assert (p.transformer_layers, p.transformer_heads, p.lr, p.weight_decay) == (4, 8, 1e-3, 1e-4)
+    assert (p.batch_size, p.epochs, p.class_dim, p.noise_std) == (256, 100, 16, 0.01)
+    # user config wins over the variant; epochs over everything
+    c = GnnTTrajectory(preset="cpu", config={"lambda_edge": 0.5}, epochs=3).resolved_config()
+    assert (c.lambda_edge, c.epochs) == (0.5, 3)
+
+
+def test_registry_presets_and_params():
+    det = make_detector("gnnt-gnn-only", preset="cpu", seed=3)
+    assert isinstance(det, GnnTGnnOnly) and det.get_params()["preset"] == "cpu"
+    json.dumps(det.get_params())  # plain JSON
+    assert det.clone().get_params() == det.get_params()
+
+
+@pytest.mark.parametrize(
+    "kwargs, msg",
+    [
+        ({"preset": "huge"}, "unknown preset"),
+        ({"config": {"hiden": 3}}, "unknown config keys"),
+        ({"config": {"spatial": "cnn"}}, "spatial must be one of"),
+        ({"config": {"hidden": 30, "gat_heads": 8}}, "not divisible"),
+        ({"config": {"spatial": "raw"}}, "scene-mlp"),
+        ({"config": {"window": 0}}, "positive integer"),
+    ],
+)
+def test_bad_configs(kwargs, msg):
+    with pytest.raises(ConfigError, match=msg):
+        GnnT(**kwargs).resolved_config()
+
+
+def test_no_global_rng_leak_and_seed_matters(data):
+    train, tests = data
+    torch.manual_seed(123)
+    np.random.seed(7)  # noqa: NPY002 (the legacy global RNG is what must not be touched)
+    before = torch.random.get_rng_state()
+    np_before = np.random.get_state()[1].copy()  # noqa: NPY002
+    a = GnnT(preset="tiny", progress=False, seed=0).fit(train)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    assert np.array_equal(np.random.get_state()[1], np_before)  # noqa: NPY002
+    assert not torch.are_deterministic_algorithms_enabled()
+    b = GnnT(preset="tiny", progress=False, seed=1).fit(train)
+    assert not np.allclose(a.score(tests[0]), b.score(tests[0]))
+
+
+def test_checkpoint_is_safetensors_and_checked(data, tmp_path):
+    from safetensors.torch import load_file
+
+    train, tests = data
+    det = GnnTRandomEdges(preset="tiny", progress=False).fit(train)
+    det.save(tmp_path / "m")
+    files = sorted(p.name for p in (tmp_path / "m").iterdir())
+    assert files == ["detector.json", "model.json", "weights.safetensors"]
+    tensors = load_file(tmp_path / "m" / "weights.safetensors")
+    assert "model.edge_index" in tensors and "extra.scale" in tensors
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert meta["t_max"] == max(ep.T for ep in train)
+    assert meta["entity_names"] == list(train[0].entity_names)
+    assert meta["config"]["edges"] == "random"
+    loaded = GnnTRandomEdges.load(tmp_path / "m")
+    assert torch.equal(loaded.model_.edge_index, det.model_.edge_index)
+    np.testing.assert_array_equal(loaded.score(tests[0]), det.score(tests[0]))
+
+    bad = dict(meta, entity_names=["x", "y", "z"])
+    (tmp_path / "m" / "model.json").write_text(json.dumps(bad))
+    with pytest.raises(EntityMismatchError, match="entity list"):
+        GnnTRandomEdges.load(tmp_path / "m")
+    bad = dict(meta, payload_version=99)
+    (tmp_path / "m" / "model.json").write_text(json.dumps(bad))
+    with pytest.raises(DatasetError, match="payload_version 99"):
+        GnnTRandomEdges.load(tmp_path / "m")
+
+
+def test_score_definition():
+    """score(t) = max over valid entities of the mean normalised error of ŷ_{t-k}[k], k ≤ L."""
+    cfg = GnnTConfig(horizon=3, score_edge_weight=0.0)
+    T, L, C = 6, 3, 2
+    pos = np.zeros((T, C, 2))
+    yhat = np.zeros((T, L, C, 2))  # perfect predictions of a static scene
+    valid = np.ones((T, C), bool)
+    scale, escale = np.ones((L, C)), np.ones(L)
+    np.testing.assert_array_equal(prediction_scores(yhat, pos, valid, scale, escale, cfg), 0)
+    yhat[1, 1, 0] = [0.3, 0.4]  # made at s=1 for t=3 (k=2), entity 0, error 0.5
+    s = prediction_scores(yhat, pos, valid, scale, escale, cfg)
+    # t=3 has predictions from s=2,1,0 (k=1,2,3): mean error 0.5 / 3
+    np.testing.assert_allclose(s, [0, 0, 0, 0.5 / 3, 0, 0])
+    scale[1, 0] = 0.5  # normalised by σ_{k=2, entity 0}
+    np.testing.assert_allclose(prediction_scores(yhat, pos, valid, scale, escale, cfg)[3], 1 / 3)
+    valid[3, 0] = False  # the erring entity unobserved at t=3: masked out
+    assert prediction_scores(yhat, pos, valid, scale, escale, cfg)[3] == 0
+    mean_cfg = GnnTConfig(horizon=3, score_reduce="mean", score_edge_weight=0.0)
+    valid[3, 0] = True
+    np.testing.assert_allclose(
+        prediction_scores(yhat, pos, valid, scale, escale, mean_cfg)[3], 1 / 6
+    )
+    # edge term: |d̂ - d| of the one pair, averaged over the 3 predictions, weight 2
+    edge_cfg = GnnTConfig(horizon=3, score_edge_weight=2.0)
+    d_err = abs(np.hypot(0.3, 0.4) - 0.0)
+    expect = 1 / 3 + 2.0 * d_err / 3
+    np.testing.assert_allclose(
+        prediction_scores(yhat, pos, valid, scale, escale, edge_cfg)[3], expect
+    )
+
+
+def test_score_warmup_and_failure_signal():
+    """A 40 px misplacement: the carry towards the wrong target raises the prediction error."""
+    nom, fail = toy_dataset(12, 4, seed=3, offset_px=40.0)
+    det = GnnT(preset="tiny", config={"window": 10, "horizon": 8}, epochs=8, progress=False).fit(
+        nom[:8]
+    )
+    s_nom = [det.score(ep) for ep in nom[8:]]
+    s_fail = [det.score(ep) for ep in fail]
+    assert all(s[0] == 0.0 for s in s_nom + s_fail)  # nothing predicts step 0
+    peak_fail = np.mean([s[ep.onset_step :].max() for s, ep in zip(s_fail, fail, strict=True)])
+    assert peak_fail > 1.1 * np.mean([s.max() for s in s_nom])
+
+
+def test_windows():
+    np.testing.assert_array_equal(
+        window_frame_index(3, 4), [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 2]]
+    )
+    nom, _ = toy_dataset(2, 0, seed=1)
+    ws = build_windows(nom, m=5, horizon=3, t_max=100, stride=2)
+    assert len(ws) == sum(len(range(0, ep.T - 3, 2)) for ep in nom)
+    k = int(np.argmax(ws.episode == 1))  # first window of the second episode starts at frame T0
+    assert ws.frame_index[k].tolist() == [nom[0].T] * 5
+    assert ws.target_index[k].tolist() == [nom[0].T + 1, nom[0].T + 2, nom[0].T + 3]
+    assert ws.progress.max() <= 1
+    tr, va = split_episodes(10, 0.2, seed=0)
+    assert len(va) == 2 and not set(tr) & set(va)
+    assert np.array_equal(split_episodes(10, 0.2, seed=0)[1], va)
+    assert len(split_episodes(1, 0.5, seed=0)[1]) == 0
+
+
+def test_device_is_automatic():
+    assert pick_device(None).type == ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def test_import_watchdog_does_not_load_torch():
+    code = "import sys, watchdog, watchdog.registry, watchdog.windows; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,0 +1,110 @@
+"""Learned window baselines (AE-Recon, logpZO, lopO): contract, overfitting, scores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from watchdog.detector import check_detector  # noqa: E402
+from watchdog.errors import ConfigError  # noqa: E402
+from watchdog.learned_baselines import AERecon, LogpZO, LopO  # noqa: E402
+from watchdog.registry import make_detector  # noqa: E402
+from watchdog.synthetic import toy_dataset  # noqa: E402
+from watchdog.windows import window_frame_index  # noqa: E402
+
+# Batched (all windows stacked) vs streamed (one window) float32 passes differ by matmul
+# reassociation only (~1e-7 relative); lopO adds autograd vector-Jacobian products, same story.
+RTOL, ATOL = 1e-5, 1e-6
+
+
+@pytest.fixture(scope="module")
+def data():
+    nom, fail = toy_dataset(5, 2, seed=12)
+    return nom[:4], [fail[0], nom[4], fail[1]]
+
+
+@pytest.mark.parametrize("cls", [AERecon, LogpZO, LopO], ids=lambda c: c.name)
+def test_check_detector(cls, data, tmp_path):
+    train, tests = data
+    check_detector(
+        cls(preset="tiny", progress=False),
+        train,
+        test_episodes=tests,
+        tmp_dir=tmp_path,
+        rtol=RTOL,
+        atol=ATOL,
+    )
+
+
+def test_registry():
+    for name, cls in (("ae-recon", AERecon), ("logpzo", LogpZO), ("lopo", LopO)):
+        det = make_detector(name, preset="cpu")
+        assert type(det) is cls and det.resolved_config().hidden == 128
+    with pytest.raises(ConfigError, match="unknown config keys"):
+        AERecon(config={"latent_dim": 3}).resolved_config()
+
+
+def test_autoencoder_overfits_a_tiny_batch():
+    (ep,), _ = toy_dataset(1, 0, seed=4)
+    det = AERecon(
+        preset="tiny",
+        config={"batch_size": 512, "val_fraction": 0.0, "lr": 3e-3},
+        epochs=200,
+        progress=False,
+    ).fit([ep])
+    losses = [h["train_loss"] for h in det.history_]
+    assert losses[-1] <= losses[0] / 10, (losses[0], losses[-1])
+
+
+def _windows(det, ep):
+    m = det.resolved_config().window
+    idx = window_frame_index(ep.T, m)
+    pos = torch.as_tensor(ep.normalized_positions, dtype=torch.float32)[idx]
+    return pos, torch.tensor(ep.valid)[idx]
+
+
+def test_logpzo_is_one_step_noise_norm(data):
+    train, tests = data
+    det = LogpZO(preset="tiny", progress=False).fit(train)
+    x, _ = _windows(det, tests[0])
+    with torch.no_grad():
+        f = det.model_.features(x)
+        z = f + det.model_(f, torch.zeros(len(f)))
+    np.testing.assert_allclose(det.score(tests[0]), (z.double() ** 2).sum(-1).numpy(), rtol=1e-6)
+
+
+def test_lopo_probes_fixed_and_likelihood_sane(data):
+    train, tests = data
+    det = LopO(preset="tiny", progress=False).fit(train)
+    probes = det.model_.probes
+    cfg = det.resolved_config()
+    assert probes.shape == (cfg.ode_steps, cfg.n_probes, 2 * cfg.window * 3)
+    assert set(probes.unique().tolist()) == {-1.0, 1.0}
+    s1, s2 = det.score(tests[0]), det.score(tests[0])
+    np.testing.assert_array_equal(s1, s2)  # deterministic: the probes are stored, not redrawn
+    # a diagonal linear field v(x) = a ⊙ x: ±1 probes give the exact divergence Σa, and Euler
+    # steps give x_1 = x_0 (1 + a / S)^S, so -log p(O) is known in closed form
+    D = probes.shape[-1]
+    a = torch.linspace(-0.5, 0.5, D)
+
+    class Diag(torch.nn.Module):
+        def forward(self, xt):
+            return xt[:, :D] * a
+
+    det.model_.net = Diag()
+    x, _ = _windows(det, tests[0])
+    with torch.no_grad():
+        f = det.model_.features(x).double()
+    x1 = f * (1 + a.double() / cfg.ode_steps) ** cfg.ode_steps
+    expect = 0.5 * (x1**2).sum(-1) + 0.5 * D * np.log(2 * np.pi) - float(a.double().sum())
+    np.testing.assert_allclose(det.score(tests[0]), expect.numpy(), rtol=1e-5)
+
+
+def test_baselines_flag_a_large_misplacement():
+    nom, fail = toy_dataset(12, 4, seed=3, offset_px=40.0)
+    det = AERecon(preset="tiny", epochs=6, progress=False).fit(nom[:8])
+    nom_mean = np.mean(np.concatenate([det.score(ep) for ep in nom[8:]]))
+    post = np.concatenate([det.score(ep)[ep.onset_step :] for ep in fail])
+    assert post.mean() > 1.5 * nom_mean
