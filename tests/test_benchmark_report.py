@@ -17,8 +17,13 @@ from watchdog.report import build_report
 from watchdog.synthetic import toy_dataset
 
 CHROMIUM_FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
 ]
 
 
@@ -35,19 +40,38 @@ def toy_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def bench(toy_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench_out")
-    results = run_benchmark("toy_pick_place", out, ["tpc", "ap-rms"], data=toy_dir, alpha=0.1, seed=3,
-                            train_sizes=[5, 10], draws=2)
+    results = run_benchmark(
+        "toy_pick_place",
+        out,
+        ["tpc", "ap-rms"],
+        data=toy_dir,
+        alpha=0.1,
+        seed=3,
+        train_sizes=[5, 10],
+        draws=2,
+    )
     return out, results
 
 
 def test_benchmark_files(bench):
-    out, results = bench
-    for f in ("results.json", "results.csv", "results.md", "pr_curves.png", "metrics_bars.png", "few_shot.png"):
+    out, _ = bench
+    for f in (
+        "results.json",
+        "results.csv",
+        "results.md",
+        "pr_curves.png",
+        "metrics_bars.png",
+        "few_shot.png",
+    ):
         assert (out / f).is_file(), f
     on_disk = json.loads((out / "results.json").read_text())
-    assert on_disk["seed"] == 3 and on_disk["sizes"]["train"] == 20 and on_disk["sizes"]["calib"] == 22
+    assert (
+        on_disk["seed"] == 3 and on_disk["sizes"]["train"] == 20 and on_disk["sizes"]["calib"] == 22
+    )
     assert [r["detector"] for r in on_disk["results"]] == ["tpc", "ap-rms"]
-    assert set(on_disk["few_shot"]["tpc"]) == {"5", "10"} and len(on_disk["few_shot"]["tpc"]["5"]) == 2
+    assert (
+        set(on_disk["few_shot"]["tpc"]) == {"5", "10"} and len(on_disk["few_shot"]["tpc"]["5"]) == 2
+    )
     md = (out / "results.md").read_text()
     assert "| tpc |" in md and "misplacement / ap-rms" in md
     assert len(list((out / "traces").glob("*.png"))) >= 2
@@ -55,7 +79,19 @@ def test_benchmark_files(bench):
 
 
 def test_floors_exit_nonzero(toy_dir, tmp_path, capsys):
-    argv = ["benchmark", "--task", "toy_pick_place", "--data", str(toy_dir), "--detectors", "tpc", "--out", str(tmp_path), "--alpha", "0.1"]
+    argv = [
+        "benchmark",
+        "--task",
+        "toy_pick_place",
+        "--data",
+        str(toy_dir),
+        "--detectors",
+        "tpc",
+        "--out",
+        str(tmp_path),
+        "--alpha",
+        "0.1",
+    ]
     assert main([*argv, "--min-aupr", "0.0"]) == 0
     assert main([*argv, "--min-aupr", "1.01"]) == 3
     err = capsys.readouterr().err
@@ -69,10 +105,22 @@ def test_report_renders_in_chromium(bench, tmp_path):
     if chromium is None:
         pytest.fail("chromium is not installed (scripts/setup.sh installs Debian's chromium)")
     shot = tmp_path / "shot.png"
-    base = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2000"]
-    subprocess.run([*base, f"--screenshot={shot}", html.as_uri()], check=True, capture_output=True, timeout=120)
-    dom = subprocess.run([*base, "--virtual-time-budget=5000", "--dump-dom", html.as_uri()], check=True,
-                         capture_output=True, text=True, timeout=120).stdout
+    base = [
+        chromium,
+        *CHROMIUM_FLAGS,
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--window-size=1200,2000",
+    ]
+    subprocess.run(
+        [*base, f"--screenshot={shot}", html.as_uri()], check=True, capture_output=True, timeout=120
+    )
+    dom = subprocess.run(
+        [*base, "--virtual-time-budget=5000", "--dump-dom", html.as_uri()],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout
     assert 'data-broken-images="0"' in dom, dom[-500:]
     n_img = int(dom.split('data-images="')[1].split('"')[0])
     assert n_img >= 4

@@ -35,7 +35,15 @@ def parse_detector(spec: str) -> tuple[str, str | None]:
     return name, preset or None
 
 
-def _ensure_data(task: str, data: Path | None, out: Path, seed: int, sizes: dict[str, int], video: bool, workers: int) -> Path:
+def _ensure_data(
+    task: str,
+    data: Path | None,
+    out: Path,
+    seed: int,
+    sizes: dict[str, int],
+    video: bool,
+    workers: int,
+) -> Path:
     data_dir = Path(data) if data is not None else out / "data"
     if (data_dir / "train.h5").is_file():
         return data_dir
@@ -44,13 +52,28 @@ def _ensure_data(task: str, data: Path | None, out: Path, seed: int, sizes: dict
     from .generate import generate_dataset
 
     generate_dataset(
-        task=task, out=data_dir, seed=seed, n_train=sizes["train"], n_calib=sizes["calib"],
-        n_test_per_mode=sizes["test_per_mode"], video=video, workers=workers, resume=True, progress=True,
+        task=task,
+        out=data_dir,
+        seed=seed,
+        n_train=sizes["train"],
+        n_calib=sizes["calib"],
+        n_test_per_mode=sizes["test_per_mode"],
+        video=video,
+        workers=workers,
+        resume=True,
+        progress=True,
     )
     return data_dir
 
 
-def _fit_eval(spec: str, train: list[Episode], calib: list[Episode], test: list[Episode], alpha: float, models: Path | None):
+def _fit_eval(
+    spec: str,
+    train: list[Episode],
+    calib: list[Episode],
+    test: list[Episode],
+    alpha: float,
+    models: Path | None,
+):
     name, preset = parse_detector(spec)
     det = make_detector(name, preset=preset)
     t0 = time.perf_counter()
@@ -116,36 +139,64 @@ def run_benchmark(
         fitted[record["detector"]] = det
         records.append(record)
         all_scores[record["detector"]] = scores
-        write_scores(out / "scores" / f"{record['detector']}.npz", test, scores, record["threshold"] or np.inf)
+        write_scores(
+            out / "scores" / f"{record['detector']}.npz",
+            test,
+            scores,
+            record["threshold"] or np.inf,
+        )
 
     results: dict[str, Any] = {
         "task": task,
         "seed": seed,
         "alpha": alpha,
         "data": str(data_dir),
-        "sizes": {"train": len(train), "calib": len(calib), "test": len(test),
-                  "test_per_mode": {m: sum(ep.failure == m or (m in ep.benign) for ep in test)
-                                    for m in sorted({ep.failure for ep in test} | {b for ep in test for b in ep.benign})}},
+        "sizes": {
+            "train": len(train),
+            "calib": len(calib),
+            "test": len(test),
+            "test_per_mode": {
+                m: sum(ep.failure == m or (m in ep.benign) for ep in test)
+                for m in sorted({ep.failure for ep in test} | {b for ep in test for b in ep.benign})
+            },
+        },
         "results": records,
     }
     if train_sizes:
-        results["few_shot"] = _few_shot(detectors, train, calib, test, alpha, seed, train_sizes, draws)
+        results["few_shot"] = _few_shot(
+            detectors, train, calib, test, alpha, seed, train_sizes, draws
+        )
     results = jsonable(results)
     atomic_write_json(out / "results.json", results)
     atomic_write_bytes(out / "results.csv", _csv_rows(results["results"]).encode())
-    md = [f"# Benchmark: {task}", "", f"alpha={alpha}, seed={seed}, sizes={results['sizes']}", "",
-          "## Overall (step level; episode detection rate, false-alarm rate, median delay)", "",
-          overall_table(results["results"]), "", "## Per failure mode and benign variation", "",
-          per_mode_table(results["results"]), ""]
+    md = [
+        f"# Benchmark: {task}",
+        "",
+        f"alpha={alpha}, seed={seed}, sizes={results['sizes']}",
+        "",
+        "## Overall (step level; episode detection rate, false-alarm rate, median delay)",
+        "",
+        overall_table(results["results"]),
+        "",
+        "## Per failure mode and benign variation",
+        "",
+        per_mode_table(results["results"]),
+        "",
+    ]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
     _plots(out, results["results"], test, all_scores)
     _videos(out, results["results"], test, all_scores, fitted)
     if train_sizes:
-        plots.few_shot_curve(out / "few_shot.png", {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()})
+        plots.few_shot_curve(
+            out / "few_shot.png",
+            {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()},
+        )
     return results
 
 
-def _few_shot(detectors, train, calib, test, alpha, seed, train_sizes, draws) -> dict[str, dict[int, list[float]]]:
+def _few_shot(
+    detectors, train, calib, test, alpha, seed, train_sizes, draws
+) -> dict[str, dict[int, list[float]]]:
     rng = np.random.default_rng([seed, 8])
     curve: dict[str, dict[int, list[float]]] = {}
     for n in train_sizes:
@@ -156,11 +207,18 @@ def _few_shot(detectors, train, calib, test, alpha, seed, train_sizes, draws) ->
             for _ in range(draws):
                 sub = [train[i] for i in sorted(rng.choice(len(train), size=n, replace=False))]
                 _, _, rec, _ = _fit_eval(spec, sub, calib, test, alpha, None)
-                curve.setdefault(rec["detector"], {}).setdefault(n, []).append(rec["step"]["max_mcc"])
+                curve.setdefault(rec["detector"], {}).setdefault(n, []).append(
+                    rec["step"]["max_mcc"]
+                )
     return curve
 
 
-def _plots(out: Path, records: list[dict[str, Any]], test: list[Episode], all_scores: dict[str, list[np.ndarray]]) -> None:
+def _plots(
+    out: Path,
+    records: list[dict[str, Any]],
+    test: list[Episode],
+    all_scores: dict[str, list[np.ndarray]],
+) -> None:
     labels = np.concatenate([ep.labels for ep in test])
     curves = {r["detector"]: (labels, np.concatenate(all_scores[r["detector"]])) for r in records}
     aupr = {r["detector"]: r["step"]["aupr"] or 0.0 for r in records}
@@ -172,15 +230,28 @@ def _plots(out: Path, records: list[dict[str, Any]], test: list[Episode], all_sc
     traces.mkdir(exist_ok=True)
     shown: set[str] = set()
     for i, ep in enumerate(test):
-        key = ep.failure if ep.is_failure else ("benign:" + ep.benign[0] if ep.benign else "nominal")
+        key = (
+            ep.failure if ep.is_failure else ("benign:" + ep.benign[0] if ep.benign else "nominal")
+        )
         if key in shown:
             continue
         shown.add(key)
-        plots.score_trace(traces / f"{key.replace(':', '_')}.png", ep, all_scores[best["detector"]][i], thr, best["detector"])
+        plots.score_trace(
+            traces / f"{key.replace(':', '_')}.png",
+            ep,
+            all_scores[best["detector"]][i],
+            thr,
+            best["detector"],
+        )
 
 
-def _videos(out: Path, records: list[dict[str, Any]], test: list[Episode],
-            all_scores: dict[str, list[np.ndarray]], fitted: dict[str, Any]) -> None:
+def _videos(
+    out: Path,
+    records: list[dict[str, Any]],
+    test: list[Episode],
+    all_scores: dict[str, list[np.ndarray]],
+    fitted: dict[str, Any],
+) -> None:
     """One annotated mp4 per failure mode (and benign variation) for the best detector."""
     from .video import annotate, read_video, write_video
 
@@ -190,17 +261,27 @@ def _videos(out: Path, records: list[dict[str, Any]], test: list[Episode],
     det = fitted[name]
     done: set[str] = set()
     for i, ep in enumerate(test):
-        key = ep.failure if ep.is_failure else ("benign_" + ep.benign[0] if ep.benign else "nominal")
+        key = (
+            ep.failure if ep.is_failure else ("benign_" + ep.benign[0] if ep.benign else "nominal")
+        )
         src = ep.video_path()
         if key in done or src is None:
             continue
         done.add(key)
-        ent = det.entity_scores(ep) / thr if hasattr(det, "entity_scores") and np.isfinite(thr) else None
+        ent = (
+            det.entity_scores(ep) / thr
+            if hasattr(det, "entity_scores") and np.isfinite(thr)
+            else None
+        )
         frames = annotate(read_video(src), ep, all_scores[name][i], thr, ent)
         write_video(out / "videos" / f"{key}.mp4", frames, fps=ep.fps)
         import matplotlib.image as mpimg
 
-        mid = frames[len(frames) - 1] if ep.onset_step is None else frames[min(len(frames) - 1, ep.onset_step + int(ep.fps))]
+        mid = (
+            frames[len(frames) - 1]
+            if ep.onset_step is None
+            else frames[min(len(frames) - 1, ep.onset_step + int(ep.fps))]
+        )
         mpimg.imsave(out / "videos" / f"{key}.png", mid)
 
 
@@ -208,9 +289,16 @@ def main(a: argparse.Namespace) -> int:
     dets = [d.strip() for d in a.detectors.split(",") if d.strip()]
     train_sizes = [int(x) for x in a.train_sizes.split(",")] if a.train_sizes else None
     results = run_benchmark(
-        a.task, Path(a.out), dets, data=Path(a.data) if a.data else None, alpha=a.alpha, seed=a.seed,
+        a.task,
+        Path(a.out),
+        dets,
+        data=Path(a.data) if a.data else None,
+        alpha=a.alpha,
+        seed=a.seed,
         sizes={"train": a.train, "calib": a.calib, "test_per_mode": a.test_per_mode},
-        train_sizes=train_sizes, video=a.video, workers=a.workers,
+        train_sizes=train_sizes,
+        video=a.video,
+        workers=a.workers,
     )
     print((Path(a.out) / "results.md").read_text())
     below = []

@@ -96,7 +96,9 @@ def _print_manifest(manifest: dict[str, Any], as_json: bool) -> int:
         return 0
     for split, info in manifest["splits"].items():
         where = f" ({info['file']})" if "file" in info else ""
-        print(f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}")
+        print(
+            f"{split}: {info['n_episodes']} episodes of {info['task']} {info['entity_names']}{where}"
+        )
         for r in info["episodes"]:
             onset = "-" if r["onset_step"] is None else r["onset_step"]
             benign = ",".join(r["benign"]) or "-"
@@ -173,7 +175,10 @@ def _delegate(module: str, feature: str) -> Callable[[argparse.Namespace], int]:
 # option such as ``convert --from lerobot ...``, so main() hands them argv untouched).
 DELEGATED: dict[str, tuple[str, str]] = {
     "report": ("watchdog.report", "static HTML report of a benchmark"),
-    "track": ("watchdog.track", "track entities in a video, or compare a tracker with ground truth"),
+    "track": (
+        "watchdog.track",
+        "track entities in a video, or compare a tracker with ground truth",
+    ),
     "monitor": ("watchdog.monitor", "live sim rollout with online alarms and safe-stop"),
     "convert": ("watchdog.convert", "convert between dataset formats (native, lerobot, robomimic)"),
 }
@@ -287,7 +292,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in DELEGATED:
         module, _ = DELEGATED[argv[0]]
-        a = argparse.Namespace(command=argv[0], args=argv[1:], func=_delegate(module, f"watchdog {argv[0]}"))
+        a = argparse.Namespace(
+            command=argv[0], args=argv[1:], func=_delegate(module, f"watchdog {argv[0]}")
+        )
     else:
         a = parser.parse_args(argv)
     try:

@@ -240,7 +240,10 @@ def is_native(path: str | os.PathLike[str]) -> bool:
         with h5py.File(p, "r") as f:
             return bool(f.attrs.get("schema") == SCHEMA)
     except OSError:
-        return p.suffix in (".h5", ".hdf5")  # a broken native file: let EpisodeFile name the problem
+        return p.suffix in (
+            ".h5",
+            ".hdf5",
+        )  # a broken native file: let EpisodeFile name the problem
 
 
 def resolve_split(path: str | os.PathLike[str], split: str) -> Path:
@@ -267,6 +270,8 @@ def load_episodes(path: str | os.PathLike[str], split: str) -> list[Episode]:
         try:
             from .formats import read_dataset
         except ImportError:
-            raise DatasetError(f"{p}: not a robot-watchdog dataset (no train/calib/test .h5)") from None
+            raise DatasetError(
+                f"{p}: not a robot-watchdog dataset (no train/calib/test .h5)"
+            ) from None
         return read_dataset(p, split)
     return load_split(resolve_split(path, split))

@@ -67,7 +67,9 @@ class OnlineMonitor:
         self._last = np.zeros((self._C, 2))
         self.log = MonitorLog()
 
-    def update(self, observation: Observation | tuple[np.ndarray, np.ndarray] | dict[str, Any]) -> tuple[float, bool]:
+    def update(
+        self, observation: Observation | tuple[np.ndarray, np.ndarray] | dict[str, Any]
+    ) -> tuple[float, bool]:
         """Consume one step; return (score, alarm)."""
         if self._stream is None:
             raise NotFittedError("OnlineMonitor: call reset(template) before update()")
@@ -87,7 +89,9 @@ class OnlineMonitor:
             )
         bad = valid & ~np.isfinite(pos).all(-1)
         if bad.any():
-            raise EpisodeError(f"observation at step {t}: non-finite coordinate for entity {self._names[int(np.argmax(bad))]!r}")
+            raise EpisodeError(
+                f"observation at step {t}: non-finite coordinate for entity {self._names[int(np.argmax(bad))]!r}"
+            )
         # Online tracks arrive causally: an invalid entity holds its last valid centroid (B.1's
         # forward fill); the offline interpolation on reappearance would need the future.
         fill = ~valid & ~np.isfinite(pos).all(-1)

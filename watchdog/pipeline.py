@@ -27,7 +27,9 @@ def score_all(
     detector: BaseDetector, episodes: Sequence[Episode], desc: str | None = None
 ) -> list[np.ndarray]:
     """Score each episode, with a progress bar on stderr when ``desc`` is given."""
-    it = tqdm(episodes, desc=desc, leave=False, disable=True if desc is None else None)  # None: off when not a TTY
+    it = tqdm(
+        episodes, desc=desc, leave=False, disable=True if desc is None else None
+    )  # None: off when not a TTY
     return [detector.score(ep) for ep in it]
 
 

@@ -21,14 +21,22 @@ def _plt() -> Any:
     return plt
 
 
-def pr_curves(path: Path, curves: dict[str, tuple[np.ndarray, np.ndarray]], aupr: dict[str, float]) -> None:
+def pr_curves(
+    path: Path, curves: dict[str, tuple[np.ndarray, np.ndarray]], aupr: dict[str, float]
+) -> None:
     """Step-level precision-recall curve per detector."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     for name, (labels, scores) in curves.items():
         p, r = pr_curve(labels, scores)
         ax.step(r, p, where="post", label=f"{name} (AP {aupr[name]:.2f})")
-    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title="Step-level PR curves")
+    ax.set(
+        xlabel="recall",
+        ylabel="precision",
+        xlim=(0, 1),
+        ylim=(0, 1.02),
+        title="Step-level PR curves",
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -46,7 +54,9 @@ def metric_bars(path: Path, records: Sequence[dict[str, Any]]) -> None:
     ax.bar(x - 0.2, aupr, 0.4, label="AUPR")
     ax.bar(x + 0.2, mcc, 0.4, label="max MCC")
     best = int(np.argmax(aupr)) if aupr else 0
-    ax.annotate("★", (x[best] - 0.2, aupr[best]), ha="center", va="bottom", color="purple", fontsize=14)
+    ax.annotate(
+        "★", (x[best] - 0.2, aupr[best]), ha="center", va="bottom", color="purple", fontsize=14
+    )
     ax.set_xticks(x, names, rotation=30, ha="right")
     ax.set(ylim=(0, 1.05), title="Threshold-independent performance")
     ax.legend()
@@ -55,7 +65,9 @@ def metric_bars(path: Path, records: Sequence[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
-def score_trace(path: Path, episode: Episode, score: np.ndarray, threshold: float, detector: str) -> None:
+def score_trace(
+    path: Path, episode: Episode, score: np.ndarray, threshold: float, detector: str
+) -> None:
     """Score vs time with the CP threshold and the injection onset (paper Fig. 3)."""
     plt = _plt()
     t = np.arange(episode.T) / episode.fps
@@ -68,8 +80,12 @@ def score_trace(path: Path, episode: Episode, score: np.ndarray, threshold: floa
             ax.axvline(t[above[0]], color="red", lw=0.8, alpha=0.6)
             ax.plot(t[above[0]], score[above[0]], "rv", label="first alarm")
     if episode.onset_step is not None:
-        ax.axvline(episode.onset_step / episode.fps, color="k", ls=":", lw=1.2, label="injection onset")
-    ax.set(xlabel="time [s]", ylabel="failure score", title=f"{episode.failure}: {episode.episode_id}")
+        ax.axvline(
+            episode.onset_step / episode.fps, color="k", ls=":", lw=1.2, label="injection onset"
+        )
+    ax.set(
+        xlabel="time [s]", ylabel="failure score", title=f"{episode.failure}: {episode.episode_id}"
+    )
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -86,7 +102,12 @@ def few_shot_curve(path: Path, curve: dict[str, dict[int, list[float]]]) -> None
         sd = np.array([np.std(by_size[s]) for s in sizes])
         ax.plot(sizes, m, marker="o", label=name)
         ax.fill_between(sizes, m - sd, m + sd, alpha=0.2)
-    ax.set(xlabel="training demonstrations", ylabel="max MCC", title="Few-shot behaviour", ylim=(0, 1.02))
+    ax.set(
+        xlabel="training demonstrations",
+        ylabel="max MCC",
+        title="Few-shot behaviour",
+        ylim=(0, 1.02),
+    )
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)

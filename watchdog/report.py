@@ -56,7 +56,7 @@ def _tables_from_md(md: str) -> list[tuple[str, str]]:
     """(heading, html table) for each '## heading' followed by a pipe table."""
     out: list[tuple[str, str]] = []
     heading, buf = "", []
-    for line in md.splitlines() + ["## end"]:
+    for line in [*md.splitlines(), "## end"]:
         if line.startswith("## "):
             if buf:
                 out.append((heading, markdown_table_to_html("\n".join(buf))))
@@ -94,14 +94,18 @@ def build_report(results_dir: Path) -> Path:
     figs = [p for p in ("pr_curves.png", "metrics_bars.png", "few_shot.png") if (d / p).is_file()]
     if figs:
         parts.append("<h2>Plots</h2><div class='grid'>")
-        parts += [f"<figure><img src='{f}' alt='{f}'><figcaption>{f}</figcaption></figure>" for f in figs]
+        parts += [
+            f"<figure><img src='{f}' alt='{f}'><figcaption>{f}</figcaption></figure>" for f in figs
+        ]
         parts.append("</div>")
     traces = sorted((d / "traces").glob("*.png")) if (d / "traces").is_dir() else []
     if traces:
         parts.append("<h2>Score vs time (best detector), per mode</h2><div class='grid'>")
         for t in traces:
             rel = t.relative_to(d).as_posix()
-            parts.append(f"<figure><img src='{rel}' alt='{t.stem}'><figcaption>{html.escape(t.stem)}</figcaption></figure>")
+            parts.append(
+                f"<figure><img src='{rel}' alt='{t.stem}'><figcaption>{html.escape(t.stem)}</figcaption></figure>"
+            )
         parts.append("</div>")
     videos = sorted((d / "videos").glob("*.mp4")) if (d / "videos").is_dir() else []
     if videos:
@@ -121,7 +125,9 @@ def build_report(results_dir: Path) -> Path:
 
 
 def main(a: argparse.Namespace) -> int:
-    p = argparse.ArgumentParser(prog="watchdog report", description="Build a static HTML report of a benchmark.")
+    p = argparse.ArgumentParser(
+        prog="watchdog report", description="Build a static HTML report of a benchmark."
+    )
     p.add_argument("--results", required=True, help="benchmark output directory")
     args = p.parse_args(a.args)
     out = build_report(Path(args.results))

@@ -24,7 +24,9 @@ def ensure_ffmpeg() -> None:
     try:
         import imageio_ffmpeg
     except ImportError:
-        raise NotAvailableError("video needs ffmpeg on PATH or the imageio-ffmpeg package (extra 'sim')") from None
+        raise NotAvailableError(
+            "video needs ffmpeg on PATH or the imageio-ffmpeg package (extra 'sim')"
+        ) from None
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
 
 
@@ -67,7 +69,9 @@ def write_video(path: str | os.PathLike[str], frames: np.ndarray, fps: float) ->
         tmp.unlink(missing_ok=True)
 
 
-_PALETTE = np.array([(60, 180, 75), (230, 25, 75)], dtype=np.float64)  # nominal green -> anomalous red (RGB)
+_PALETTE = np.array(
+    [(60, 180, 75), (230, 25, 75)], dtype=np.float64
+)  # nominal green -> anomalous red (RGB)
 
 
 def annotate(
@@ -99,7 +103,9 @@ def annotate(
     rel = score / threshold if finite else score / top
     ent = entity_scores if entity_scores is not None else np.repeat(rel[:, None], episode.C, 1)
     out = np.zeros((n, H + 18, W, 3), np.uint8)
-    alarm_at = int(np.argmax(score > threshold)) if finite and (score[:n] > threshold).any() else None
+    alarm_at = (
+        int(np.argmax(score > threshold)) if finite and (score[:n] > threshold).any() else None
+    )
     for t in range(n):
         img = np.ascontiguousarray(frames[t])
         for c in range(episode.C):
@@ -109,7 +115,13 @@ def annotate(
             if len(pts) > 1:
                 cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, col, 1, cv2.LINE_AA)
             x, y = pts[-1]
-            cv2.circle(img, (int(x), int(y)), 4 if episode.valid[t, c] else 2, col, -1 if episode.valid[t, c] else 1)
+            cv2.circle(
+                img,
+                (int(x), int(y)),
+                4 if episode.valid[t, c] else 2,
+                col,
+                -1 if episode.valid[t, c] else 1,
+            )
         bar = np.full((18, W, 3), 32, np.uint8)
         fill = int(np.clip(score[t] / top, 0, 1) * (W - 1))
         alarm = alarm_at is not None and t >= alarm_at
@@ -118,7 +130,9 @@ def annotate(
             x = int(np.clip(threshold / top, 0, 1) * (W - 1))
             bar[:, max(0, x - 1) : x + 1] = 255
         if alarm:
-            cv2.putText(img, "ALARM", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 40, 40), 1, cv2.LINE_AA)
+            cv2.putText(
+                img, "ALARM", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 40, 40), 1, cv2.LINE_AA
+            )
         out[t, :H] = img
         out[t, H:] = bar
     return out
