@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The main job, end to end, on the embedded default (set-up included):
+#   generate a small table-setting dataset in MuJoCo (rendered, with injected failures and benign
+#   variations) -> fit TPC and GnnT (cpu preset) -> calibrate (conformal, alpha 0.05) ->
+#   evaluate -> write the report into runs/demo/ and print the results table.
+# Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+t0=$(date +%s)
+source scripts/setup.sh
+t1=$(date +%s)
+
+OUT=${OUT:-runs/demo}
+DETECTORS=${DETECTORS:-tpc,gnnt:cpu}
+WORKERS=${WORKERS:-$(nproc)}
+.venv/bin/watchdog benchmark --task table_setting --out "$OUT" --detectors "$DETECTORS" \
+  --train "${TRAIN:-40}" --calib "${CALIB:-20}" --test-per-mode "${TEST_PER_MODE:-3}" \
+  --video --workers "$WORKERS" --seed "${SEED:-0}" --alpha 0.05
+.venv/bin/watchdog report --results "$OUT"
+t2=$(date +%s)
+echo
+echo "set-up: $((t1 - t0)) s, run: $((t2 - t1)) s"
+echo "results: $OUT/results.md  report: $OUT/report.html"
