@@ -74,9 +74,9 @@ def run_monitor(
             task,
             tuple(scene_cls.entity_names),
             scene_cls.entity_classes,
-            tuple(det.image_size_),
+            det.image_size_,
             float(scene_cls.default_fps),
-        )  # type: ignore[arg-type]
+        )
     )
 
     def on_record(frame: int, positions: np.ndarray, valid: np.ndarray) -> bool:
