@@ -140,6 +140,7 @@ def run_video(a: argparse.Namespace) -> int:
     from .perception.initialiser import Initialisation, OracleInitialiser
     from .perception.prompts import task_prompt
     from .perception.tracker import OracleTracker, make_tracker
+    from .perception.tracks import check_boxes
 
     if not a.task:
         raise ConfigError("--video needs --task")
@@ -162,6 +163,14 @@ def run_video(a: argparse.Namespace) -> int:
             raise DatasetError(
                 f"{a.segmentation}: segmentation is {seg.shape[1:]}, video is {(H, W)}"
             )
+    # Stage 2's tracker first, so a bad tracker option fails before the (slow) VLM runs
+    if a.tracker == "oracle":
+        assert seg is not None
+        if seg.shape[0] < T:
+            raise DatasetError(f"{a.segmentation}: {seg.shape[0]} frames, the video has {T}")
+        tracker: Any = OracleTracker(seg[:T])
+    else:
+        tracker = make_tracker(a.tracker, **_tracker_kwargs(a))
     # Stage 1: initial boxes
     if a.initialiser == "oracle":
         assert seg is not None
@@ -183,18 +192,13 @@ def run_video(a: argparse.Namespace) -> int:
             raise ConfigError("--initialiser boxes needs --boxes")
         b, present = _parse_boxes(a.boxes, len(names))
         init = Initialisation(names, b, present, names, names, (H, W), "boxes")
-    for n in init.missing:
+    check_boxes(init.boxes, (H, W), init.found, names, what=f"{init.backend} boxes")
+    if init.missing:
         print(
-            f"watchdog: warning: no initial detection for {n!r}; it stays invalid", file=sys.stderr
+            f"watchdog: warning: no initial detection for {', '.join(init.missing)}; "
+            "they stay invalid",
+            file=sys.stderr,
         )
-    # Stage 2: tracking
-    if a.tracker == "oracle":
-        assert seg is not None
-        if seg.shape[0] < T:
-            raise DatasetError(f"{a.segmentation}: {seg.shape[0]} frames, the video has {T}")
-        tracker: Any = OracleTracker(seg[:T])
-    else:
-        tracker = make_tracker(a.tracker, **_tracker_kwargs(a))
     tracks = tracker.track(frames, init.boxes, init.found)
     meta = {
         "positions_source": f"tracker:{tracks.backend}",

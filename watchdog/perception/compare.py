@@ -162,7 +162,7 @@ def summarise(comps: Sequence[EpisodeComparison], entity_names: Sequence[str]) -
         "identity_switches": int(sw.sum()),
         "wrong_identity_steps": int(wrong.sum()),
         "episodes_with_switch": int(sum(int(c.switches.sum() > 0) for c in comps)),
-        "n_episodes": len(comps),
+        "n_tracked": len(comps),
         "n_steps": int(errs.shape[0]),
         "seconds_per_frame": float(np.mean(spf)) if spf else None,
         "per_entity": per,
@@ -186,14 +186,15 @@ def _variation(js: Any) -> Any:
     if js.get("edit"):
         raise DatasetError(f"scene variation with a model edit {js['edit']!r} cannot be replayed")
     return SceneVariation(
-        distractors=tuple(
-            Distractor(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
-            for d in js.get("distractors", [])
-        ),
+        distractors=tuple(Distractor(**_tuples(d)) for d in js.get("distractors", [])),
         camera_shift=tuple(js.get("camera_shift", (0.0, 0.0, 0.0))),
         light_scale=float(js.get("light_scale", 1.0)),
         light_shift=tuple(js.get("light_shift", (0.0, 0.0, 0.0))),
     )
+
+
+def _tuples(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
 
 class _Stop(Exception):
@@ -251,7 +252,7 @@ def oracle_boxes(ep: Episode, frame0: np.ndarray | None = None) -> tuple[np.ndar
                 f"episode {ep.episode_id!r}: meta['init_boxes'] has {len(stored)} rows, {ep.C} entities"
             )
         b = np.array([[np.nan] * 4 if r is None else r for r in stored], dtype=np.float64)
-        return b, np.isfinite(b).all(1)
+        return b, np.asarray(np.isfinite(b).all(1))
     rgb, ent = sim_first_frame(ep)
     init = OracleInitialiser(
         ent, ep.entity_names, min_pixels=int(ep.meta.get("min_mask_pixels") or 4)

@@ -167,13 +167,13 @@ class OpenCVTracker:
         C = boxes.shape[0]
         ib = _int_boxes(boxes, H, W)
         in_any = np.zeros((H, W), bool)
-        for c in np.flatnonzero(present):
+        for c in np.flatnonzero(present).tolist():
             x0, y0, x1, y1 = ib[c]
             in_any[y0:y1, x0:x1] = True
         outside = q[~in_any]
         d_out = self._density(outside if outside.size else q)
         supports: list[np.ndarray | None] = [None] * C
-        for c in np.flatnonzero(present):
+        for c in np.flatnonzero(present).tolist():
             x0, y0, x1, y1 = ib[c]
             w, h = x1 - x0, y1 - y0
             m = max(8, int(0.5 * max(w, h)))
@@ -201,10 +201,10 @@ class OpenCVTracker:
         d_bg = self._density(q[~union] if (~union).any() else q)
         luts: list[np.ndarray | None] = [None] * C
         weights: list[np.ndarray | None] = [None] * C
-        for c in np.flatnonzero(present):
-            sup = supports[c]
-            assert sup is not None
-            d_c = self._density(q[sup])
+        for c in np.flatnonzero(present).tolist():
+            sup_c = supports[c]
+            assert sup_c is not None
+            d_c = self._density(q[sup_c])
             lut = d_c / (d_c + d_bg + 1e-12)
             luts[c] = lut.astype(np.float32)
             weights[c] = np.where(lut > self.threshold, d_c, 0.0).astype(np.float32)
@@ -256,7 +256,7 @@ class OpenCVTracker:
         out_boxes = np.full((T, C, 4), np.nan)
         states: list[_State | None] = [None] * C
         union = np.zeros((H, W), bool)
-        for c in np.flatnonzero(present):
+        for c in np.flatnonzero(present).tolist():
             sup = supports[c]
             assert sup is not None
             union |= sup
@@ -286,7 +286,7 @@ class OpenCVTracker:
             owner.fill(-1)
             cover.fill(False)
             windows: dict[int, tuple[int, int, int, int]] = {}
-            for c in np.flatnonzero(present):
+            for c in np.flatnonzero(present).tolist():
                 st = states[c]
                 wgt = weights[c]
                 assert st is not None and wgt is not None
@@ -397,7 +397,7 @@ class OpenCVTracker:
         out_boxes = np.full((T, C, 4), np.nan)
         trackers: dict[int, Any] = {}
         bgr0 = np.ascontiguousarray(frames[0][..., ::-1])
-        for c in np.flatnonzero(present):
+        for c in np.flatnonzero(present).tolist():
             x0, y0, x1, y1 = _int_boxes(boxes[c : c + 1], H, W)[0]
             tr = cv2.TrackerMIL_create()
             tr.init(bgr0, (int(x0), int(y0), int(max(1, x1 - x0)), int(max(1, y1 - y0))))

@@ -188,12 +188,12 @@ def parse_response(text: str, prompt: TaskPrompt, min_size: float = 1.0) -> Pars
         notes.append(f"{len(items)} objects returned, {N} expected")
     objects: list[ParsedObject | None] = []
     problems: list[str] = []
-    for j in assign:
-        if j is None:
+    for slot in assign:
+        if slot is None:
             objects.append(None)
             problems.append("missing")
             continue
-        o, why = validate_object(items[j], min_size)
+        o, why = validate_object(items[slot], min_size)
         objects.append(o)
         problems.append(why)
     return ParseResult(tuple(objects), tuple(problems), None, tuple(notes))

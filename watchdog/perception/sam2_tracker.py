@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import time
 import warnings
 from collections.abc import Iterator
@@ -101,7 +102,7 @@ def build_predictor(
             return build_sam.build_sam2_video_predictor(
                 name, ckpt, device=device, hydra_overrides_extra=overrides
             )
-        except (KeyError, RuntimeError) as exc:
+        except (KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise ConfigError(
                 f"sam2: cannot build {name!r} with checkpoint {ckpt!r} ({first[:160]})"

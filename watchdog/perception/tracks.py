@@ -208,7 +208,7 @@ def check_boxes(
     if p.shape != (C,):
         raise ConfigError(f"{what}: present must have {C} entries, got {p.shape}")
     H, W = image_size
-    for c in np.flatnonzero(p):
+    for c in np.flatnonzero(p).tolist():
         name = names[c] if names is not None and c < len(names) else str(c)
         x1, y1, x2, y2 = b[c]
         if not np.isfinite(b[c]).all():
