@@ -14,10 +14,26 @@ Sections (``--sections``, default all):
   misplacement task (``watchdog.synthetic.toy_dataset``), several dataset seeds, detectors at
   their defaults and with preset ``scene``.
 
+* ``fidel`` (not in the default list; needs MuJoCo rendering): the video baseline
+  (:mod:`watchdog.fidel`). Rolls out ``--fidel-k`` nominal table-setting episodes with video at
+  ``--fidel-size``, fits ``fidel`` at its defaults, then feeds held-out episodes (one nominal, one
+  camera shift) frame by frame through ``stream().push_frame`` and reports the per-step wall
+  time: p50 / p99 over the *scored* frames (``t % frame_stride == 0``: features + exact EMDs),
+  the mean over all steps (held steps cost nothing), the feature time per frame, and the EMDs
+  solved per scored frame against the window's candidates (lower-bound pruning). Also the fit
+  time (memory + leave-one-out statistics).
+* ``fidel-data`` (stopgap until ``watchdog generate --video`` exists): writes a small native
+  dataset with videos into ``--fidel-data-out`` (train/calib/test.h5 + videos/), failures made
+  with plan hooks (misplacement 6-10 cm, missed object, fork/knife swap; onset at the frame of
+  the relevant release / task start) and benign variations (distractor, camera shift, lighting),
+  so ``watchdog benchmark --data DIR --detectors tpc,fidel`` can run on it.
+
 Pinned to one core (thread env vars are set before NumPy loads). Detectors are listed in
 :data:`DETECTORS` (name -> constructor); add an entry to benchmark another one::
 
     .venv/bin/python scripts/bench_detectors.py --detectors tpc,ap-rms --sections latency
+    .venv/bin/python scripts/bench_detectors.py --sections fidel --fidel-k 20
+    .venv/bin/python scripts/bench_detectors.py --sections fidel-data --fidel-data-out runs/vid
 """
 
 from __future__ import annotations
@@ -212,6 +228,227 @@ def bench_aupr(names: list[str], seeds: list[int], n_train: int, n_test: int) ->
     return out
 
 
+# ----------------------------------------------------------------------------- FIDeL (video)
+FIDEL_FAILURES = ("misplacement", "missed_object", "swap")
+FIDEL_BENIGN = ("distractor", "camera_shift", "lighting")
+_SCENE: dict[str, object] = {}
+
+
+def _video_episode(job: tuple[str, int, str, int, str]) -> Episode | None:
+    """Roll out one table-setting episode with video; None when the injection did not take.
+
+    ``job = (mode, seed, out_dir, image_side, episode_id)``; mode is ``nominal``, a failure of
+    :data:`FIDEL_FAILURES` or a benign variation of :data:`FIDEL_BENIGN`. The video is written
+    to ``out_dir/videos/<episode_id>.mp4`` and recorded as ``meta["video"]`` relative to
+    ``out_dir``.
+    """
+    import zlib
+
+    import sim_tasks
+    from sim_tasks.mjcf import Distractor, SceneVariation
+
+    mode, seed, out_dir, side, eid = job
+    if "scene" not in _SCENE:
+        _SCENE["scene"] = sim_tasks.make_scene("table_setting")
+    scene = _SCENE["scene"]
+    rng = np.random.default_rng([seed, 1, zlib.crc32(mode.encode())])
+    hook, variation, onset_of = None, None, None
+    objs = ["plate", "fork", "knife", "glass"]
+    if mode == "misplacement":
+        obj = objs[int(rng.integers(4))]
+        ang, mag = rng.uniform(0, 2 * np.pi), rng.uniform(0.06, 0.10)
+        off = (mag * np.cos(ang), mag * np.sin(ang), 0.0)
+
+        def hook(plan, _scene, obj=obj, off=off):  # type: ignore[no-untyped-def]
+            plan.offset_target(obj, off)
+
+        def onset_of(events, obj=obj):  # type: ignore[no-untyped-def]
+            return next(e["frame"] for e in events if e["event"] == "release" and e["obj"] == obj)
+    elif mode == "missed_object":
+        k = int(rng.integers(4))
+
+        def hook(plan, _scene, k=k):  # type: ignore[no-untyped-def]
+            plan.remove(plan.objects[k])
+
+        def onset_of(events, k=k):  # type: ignore[no-untyped-def]
+            return next(
+                e["frame"]
+                for e in events
+                if (e["event"] == "task_start" and e["task"] == k) or e["event"] == "done"
+            )
+    elif mode == "swap":
+
+        def hook(plan, _scene):  # type: ignore[no-untyped-def]
+            plan.swap_targets("fork", "knife")
+
+        def onset_of(events):  # type: ignore[no-untyped-def]
+            return next(
+                e["frame"]
+                for e in events
+                if e["event"] == "release" and e["obj"] in ("fork", "knife")
+            )
+    elif mode == "distractor":
+        x, y = rng.uniform(-0.35, -0.2), rng.uniform(0.12, 0.25)
+        size = tuple(float(v) for v in rng.uniform(0.025, 0.045, size=3))
+        rgba = (*(float(v) for v in rng.uniform(0.1, 0.9, size=3)), 1.0)
+        variation = SceneVariation(
+            distractors=(
+                Distractor("clutter", size=size, pos=(x, y, size[2]), rgba=rgba, collide=False),
+            )
+        )
+    elif mode == "camera_shift":
+        d = rng.uniform(-1, 1, size=3)
+        shift = tuple(float(v) for v in 0.06 * d / np.linalg.norm(d))
+        variation = SceneVariation(camera_shift=shift)
+    elif mode == "lighting":
+        variation = SceneVariation(
+            light_scale=float(rng.choice([rng.uniform(0.4, 0.6), rng.uniform(1.4, 1.7)]))
+        )
+    elif mode != "nominal":
+        raise ValueError(f"unknown mode {mode!r}")
+    rel = f"videos/{eid}.mp4"
+    path = Path(out_dir) / rel
+    ep = sim_tasks.rollout(
+        scene,  # type: ignore[arg-type]
+        seed,
+        render=True,
+        image_size=(side, side),
+        video_path=path,
+        plan_hook=hook,
+        variation=variation,
+        episode_id=eid,
+    )
+    failed = mode in FIDEL_FAILURES
+    if bool(ep.meta["success"]) == failed:
+        path.unlink(missing_ok=True)
+        return None
+    changes: dict[str, object] = {"meta": {**ep.meta, "video": rel, "bench_mode": mode}}
+    if failed:
+        onset = min(int(onset_of(ep.meta["events"])), ep.T - 1)  # type: ignore[misc]
+        changes |= {
+            "failure": mode,
+            "onset_step": onset,
+            "labels": (np.arange(ep.T) >= onset).astype(np.int8),
+        }
+    return ep.replace(**changes)
+
+
+def make_video_dataset(
+    out: Path, n_train: int, n_calib: int, n_per_mode: int, side: int, workers: int
+) -> dict[str, int]:
+    """Write train/calib/test.h5 (+ videos/) of table-setting episodes; returns split sizes."""
+    import multiprocessing as mp
+
+    from watchdog.dataset import atomic_write_json, write_split
+
+    out.mkdir(parents=True, exist_ok=True)
+    plan = {"train": [("nominal", n_train)], "calib": [("nominal", n_calib)]}
+    plan["test"] = [("nominal", n_per_mode)] + [
+        (m, n_per_mode) for m in FIDEL_FAILURES + FIDEL_BENIGN
+    ]
+    base = {"train": 0, "calib": 10_000, "test": 20_000}
+    sizes = {}
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        for split, wants in plan.items():
+            eps: list[Episode] = []
+            for mode, n in wants:
+                got: list[Episode] = []
+                seed = base[split] + 1000 * (FIDEL_FAILURES + FIDEL_BENIGN + ("nominal",)).index(
+                    mode
+                )
+                while len(got) < n:
+                    jobs = [
+                        (mode, seed + i, str(out), side, f"{split}-{mode}-{seed + i}")
+                        for i in range(n - len(got))
+                    ]
+                    seed += len(jobs)
+                    got += [ep for ep in pool.map(_video_episode, jobs) if ep is not None]
+                eps += got
+                print(f"fidel-data {split}: {len(got)} {mode}", flush=True)
+            sizes[split] = write_split(
+                out / f"{split}.h5", eps, meta={"source": "bench_detectors fidel-data"}
+            )
+    atomic_write_json(
+        out / "manifest.json", {"source": "scripts/bench_detectors.py fidel-data", "sizes": sizes}
+    )
+    return sizes
+
+
+def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, float]:
+    """Fit ``fidel`` on K rendered nominal episodes and time ``push_frame`` per step."""
+    import tempfile
+
+    import ot
+
+    from watchdog.fidel import FIDeL
+    from watchdog.video import read_video
+
+    with tempfile.TemporaryDirectory() as d:
+        import multiprocessing as mp
+
+        jobs = [("nominal", i, d, side, f"n{i}") for i in range(K)]
+        jobs += [("nominal", 500 + i, d, side, f"t{i}") for i in range(repeats)]
+        jobs += [("camera_shift", 600 + i, d, side, f"c{i}") for i in range(repeats)]
+        with mp.get_context("spawn").Pool(workers) as pool:
+            eps = [ep.replace(root=d) for ep in pool.map(_video_episode, jobs) if ep is not None]
+        train, tests = eps[:K], eps[K:]
+        c0, t0 = time.process_time(), time.perf_counter()
+        det = FIDeL().fit(train)
+        fit_s, fit_cpu = time.perf_counter() - t0, time.process_time() - c0
+        k = det.frame_stride
+        n_emd = [0]
+        real = ot.emd2
+
+        def counting(*a, **kw):  # type: ignore[no-untyped-def]
+            n_emd[0] += 1
+            return real(*a, **kw)
+
+        scored, every, feat, emds, cands = [], [], [], [], []
+        ot.emd2 = counting
+        try:
+            for ep in tests:
+                frames = read_video(ep.video_path())  # type: ignore[arg-type]
+                t0 = time.perf_counter()
+                det._extract(frames[::k])
+                feat.append((time.perf_counter() - t0) / len(frames[::k]))
+                stream = det.stream(ep)
+                for t in range(ep.T):
+                    n0 = n_emd[0]
+                    t0 = time.perf_counter()
+                    stream.push_frame(frames[t])  # type: ignore[attr-defined]
+                    dt = time.perf_counter() - t0
+                    every.append(dt)
+                    if t % k == 0:
+                        scored.append(dt)
+                        emds.append(n_emd[0] - n0)
+                        cands.append(len(det._candidates(t)))
+        finally:
+            ot.emd2 = real
+    out = {
+        "K": K,
+        "image_side": side,
+        "memory_frames": len(det.mem_index_),
+        "fit_s": fit_s,
+        "fit_cpu_s": fit_cpu,
+        "scored_p50_ms": float(np.percentile(scored, 50) * 1e3),
+        "scored_p99_ms": float(np.percentile(scored, 99) * 1e3),
+        "per_step_mean_ms": float(np.mean(every) * 1e3),
+        "features_ms_per_frame": float(np.median(feat) * 1e3),
+        "emds_per_scored_frame": float(np.mean(emds)),
+        "candidates_per_scored_frame": float(np.mean(cands)),
+    }
+    print(
+        f"fidel K={K} {side}² (memory {out['memory_frames']} frames): fit {fit_s:.1f} s | scored "
+        f"frame p50 {out['scored_p50_ms']:.1f} p99 {out['scored_p99_ms']:.1f} ms | mean per step "
+        f"{out['per_step_mean_ms']:.2f} ms (stride {k}) | features {out['features_ms_per_frame']:.2f}"
+        f" ms/frame | EMDs {out['emds_per_scored_frame']:.1f} of {out['candidates_per_scored_frame']:.0f}"
+        " candidates per scored frame",
+        flush=True,
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--detectors", default=",".join(DETECTORS))
@@ -226,6 +463,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--aupr-seeds", default="1,2,3,4,5")
     ap.add_argument("--aupr-train", type=int, default=20)
     ap.add_argument("--aupr-test", type=int, default=20)
+    ap.add_argument("--fidel-k", type=int, default=20, help="fidel: nominal episodes to fit on")
+    ap.add_argument("--fidel-size", type=int, default=256, help="fidel: rendered image side, px")
+    ap.add_argument("--fidel-workers", type=int, default=2, help="fidel: rollout processes")
+    ap.add_argument("--fidel-data-out", type=Path, default=Path("runs/fidel_data"))
+    ap.add_argument("--fidel-data-sizes", default="30,15,8", help="train,calib,test-per-mode")
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
     names = [n for n in args.detectors.split(",") if n]
@@ -243,6 +485,15 @@ def main(argv: list[str] | None = None) -> int:
     if "aupr" in sections:
         seeds = [int(s) for s in args.aupr_seeds.split(",")]
         results["aupr"] = bench_aupr(names, seeds, args.aupr_train, args.aupr_test)
+    if "fidel" in sections:
+        results["fidel"] = bench_fidel(
+            args.fidel_k, args.fidel_size, args.repeats, args.fidel_workers
+        )
+    if "fidel-data" in sections:
+        n_train, n_calib, n_mode = (int(v) for v in args.fidel_data_sizes.split(","))
+        results["fidel-data"] = make_video_dataset(
+            args.fidel_data_out, n_train, n_calib, n_mode, args.fidel_size, args.fidel_workers
+        )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -102,6 +102,34 @@ def test_hold_last_on_fixed_grid(fitted, episodes):
     assert np.array_equal(fitted.grid_steps(12), [0, 5, 10])
 
 
+def _write_avi(path: Path, frames: np.ndarray) -> None:
+    """Intra-frame (MJPG) video, so a frame's pixels never depend on the other frames."""
+    import cv2
+
+    h, w = frames.shape[1:3]
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15, (w, h))
+    assert out.isOpened()
+    for f in frames:
+        out.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    out.release()
+
+
+def test_future_frames_do_not_change_past_scores(fitted, episodes, tmp_path):
+    """Causality on the frames themselves (check_detector only scrambles positions)."""
+    ep = episodes["held_out"][0]
+    frames = read_video(ep.video_path())
+    changed = frames.copy()
+    changed[17:] = 255 - changed[17:]
+    _write_avi(tmp_path / "same.avi", frames)
+    _write_avi(tmp_path / "changed.avi", changed)
+    s1, s2 = (
+        fitted.score(ep.replace(meta={"video": str(tmp_path / n)}, root=None))
+        for n in ("same.avi", "changed.avi")
+    )
+    np.testing.assert_array_equal(s1[:20], s2[:20])  # frame 15's score is held to step 19
+    assert (s2[20:] > s1[20:]).all()
+
+
 def test_training_frames_cost_zero(fitted, episodes):
     """A training episode's own frames are in the memory: every raw cost is exactly 0."""
     s = fitted.score(episodes["train"][1])
