@@ -137,6 +137,15 @@ class ScriptedController:
     def holding(self) -> str | None:
         return self.gripper.holding
 
+    @property
+    def phase_duration(self) -> float:
+        """Planned duration of the current phase, s (for ``wait``: its timeout).
+
+        Lets a step callback act a given fraction into a phase (e.g. drop halfway through a
+        carry) without knowing the controller's timing rules.
+        """
+        return float(self._T)
+
     def drop(self) -> str | None:
         """Release the held object now and keep the fingers open for the rest of the task.
 

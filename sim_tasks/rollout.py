@@ -19,6 +19,9 @@ Hooks for failure injectors and benign variations (none of them needs a scene ed
   ``ctx.mark(...)``, ``ctx.model`` / ``ctx.data``).
 * ``variation``: a :class:`~sim_tasks.mjcf.SceneVariation` (distractor, camera_shift, lighting);
   the scene is rebuilt with it (cached).
+* ``on_record(frame, positions (C, 2), valid (C,)) -> bool | None``: called right after each
+  recorded frame with that frame's observation (for an online monitor); returning True stops
+  the rollout there (safe stop) and the Episode holds the frames recorded so far.
 
 Randomness: the scene samples only from ``scene_rng(seed)`` (stream 0 of ``seed``). Injectors
 must draw their own parameters from another stream, e.g. ``np.random.default_rng([seed, 1])``,
@@ -96,6 +99,7 @@ class StepContext:
 StepCallback = Callable[[int, StepContext], None]
 PlanHook = Callable[[Plan, Scene], "Plan | None"]
 FrameCallback = Callable[[int, np.ndarray, np.ndarray], None]
+RecordCallback = Callable[[int, np.ndarray, np.ndarray], "bool | None"]
 
 _RENDERERS: dict[int, tuple[Any, FrameRenderer]] = {}
 
@@ -173,6 +177,7 @@ def rollout(
     min_mask_pixels: int = 4,
     max_frames: int | None = None,
     episode_id: str | None = None,
+    on_record: RecordCallback | None = None,
 ) -> Episode:
     """Simulate one episode of ``scene`` and record it.
 
@@ -197,6 +202,14 @@ def rollout(
         min_mask_pixels: Smallest mask that counts as a valid observation.
         max_frames: Stop after this many frames (previews, quick tests); ``meta["truncated"]``.
         episode_id: Defaults to ``"<scene>-<seed>"``.
+        on_record: ``fn(frame_index, positions (C, 2) float64, valid (C,) bool)`` called right
+            after each recorded frame, in order, with the values the returned Episode holds at
+            that frame: valid entries are exact; an invalid entry holds the entity's last valid
+            position (causal forward fill), or 0 before its first valid frame (the Episode
+            back-fills such a leading gap once the episode is over, which a live caller cannot).
+            Returning True stops the rollout right there (safe stop): the Episode then ends with
+            that frame, ``meta["truncated"]`` and ``meta["stopped_at_frame"]`` are set, and the
+            final-state record is skipped.
 
     Returns:
         A nominal Episode: positions (T, C, 2), valid (T, C), world_positions (T, C, 3),
@@ -241,7 +254,11 @@ def rollout(
     actions: list[np.ndarray] = []
     proprio: list[np.ndarray] = []
 
-    def record() -> None:
+    C = len(scene.entity_names)
+    last_seen = np.zeros((C, 2))  # causal forward fill for on_record
+
+    def record() -> bool:
+        """Record one frame; True when ``on_record`` asks to stop."""
         world.append(scene.observe())
         actions.append(scene.gripper.action())
         proprio.append(scene.gripper.proprio())
@@ -256,6 +273,16 @@ def rollout(
             if on_frame is not None:
                 assert ent_img is not None
                 on_frame(len(world) - 1, rgb, ent_img)
+        if on_record is None:
+            return False
+        if renderer is not None:
+            raw_f, valid_f = mask_xy[-1], mask_n[-1] >= min_mask_pixels
+        else:
+            # (C, 3) @ (3, 3) per frame: numpy's matmul runs the same kernel per 2-D slice as
+            # the episode-wide projection below, so the values agree bit for bit
+            raw_f, valid_f = cam.project(world[-1])
+        last_seen[valid_f] = raw_f[valid_f]
+        return bool(on_record(len(world) - 1, last_seen.copy(), valid_f.copy()))
 
     dt = scene.control_dt
     max_steps = round(scene.max_duration_s / dt)
@@ -265,6 +292,7 @@ def rollout(
     steps_done = 0  # control steps simulated so far
     stamped = 0  # events[:stamped] carry their frame index
     truncated = True
+    stopped_at: int | None = None  # frame at which on_record asked to stop
     try:
         if writer is not None:
             writer.__enter__()
@@ -272,8 +300,11 @@ def rollout(
             if step * dt >= frame / fps - 1e-9:
                 if max_frames is not None and frame >= max_frames - 1:
                     break  # the final record below is frame max_frames - 1
-                record()
+                stop = record()
                 frame += 1
+                if stop:
+                    stopped_at = frame - 1
+                    break
             ctx.frame, ctx.step = frame, step
             controller.update(step)
             for cb in step_callbacks:
@@ -289,7 +320,8 @@ def rollout(
                 elif step - done_at >= settle_steps:
                     truncated = False
                     break
-        record()  # the final state
+        if stopped_at is None:
+            record()  # the final state
         for ev in events:
             ev.setdefault("frame", frame)
     finally:
@@ -319,6 +351,7 @@ def rollout(
         "timestep": scene.timestep,
         "control_steps": steps_done,
         "truncated": truncated,
+        "stopped_at_frame": stopped_at,
         "variation": None if scene.variation is None else scene.variation.to_json(),
         "min_mask_pixels": min_mask_pixels if render else None,
         "video_path": None if video_path is None else os.fspath(video_path),

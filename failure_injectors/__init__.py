@@ -1,0 +1,81 @@
+"""Failure injectors and benign variations for the MuJoCo scenes of :mod:`sim_tasks` (issue #4).
+
+One module per mode; every injector follows the :class:`Injector` protocol (sample params from
+its own rng -> rollout hooks -> check the effect). Registry::
+
+    FAILURES   misplacement, swap, drop, missed_object, wrong_bin, order_violation
+    BENIGN     distractor, camera_shift, lighting
+
+==================  =============  ================  =========================================
+mode                table_setting  conveyor_sorting  how
+==================  =============  ================  =========================================
+misplacement        yes            yes (beside bin)  plan edit: target offset (4-10 cm; 15-22 cm)
+swap                fork <-> knife plastic <-> can   plan edit: exchange targets / bins
+drop                yes            yes               step callback: release mid-carry
+missed_object       yes            yes               plan edit: skip one pick
+wrong_bin           -              yes               plan edit: the other bin
+order_violation     yes            -                 plan edit: one task jumps the queue
+distractor          yes            yes               model edit + step callback (moves)
+camera_shift        yes            yes               model edit: camera moved and re-aimed
+lighting            yes            yes               model edit: key light, tint, headlight
+==================  =============  ================  =========================================
+
+The nominal workspace shift (±4 cm, table setting) is part of every nominal episode already.
+
+:func:`make_episode` rolls out one labelled episode (exact onset from the nominal twin, see
+:mod:`failure_injectors.onset`); :func:`watchdog.generate.generate_dataset` builds datasets.
+"""
+
+from __future__ import annotations
+
+from .base import (
+    INJECTOR_STREAM,
+    BaseInjector,
+    Hooks,
+    InjectionError,
+    Injector,
+    injector_rng,
+    name_code,
+)
+from .edits import AimShift, EditChain, LightTint, MocapBody, merge_variations
+from .onset import ALL_FIELDS, PHYSICAL_FIELDS, first_difference
+from .registry import (
+    BENIGN,
+    FAILURES,
+    TASKS,
+    benign_modes,
+    check_modes,
+    failure_modes,
+    make_injector,
+)
+from .runner import ORDERED_TASKS, PERCEPTIONS, get_scene, make_episode, outcome
+
+__all__ = [
+    "ALL_FIELDS",
+    "BENIGN",
+    "FAILURES",
+    "INJECTOR_STREAM",
+    "ORDERED_TASKS",
+    "PERCEPTIONS",
+    "PHYSICAL_FIELDS",
+    "TASKS",
+    "AimShift",
+    "BaseInjector",
+    "EditChain",
+    "Hooks",
+    "InjectionError",
+    "Injector",
+    "LightTint",
+    "MocapBody",
+    "benign_modes",
+    "check_modes",
+    "failure_modes",
+    "first_difference",
+    "get_scene",
+    "injector_rng",
+    "make_episode",
+    "make_injector",
+    "merge_variations",
+    "name_code",
+    "outcome",
+]

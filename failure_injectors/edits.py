@@ -1,0 +1,143 @@
+"""Model edits for benign variations: hashable ``SceneVariation.edit`` callables.
+
+``SceneVariation`` is frozen and cached per value (``Scene.with_variation``), so an edit must be
+hashable and compare by value: each edit here is a frozen dataclass, and :class:`EditChain`
+composes several (a variation has one ``edit`` slot).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sim_tasks._gl import mujoco
+from sim_tasks.mjcf import SceneVariation, look_at_quat
+
+_SHAPES = {
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapBody:
+    """A non-colliding mocap body with one geom: a distractor that can move.
+
+    Mocap, so a step callback can move it through ``data.mocap_pos`` (reset by
+    ``mj_resetData`` to ``pos`` at every episode start: no state leaks between episodes); no
+    contacts (``contype = conaffinity = 0``) and no degrees of freedom, so the entities' physics
+    is bit-identical with and without it. It still occludes, and its pixels belong to no entity.
+
+    Attributes:
+        name: Body name (``distractor_<name>`` in the model).
+        shape: box, cylinder, sphere, capsule or ellipsoid.
+        size: MuJoCo geom size (half-sizes), metres.
+        rgba: Colour.
+        pos: (3,) initial world position, metres.
+        yaw: Rotation about world z, radians.
+        tilt: Rotation about the body x axis after the yaw, radians (a capsule lying flat).
+    """
+
+    name: str
+    shape: str
+    size: tuple[float, ...]
+    rgba: tuple[float, float, float, float]
+    pos: tuple[float, float, float]
+    yaw: float = 0.0
+    tilt: float = 0.0
+
+    @property
+    def body_name(self) -> str:
+        return f"distractor_{self.name}"
+
+    def quat(self) -> list[float]:
+        qz = np.array([math.cos(self.yaw / 2), 0.0, 0.0, math.sin(self.yaw / 2)])
+        qx = np.array([math.cos(self.tilt / 2), math.sin(self.tilt / 2), 0.0, 0.0])
+        q = np.zeros(4)
+        mujoco.mju_mulQuat(q, qz, qx)
+        return q.tolist()
+
+    def __call__(self, spec: Any) -> None:
+        body = spec.worldbody.add_body(
+            name=self.body_name, pos=list(self.pos), quat=self.quat(), mocap=True
+        )
+        size = [*self.size, 0.0, 0.0, 0.0][:3]
+        body.add_geom(
+            name=self.body_name,
+            type=_SHAPES[self.shape],
+            size=size,
+            rgba=list(self.rgba),
+            contype=0,
+            conaffinity=0,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class AimShift:
+    """Re-aim every camera at its look-at point plus ``shift`` (a small rotation), metres."""
+
+    shift: tuple[float, float, float]
+
+    def __call__(self, spec: Any) -> None:
+        for cam in spec.cameras:
+            target = np.asarray(cam.userdata, float)
+            if target.size == 3:
+                cam.quat = look_at_quat(cam.pos, target + np.asarray(self.shift))
+
+
+@dataclasses.dataclass(frozen=True)
+class LightTint:
+    """Multiply every light's diffuse colour by ``tint`` (rgb) and the headlight by ``headlight``."""
+
+    tint: tuple[float, float, float]
+    headlight: float
+
+    def __call__(self, spec: Any) -> None:
+        for light in spec.lights:
+            light.diffuse = np.clip(np.asarray(light.diffuse) * np.asarray(self.tint), 0.0, 1.0)
+        hl = spec.visual.headlight
+        hl.ambient = np.clip(np.asarray(hl.ambient) * self.headlight, 0.0, 1.0)
+        hl.diffuse = np.clip(np.asarray(hl.diffuse) * self.headlight, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class EditChain:
+    """Apply several edits in order."""
+
+    edits: tuple[Any, ...]
+
+    def __call__(self, spec: Any) -> None:
+        for e in self.edits:
+            e(spec)
+
+
+def merge_variations(parts: Sequence[SceneVariation | None]) -> SceneVariation | None:
+    """One variation doing everything ``parts`` do (shifts add, light scales multiply)."""
+    given = [p for p in parts if p is not None]
+    if not given:
+        return None
+    if len(given) == 1:
+        return given[0]
+    edits: list[Any] = []
+    for p in given:
+        if isinstance(p.edit, EditChain):
+            edits.extend(p.edit.edits)
+        elif p.edit is not None:
+            edits.append(p.edit)
+    scale = 1.0
+    for p in given:
+        scale *= p.light_scale
+    return SceneVariation(
+        distractors=tuple(d for p in given for d in p.distractors),
+        camera_shift=tuple(np.sum([p.camera_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
+        light_scale=scale,
+        light_shift=tuple(np.sum([p.light_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
+        edit=EditChain(tuple(edits)) if len(edits) > 1 else (edits[0] if edits else None),
+    )

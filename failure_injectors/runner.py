@@ -1,0 +1,292 @@
+"""``make_episode``: one nominal, benign or injected episode, labelled with its exact onset.
+
+Per call (all deterministic given ``task``, ``seed``, the modes and ``attempt``)::
+
+    scene.reset(scene_rng(seed)); plan = scene.make_plan()   # the episode's initial state
+    params[name] = injector.sample(injector_rng(seed, name, attempt), scene, plan)
+    twin = rollout(scene + benign variation, seed)               # nominal twin, physics only
+    ep   = rollout(scene + benign variation, seed, failure hooks, render/video as asked)
+    onset = first_difference(ep, twin)                           # failure episodes only
+    outcome = task check (final state, pick order, bins); injector.check(ep, params)
+
+A failed check raises :class:`~failure_injectors.base.InjectionError`; nothing mislabelled is
+ever returned. Scenes are built once per process and reused (a worker keeps its scenes and
+their renderers across episodes).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+import sim_tasks
+from sim_tasks import PinholeCamera, Scene, rollout, scene_rng
+from watchdog.episode import NOMINAL, Episode, forward_fill
+from watchdog.errors import ConfigError
+
+from .base import BaseInjector, InjectionError, injector_rng
+from .edits import merge_variations
+from .onset import ALL_FIELDS, PHYSICAL_FIELDS, first_difference
+from .registry import check_modes, make_injector
+
+# Tasks whose objects must be picked in the nominal plan's order (paper C.1).
+ORDERED_TASKS = frozenset({"table_setting"})
+PERCEPTIONS = ("projection", "mask")
+
+RecordCallback = Callable[[int, np.ndarray, np.ndarray], "bool | None"]
+
+_SCENES: dict[str, Scene] = {}
+
+
+def get_scene(task: str) -> Scene:
+    """This process's scene for ``task`` (compiled once, then reused)."""
+    scene = _SCENES.get(task)
+    if scene is None:
+        scene = _SCENES[task] = sim_tasks.make_scene(task)
+    return scene
+
+
+def outcome(scene: Scene, episode: Episode, nominal_plan: Any) -> dict[str, Any]:
+    """The task check of a finished episode (call right after its rollout, scene in final state).
+
+    Returns a JSON dict: ``breakdown`` (per-object final-state success, as ``scene.success()``
+    judges it), ``final_state_ok``, ``picked`` (objects in the order they were grasped),
+    ``order_ok`` (ordered tasks: the grasps follow the nominal order; None elsewhere), for
+    scenes with bins ``bins`` (where each object ended) and ``goal_bins``, and ``task_success``:
+    final state ok and order ok.
+    """
+    bd = {k: bool(v) for k, v in episode.meta["success_breakdown"].items()}
+    picked: list[str] = []
+    for e in episode.meta["events"]:
+        if e["event"] == "grasp" and e["obj"] not in picked:
+            picked.append(e["obj"])
+    order_ok: bool | None = None
+    if scene.name in ORDERED_TASKS:
+        rank = {o: i for i, o in enumerate(nominal_plan.objects)}
+        ranks = [rank[o] for o in picked]
+        order_ok = ranks == sorted(ranks)
+    out: dict[str, Any] = {
+        "breakdown": bd,
+        "final_state_ok": all(bd.values()),
+        "picked": picked,
+        "order_ok": order_ok,
+    }
+    in_bin = getattr(scene, "in_bin", None)
+    if in_bin is not None:
+        out["bins"] = {o: in_bin(o) for o in scene.objects}
+        out["goal_bins"] = {t.obj: t.label.split(":", 1)[1] for t in nominal_plan.tasks}
+    out["task_success"] = bool(out["final_state_ok"] and order_ok is not False)
+    return out
+
+
+def _projection(scene: Scene, ep: Episode) -> tuple[np.ndarray, np.ndarray]:
+    """(T, C, 2) projected, forward-filled positions and (T, C) validity, as ``rollout`` does."""
+    H, W = ep.image_size
+    cam = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
+    assert ep.world_positions is not None
+    raw, valid = cam.project(ep.world_positions)
+    return forward_fill(np.where(valid[..., None], raw, np.nan), valid), valid
+
+
+def make_episode(
+    task: str,
+    seed: int,
+    failure: str | None = None,
+    benign: Sequence[str] = (),
+    *,
+    render: bool = False,
+    video_path: str | os.PathLike[str] | None = None,
+    perception: str | None = None,
+    attempt: int = 0,
+    image_size: tuple[int, int] = (256, 256),
+    fps: float | None = None,
+    episode_id: str | None = None,
+    on_record: RecordCallback | None = None,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+    check: bool = True,
+) -> Episode:
+    """Simulate one labelled episode of ``task``.
+
+    Args:
+        task: ``table_setting`` or ``conveyor_sorting``.
+        seed: Scene seed (the scene's stream 0); the nominal twin uses the same seed.
+        failure: A failure mode valid for ``task`` (:func:`failure_modes`), or None.
+        benign: Benign variations to apply (their labels stay 0).
+        render: Render RGB + masks (needed for ``video_path`` and mask perception).
+        video_path: Write the episode's mp4 here (implies ``render``).
+        perception: ``"projection"`` (camera projection of the true positions) or ``"mask"``
+            (segmentation-mask centroids; implies ``render``); None: mask when rendering.
+        attempt: Injector attempt index: attempt ``a`` draws the injectors' params from
+            ``injector_rng(seed, name, a)``; the scene (and the twin) is the same for every a.
+        image_size: (H, W) of the camera image.
+        fps: Recording rate (None: the scene's).
+        episode_id: Defaults to ``"<task>-<seed>-<mode>"``.
+        on_record: Passed to ``rollout`` (online monitor: ``fn(frame, positions (C, 2),
+            valid (C,)) -> stop?``). An episode stopped early keeps its true onset in
+            ``meta["injection"]["onset_step"]``; if it stopped before the onset it is returned
+            as nominal (labels 0), like :meth:`Episode.prefix`, and no task check is made.
+        options: Per-mode injector options, e.g. ``{"misplacement": {"magnitude": (0.05, 0.08)}}``.
+        check: Verify the labels: the failure changed the rollout and failed the task; nominal
+            and benign episodes succeed with physics identical to the twin.
+
+    Returns:
+        An Episode (positions (T, C, 2), valid (T, C), labels (T,) = 1 from ``onset_step`` on,
+        world_positions (T, C, 3), actions (T, 5), proprio (T, 6)). ``meta["injection"]`` is
+        ``{kind, onset_step, params, attempt, seed}`` (None for nominal/benign episodes),
+        ``meta["benign_params"]`` the benign variations' params, ``meta["outcome"]`` the task
+        check (:func:`outcome`).
+
+    Raises:
+        UnknownNameError: unknown task or mode, or a mode not valid for ``task``.
+        InjectionError: ``check`` failed; ``err.retry`` says whether a new attempt (injector
+            params) or a new scene seed is needed.
+    """
+    if perception is None:
+        perception = "mask" if (render or video_path is not None) else "projection"
+    if perception not in PERCEPTIONS:
+        raise ConfigError(f"perception {perception!r}: choose one of {', '.join(PERCEPTIONS)}")
+    render = bool(render or video_path is not None or perception == "mask")
+    options = options or {}
+    failures = check_modes(task, [failure] if failure else [], "failure")
+    benigns = check_modes(task, list(benign), "benign")
+    inj_f: BaseInjector | None = (
+        make_injector(failures[0], task, **options.get(failures[0], {})) if failures else None
+    )
+    inj_b = [make_injector(b, task, **options.get(b, {})) for b in benigns]
+
+    base = get_scene(task)
+    # Sample every param on the episode's initial state (reset is cheap; the rollouts reset
+    # again). Benign params first, so they are the same with and without a failure.
+    base.reset(scene_rng(seed))
+    plan0 = base.make_plan()
+    benign_params = {
+        inj.name: inj.sample(injector_rng(seed, inj.name, attempt), base, plan0.copy())
+        for inj in inj_b
+    }
+    benign_hooks = [inj.hooks(benign_params[inj.name]) for inj in inj_b]
+    variation = merge_variations([h.variation for h in benign_hooks])
+    scene = base.with_variation(variation)
+    benign_cbs = tuple(cb for h in benign_hooks for cb in h.step_callbacks)
+    if any(h.plan_hook is not None for h in benign_hooks):
+        raise ConfigError("benign variations must not edit the plan")
+
+    fail_params: dict[str, Any] = {}
+    fail_hooks = None
+    if inj_f is not None:
+        scene.reset(scene_rng(seed))
+        fail_params = inj_f.sample(
+            injector_rng(seed, inj_f.name, attempt), scene, scene.make_plan()
+        )
+        fail_hooks = inj_f.hooks(fail_params)
+
+    mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
+    eid = episode_id or f"{task}-{seed}-{mode}"
+    kw: dict[str, Any] = {"image_size": image_size, "fps": fps, "episode_id": eid}
+    # The nominal twin: needed for the onset, and to prove a benign variation is visual only.
+    twin: Episode | None = None
+    twin_ok: bool | None = None
+    if inj_f is not None or (check and inj_b):
+        twin = rollout(scene, seed, step_callbacks=benign_cbs, **kw)
+        twin_ok = outcome(scene, twin, plan0)["task_success"]  # before the scene moves on
+    ep = rollout(
+        scene,
+        seed,
+        render=render,
+        video_path=video_path,
+        plan_hook=None if fail_hooks is None else fail_hooks.plan_hook,
+        step_callbacks=benign_cbs + (() if fail_hooks is None else fail_hooks.step_callbacks),
+        on_record=on_record,
+        **kw,
+    )
+    meta = dict(ep.meta)
+    changes: dict[str, Any] = {}
+    if render and perception == "projection":
+        pos, valid = _projection(scene, ep)
+        changes.update(positions=pos, valid=valid)
+        meta["positions_source"] = "projection"
+    meta["outcome"] = outcome(scene, ep, plan0)
+    meta["benign_params"] = benign_params
+    meta["perception"] = perception
+    stopped = meta.get("stopped_at_frame") is not None
+    onset: int | None = None
+    if inj_f is not None:
+        assert twin is not None
+        fields = ALL_FIELDS if perception == "projection" else PHYSICAL_FIELDS
+        cmp = ep.replace(**changes) if changes else ep
+        onset = first_difference(cmp, twin, fields)
+        meta["injection"] = {
+            "kind": inj_f.name,
+            "onset_step": onset,
+            "params": fail_params,
+            "attempt": int(attempt),
+            "seed": int(seed),
+            "options": {k: list(v) if isinstance(v, tuple) else v for k, v in inj_f.config.items()},
+        }
+        if onset is None or (onset >= ep.T and not stopped):
+            raise InjectionError(
+                f"{eid}: {inj_f.name} injection (attempt {attempt}) did not change the rollout",
+                reason=f"{inj_f.name}: no departure from the nominal twin",
+                retry="injector",
+            )
+    else:
+        meta["injection"] = None
+    changes["meta"] = meta
+    changes["benign"] = tuple(benigns)
+    if onset is not None and onset < ep.T:
+        labels = (np.arange(ep.T) >= onset).astype(np.int8)
+        changes.update(failure=failures[0], onset_step=onset, labels=labels)
+    out = ep.replace(**changes)
+
+    if check and not stopped:
+        _verify(out, twin, inj_f, fail_params, inj_b, benign_params, twin_ok)
+    return out
+
+
+def _verify(
+    ep: Episode,
+    twin: Episode | None,
+    inj_f: BaseInjector | None,
+    fail_params: Mapping[str, Any],
+    inj_b: Sequence[BaseInjector],
+    benign_params: Mapping[str, Mapping[str, Any]],
+    twin_ok: bool | None,
+) -> None:
+    """Raise :class:`InjectionError` unless ``ep``'s labels are right (see ``make_episode``)."""
+    eid = ep.episode_id
+    if inj_f is None:
+        # nominal / benign: same physics as the twin (benign = visual only) and task success
+        if twin is not None and first_difference(ep, twin, PHYSICAL_FIELDS) is not None:
+            raise InjectionError(
+                f"{eid}: benign variation changed the physics",
+                reason="benign: physics differs from the nominal twin",
+                retry="injector",
+            )
+        if not ep.meta["outcome"]["task_success"]:
+            raise InjectionError(
+                f"{eid}: the nominal episode fails its task ({ep.meta['outcome']['breakdown']})",
+                reason="nominal: task failed",
+                retry="scene",
+            )
+        for inj in inj_b:
+            why = inj.check(ep, benign_params[inj.name])
+            if why is not None:
+                raise InjectionError(f"{eid}: {why}", reason=why, retry="injector")
+        return
+    if twin_ok is False:  # the scene fails even without the injection: its labels mean nothing
+        raise InjectionError(
+            f"{eid}: the nominal twin fails its task",
+            reason="nominal twin: task failed",
+            retry="scene",
+        )
+    if ep.meta["outcome"]["task_success"]:
+        raise InjectionError(
+            f"{eid}: {inj_f.name} injection left the task successful",
+            reason=f"{inj_f.name}: task still succeeded",
+            retry="injector",
+        )
+    why = inj_f.check(ep, fail_params)
+    if why is not None:
+        raise InjectionError(f"{eid}: {why}", reason=why, retry="injector")
