@@ -5,7 +5,9 @@ from hypothesis.extra.numpy import arrays
 
 from watchdog.graph import build_graphs, edge_features, edge_index, node_features
 
-coords = st.floats(-500, 500, allow_nan=False, allow_infinity=False)
+# Quarter-pixel grid: translations are exact, so the check is not about float round-off of
+# nearly coincident points (whose direction is then ill-defined).
+coords = st.integers(-2000, 2000).map(lambda v: v / 4)
 
 
 @st.composite
