@@ -105,6 +105,7 @@ def make_episode(
     fps: float | None = None,
     episode_id: str | None = None,
     on_record: RecordCallback | None = None,
+    on_frame: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
     options: Mapping[str, Mapping[str, Any]] | None = None,
     check: bool = True,
 ) -> Episode:
@@ -128,6 +129,8 @@ def make_episode(
             valid (C,)) -> stop?``). An episode stopped early keeps its true onset in
             ``meta["injection"]["onset_step"]``; if it stopped before the onset it is returned
             as nominal (labels 0), like :meth:`Episode.prefix`, and no task check is made.
+        on_frame: Passed to ``rollout`` for the returned episode's rendered frames
+            (``fn(frame, rgb (H, W, 3) uint8, entity_image (H, W) int32)``; needs ``render``).
         options: Per-mode injector options, e.g. ``{"misplacement": {"magnitude": (0.05, 0.08)}}``.
         check: Verify the labels: the failure changed the rollout and failed the task; nominal
             and benign episodes succeed with physics identical to the twin.
@@ -199,6 +202,7 @@ def make_episode(
         plan_hook=None if fail_hooks is None else fail_hooks.plan_hook,
         step_callbacks=benign_cbs + (() if fail_hooks is None else fail_hooks.step_callbacks),
         on_record=on_record,
+        on_frame=on_frame,
         **kw,
     )
     meta = dict(ep.meta)
@@ -216,7 +220,22 @@ def make_episode(
         assert twin is not None
         fields = ALL_FIELDS if perception == "projection" else PHYSICAL_FIELDS
         cmp = ep.replace(**changes) if changes else ep
-        onset = first_difference(cmp, twin, fields)
+        if stopped:
+            # a safe-stopped live episode may end before the departure: take the onset from
+            # the full injected rollout (physics only), whose prefix the live episode is
+            assert fail_hooks is not None
+            full = rollout(
+                scene,
+                seed,
+                plan_hook=fail_hooks.plan_hook,
+                step_callbacks=benign_cbs + inj_f.hooks(fail_params).step_callbacks,
+                **kw,
+            )
+            if first_difference(cmp, full.prefix(cmp.T), PHYSICAL_FIELDS) is not None:
+                raise RuntimeError(f"{eid}: the live rollout is not a prefix of the full one")
+            onset = first_difference(full, twin, ALL_FIELDS)
+        else:
+            onset = first_difference(cmp, twin, fields)
         meta["injection"] = {
             "kind": inj_f.name,
             "onset_step": onset,

@@ -1,0 +1,232 @@
+"""``watchdog generate``: splits, manifest, seeds, resampling, errors, resume, overwrite, executors.
+
+Physics only and tiny counts (Ray startup alone takes seconds).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+fi = pytest.importorskip("failure_injectors")
+
+import watchdog.generate as gen  # noqa: E402
+from watchdog.cli import main  # noqa: E402
+from watchdog.dataset import load_split  # noqa: E402
+from watchdog.errors import ConfigError, UnknownNameError  # noqa: E402
+
+TASK = "conveyor_sorting"  # the shorter episodes
+SMALL = {"n_train": 2, "n_calib": 1, "n_test_per_mode": 1}
+
+
+def _quiet(**kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # calib below 19: expected here
+        return gen.generate_dataset(**kw)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "ds"
+    summary = _quiet(task=TASK, out=out, seed=3, **SMALL)
+    return out, summary
+
+
+def _digests(out) -> dict[str, list[str]]:
+    return {
+        s: [e.digest() for e in load_split(out / f"{s}.h5")] for s in ("train", "calib", "test")
+    }
+
+
+def test_splits_and_manifest(small) -> None:
+    out, summary = small
+    modes = ["nominal", *fi.benign_modes(TASK), *fi.failure_modes(TASK)]
+    assert summary["splits"] == {"train": 2, "calib": 1, "test": len(modes)}
+    assert summary["modes"] == dict.fromkeys(modes, 1)
+    assert summary["generated"] == summary["episodes"] == 3 + len(modes)
+    for key in (
+        "attempts",
+        "resampled",
+        "resample_rate",
+        "resampling",
+        "seconds",
+        "episodes_per_s",
+    ):
+        assert key in summary
+    train, test = load_split(out / "train.h5"), load_split(out / "test.h5")
+    assert all(e.failure == "nominal" and not e.benign for e in train)
+    assert [e.episode_id for e in test] == [f"test-{i:04d}-{m}" for i, m in enumerate(modes)]
+    for e in test:
+        mode = e.episode_id.split("-", 2)[2]
+        assert e.failure == (mode if mode in fi.FAILURES else "nominal")
+        assert e.benign == ((mode,) if mode in fi.BENIGN else ())
+        assert e.meta["outcome"]["task_success"] is (mode not in fi.FAILURES)
+        assert e.seed == gen.episode_seed(3, "test", mode, 0, e.meta["generation"]["rerolls"])
+    man = json.loads((out / "manifest.json").read_text())
+    assert [r["episode_id"] for r in man["episodes"] if r["split"] == "test"] == [
+        e.episode_id for e in test
+    ]
+    row = next(r for r in man["episodes"] if r["mode"] == "drop")
+    ep = next(e for e in test if e.failure == "drop")
+    assert row["onset_step"] == ep.onset_step and row["sha256"] == ep.digest()
+    assert row["seed"] == ep.seed and row["attempts"] >= 1 and row["benign"] == []
+    assert man["resampling"]["per_mode"]["drop"]["episodes"] == 1
+    assert not (out / ".work").exists()
+
+
+def test_seeds_do_not_depend_on_other_modes(small, tmp_path) -> None:
+    out, _ = small
+    only = _quiet(task=TASK, out=tmp_path / "d", seed=3, n_train=1, n_calib=0, n_test_per_mode=1,
+                  failures=["wrong_bin"], benign=[])  # fmt: skip
+    assert only["modes"] == {"nominal": 1, "wrong_bin": 1}
+    a = {e.failure: e.digest() for e in load_split(out / "test.h5")}
+    b = {e.failure: e.digest() for e in load_split(tmp_path / "d" / "test.h5")}
+    assert a["wrong_bin"] == b["wrong_bin"]
+    assert (
+        load_split(out / "train.h5")[0].digest()
+        == load_split(tmp_path / "d" / "train.h5")[0].digest()
+    )
+
+
+def test_resampling_is_reported(tmp_path) -> None:
+    # drop points at most 12 cm beside the bin's centre often still land in it: resampled
+    s = _quiet(task=TASK, out=tmp_path / "r", seed=0, n_train=1, n_calib=0,
+               n_test_per_mode=3, failures=["misplacement"], benign=[],
+               injector_options={"misplacement": {"magnitude": (0.0, 0.12)}})  # fmt: skip
+    per = s["resampling"]["misplacement"]
+    assert per["resampled"] >= 1 and per["extra_attempts"] >= per["resampled"]
+    assert any("misplacement" in r for r in per["reasons"])
+    assert s["resampled"] == per["resampled"] and s["resample_rate"] > 0
+    man = json.loads((tmp_path / "r" / "manifest.json").read_text())
+    assert man["resampling"]["per_mode"]["misplacement"]["resampled"] == per["resampled"]
+    for e in load_split(tmp_path / "r" / "test.h5"):  # the kept ones are real failures
+        if e.failure == "misplacement":
+            assert not e.meta["outcome"]["task_success"]
+
+
+# ------------------------------------------------------------------ errors
+@pytest.mark.parametrize(
+    ("kw", "exc", "needle"),
+    [
+        ({"task": "kitchen"}, UnknownNameError, "known tasks: table_setting"),
+        ({"failures": ["teleport"]}, UnknownNameError, "valid: misplacement"),
+        ({"failures": ["order_violation"]}, UnknownNameError, "not applicable"),
+        ({"benign": ["fog"]}, UnknownNameError, "valid: distractor"),
+        ({"n_train": 0}, ConfigError, "n_train must be >= 1"),
+        ({"n_calib": -1}, ConfigError, "n_calib must be >= 0"),
+        ({"n_test_per_mode": -2}, ConfigError, "n_test_per_mode"),
+        ({"workers": 0}, ConfigError, "workers"),
+        ({"executor": "dask"}, ConfigError, "executor"),
+        ({"perception": "lidar"}, ConfigError, "perception"),
+        ({"seed": -1}, ConfigError, "seed"),
+        ({"injector_options": {"drop": {"speed": 1}}}, ConfigError, "unknown option"),
+    ],
+)
+def test_one_line_errors(tmp_path, kw, exc, needle) -> None:
+    args = {"task": TASK, "out": tmp_path / "x", **SMALL, **kw}
+    with pytest.raises(exc) as err:
+        _quiet(**args)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / "x").exists()  # nothing written
+
+
+def test_small_calib_only_warns(tmp_path) -> None:
+    with pytest.warns(UserWarning, match="alpha=0.05"):
+        s = gen.generate_dataset(TASK, tmp_path / "w", n_train=1, n_calib=3, n_test_per_mode=0)
+    assert s["splits"] == {"train": 1, "calib": 3, "test": 0} and s["warnings"]
+
+
+def test_existing_directory_needs_resume_or_overwrite(small) -> None:
+    out, _ = small
+    with pytest.raises(ConfigError, match="--resume or --overwrite"):
+        _quiet(task=TASK, out=out, seed=3, **SMALL)
+    with pytest.raises(ConfigError, match="other settings"):
+        _quiet(task=TASK, out=out, seed=4, resume=True, **SMALL)
+    with pytest.raises(ConfigError, match="not both"):
+        _quiet(task=TASK, out=out, seed=3, resume=True, overwrite=True, **SMALL)
+    again = _quiet(task=TASK, out=out, seed=3, resume=True, **SMALL)  # complete: nothing to do
+    assert again["generated"] == 0 and again["reused"] == again["episodes"]
+
+
+# ------------------------------------------------------------------ interruption
+class Interrupt:
+    """Wrap ``run_job`` to raise KeyboardInterrupt once ``n`` jobs have run."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.calls = n, 0
+        self.real = gen.run_job
+
+    def __call__(self, job, cfg):
+        if self.calls >= self.n:
+            raise KeyboardInterrupt
+        self.calls += 1
+        return self.real(job, cfg)
+
+
+def test_resume_after_interruption(small, tmp_path, monkeypatch) -> None:
+    ref, _ = small
+    out = tmp_path / "ds"
+    monkeypatch.setattr(gen, "run_job", Interrupt(5))
+    with pytest.raises(KeyboardInterrupt):
+        _quiet(task=TASK, out=out, seed=3, **SMALL)
+    assert len(list((out / ".work").rglob("*.h5"))) == 5 and not (out / "train.h5").exists()
+    monkeypatch.undo()
+    s = _quiet(task=TASK, out=out, seed=3, resume=True, **SMALL)
+    assert s["reused"] == 5 and s["generated"] == s["episodes"] - 5
+    assert _digests(out) == _digests(ref)
+    # more episodes later: the complete dataset's episodes are kept
+    more = _quiet(task=TASK, out=out, seed=3, resume=True, n_train=3, n_calib=1, n_test_per_mode=1)
+    assert more["generated"] == 1 and more["reused"] == s["episodes"]
+    assert _digests(out)["train"][:2] == _digests(ref)["train"]
+
+
+def test_overwrite_keeps_the_old_dataset_until_the_new_one_is_complete(
+    small, tmp_path, monkeypatch
+) -> None:
+    out = tmp_path / "ds"
+    _quiet(task=TASK, out=out, seed=3, n_train=1, n_calib=1, n_test_per_mode=0)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    monkeypatch.setattr(gen, "run_job", Interrupt(2))
+    with pytest.raises(KeyboardInterrupt):
+        _quiet(task=TASK, out=out, seed=9, overwrite=True, **SMALL)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    monkeypatch.undo()
+    s = _quiet(task=TASK, out=out, seed=9, overwrite=True, n_train=1, n_calib=1, n_test_per_mode=0)
+    assert s["generated"] == 2 and json.loads((out / "manifest.json").read_text())["seed"] == 9
+
+
+# ------------------------------------------------------------------ executors
+def test_process_pool_and_ray_give_the_same_digests(tmp_path) -> None:
+    pytest.importorskip("ray")
+    kw = {"task": TASK, "seed": 11, "n_train": 2, "n_calib": 1, "n_test_per_mode": 1,
+          "failures": ["drop"], "benign": ["lighting"]}  # fmt: skip
+    serial = _quiet(out=tmp_path / "serial", workers=1, **kw)
+    pool = _quiet(out=tmp_path / "pool", workers=2, **kw)
+    ray_ = _quiet(out=tmp_path / "ray", workers=2, executor="ray", **kw)
+    assert serial["episodes"] == pool["episodes"] == ray_["episodes"] == 6
+    ref = _digests(tmp_path / "serial")
+    assert _digests(tmp_path / "pool") == ref
+    assert _digests(tmp_path / "ray") == ref
+    rows = lambda d: json.loads((tmp_path / d / "manifest.json").read_text())["episodes"]  # noqa: E731
+    assert [r["sha256"] for r in rows("ray")] == [r["sha256"] for r in rows("serial")]
+
+
+# ------------------------------------------------------------------ CLI
+def test_cli_generate(tmp_path, capsys) -> None:
+    argv = ["generate", "--task", TASK, "--out", str(tmp_path / "c"), "--seed", "1", "--train", "1",
+            "--calib", "0", "--test-per-mode", "1", "--failures", "swap", "--benign", ""]  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["modes"] == {"nominal": 1, "swap": 1}
+    assert main([*argv[:-4], "--failures", "wrong_bin,teleport"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "teleport" in err and len(err.splitlines()) == 1
+    ep = load_split(tmp_path / "c" / "test.h5")[1]
+    assert ep.failure == "swap" and np.array_equal(
+        ep.labels[ep.onset_step :], np.ones(ep.T - ep.onset_step)
+    )
