@@ -45,6 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="parallel tracking processes (--compare)")
     p.add_argument("--alpha", type=float, default=0.05)
     p.add_argument(
+        "--save-tracks",
+        default=None,
+        help="with --compare: write the tracked splits to this directory",
+    )
+    p.add_argument(
         "--segmentation", help=".npz with 'entity_image' (T, H, W) int (oracle backends)"
     )
     p.add_argument(
@@ -266,6 +271,7 @@ def run_compare(a: argparse.Namespace) -> int:
         max_episodes=a.max_episodes,
         alpha=a.alpha,
         workers=max(1, a.workers),
+        save_tracks=a.save_tracks,
     )
     if a.json:
         atomic_write_json(Path(a.json), jsonable(report))

@@ -321,7 +321,8 @@ def track_split(
             raise DatasetError(
                 f"{data_dir}: episode {ep.episode_id!r} has no meta['video']; generate with --video"
             )
-        video = Path(rel) if Path(rel).is_absolute() else data_dir / rel
+        root = getattr(ep, "root", None)  # set by the dataset readers
+        video = Path(rel) if Path(rel).is_absolute() else Path(root or data_dir) / rel
         boxes, present = oracle_boxes(ep)
         jobs.append((str(video), boxes, present, tracker, tracker_kwargs, ep.T))
     if workers > 1 and len(jobs) > 1:
@@ -391,6 +392,7 @@ def compare_dataset(
     alpha: float = 0.05,
     workers: int = 1,
     gate_px: float | None = None,
+    save_tracks: str | os.PathLike[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run ``tracker`` on a generated dataset's videos and report against the ground truth.
@@ -403,6 +405,9 @@ def compare_dataset(
         max_episodes: At most this many episodes per split (test: round-robin over modes).
         alpha: Conformal level for calibration.
         workers: Processes tracking videos in parallel.
+        gate_px: Identity-switch matching gate (default 8 % of the image side).
+        save_tracks: Also write the tracked splits here (a dataset directory of the same layout,
+            so ``watchdog fit/calibrate/evaluate`` run on tracker tracks).
 
     Returns:
         The report dict (``tracker``, ``median_px``, ``p90_px``, ``identity_switches``,
@@ -437,6 +442,14 @@ def compare_dataset(
                 for t, e, x in zip(tracked[split], eps, c, strict=True)
             ]
         comps.extend(c)
+        if save_tracks is not None:
+            from ..dataset import write_split
+
+            write_split(
+                Path(save_tracks) / f"{split}.h5",
+                tracked[split],
+                meta={"source": f"watchdog track --compare ({tracker})", "data": str(data)},
+            )
     names = oracle[splits[0]][0].entity_names
     summary = summarise(comps, names)
     report: dict[str, Any] = {

@@ -178,17 +178,17 @@ class OpenCVTracker:
             w, h = x1 - x0, y1 - y0
             m = max(8, int(0.5 * max(w, h)))
             X0, Y0, X1, Y1 = max(0, x0 - m), max(0, y0 - m), min(W, x1 + m), min(H, y1 + m)
-            ring = np.ones((Y1 - Y0, X1 - X0), bool)
-            ring[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0] = False
-            inside = q[y0:y1, x0:x1]
-            d_in = self._density(inside)
-            surround = q[Y0:Y1, X0:X1][ring]
-            d_ring = self._density(surround) if surround.size else d_out
             sup = np.zeros((H, W), bool)
             cut = _grabcut(frame, (x0, y0, x1, y1), (X0, Y0, X1, Y1))
             if cut is not None and cut.sum() >= self.min_pixels:
                 sup[Y0:Y1, X0:X1] = cut
             else:  # fall back to the DAT object-vs-surround colour ratio
+                ring = np.ones((Y1 - Y0, X1 - X0), bool)
+                ring[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0] = False
+                inside = q[y0:y1, x0:x1]
+                surround = q[Y0:Y1, X0:X1][ring]
+                d_in = self._density(inside)
+                d_ring = self._density(surround) if surround.size else d_out
                 lut0 = d_in / (d_in + d_ring + d_out + 1e-12)
                 sup[y0:y1, x0:x1] = lut0[inside] > 1.0 / 3.0
             if sup.sum() < self.min_pixels:  # colours do not separate: take the whole box
