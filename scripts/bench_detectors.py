@@ -467,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fidel-size", type=int, default=256, help="fidel: rendered image side, px")
     ap.add_argument("--fidel-workers", type=int, default=2, help="fidel: rollout processes")
     ap.add_argument("--fidel-data-out", type=Path, default=Path("runs/fidel_data"))
-    ap.add_argument("--fidel-data-sizes", default="30,15,8", help="train,calib,test-per-mode")
+    ap.add_argument("--fidel-data-sizes", default="30,20,8", help="train,calib,test-per-mode")
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
     names = [n for n in args.detectors.split(",") if n]

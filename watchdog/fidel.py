@@ -33,9 +33,12 @@ Score (what ``score()[t]`` is)
    The grid is fixed (t % k == 0, not relative to T), so the score is causal (frames <= t only)
    and prefix-invariant.
 
-The minimum is exact and computed with far fewer EMDs than candidates: the distance between the
-two frames' mean features is a lower bound of W1 under this cost (Jensen), so candidates are
-visited in increasing bound and the loop stops once the bound reaches the best cost found.
+The minimum is exact and computed with far fewer EMDs than candidates: the relaxed EMD
+``max(mean_i min_j M_ij, mean_j min_i M_ij)`` (every patch's mass travels at least its
+cheapest distance; Kusner et al. 2015) is a lower bound of the EMD, ~0.99 of it on these
+frames. The cost matrices of all candidates are computed in one batched product, candidates are
+visited in increasing bound, and the loop stops once the bound reaches the best EMD found (on
+the table-setting videos ~1 in 10 candidates needs ``ot.emd2``).
 
 Heatmap: :meth:`FIDeL.heatmap` gives, for the frame behind ``score[t]``, each patch's transport
 cost ``P · Σ_j π_ij M_ij`` (its share of the EMD, in cost units), minimised per patch over all
@@ -81,6 +84,7 @@ from .features import FeatureExtractor, make_extractor, patch_centres
 
 CACHE_SIZE = 32  # videos whose features / raw costs an instance keeps
 _CHUNK = 64  # frames decoded before features are extracted
+_BLOCK = 256  # candidate frames per batched cost-matrix computation
 
 SemanticFilter = Callable[[np.ndarray, np.ndarray, float, int], float]
 """``(frame (H, W, 3) uint8, heat (gh, gw), z, t) -> z'``: the optional VLM-filter hook."""
@@ -318,10 +322,8 @@ class FIDeL(BaseDetector):
         self.cost_std_ = max(sd, 1e-9 + 1e-6 * abs(mu))
 
     def _prepare(self) -> None:
-        """Derived lookup arrays (not persisted): means, squared norms, last frame per episode."""
-        mem = self.mem_feats_.astype(np.float64)
-        self._mem_mean = mem.mean(1)  # (M, D)
-        self._mem_sq = (mem**2).sum(-1)  # (M, P)
+        """Derived lookup arrays (not persisted): squared norms, last frame per episode, costs."""
+        self._mem_sq = (self.mem_feats_.astype(np.float64) ** 2).sum(-1)  # (M, P)
         E = len(self.episode_len_)
         last = np.zeros(E, np.int64)
         np.maximum.at(last, self.mem_episode_, self.mem_index_)
@@ -352,42 +354,56 @@ class FIDeL(BaseDetector):
             ok &= self.mem_episode_ != exclude
         return np.flatnonzero(ok)
 
-    def _cost_matrix(self, x: np.ndarray, x_sq: np.ndarray, m: int) -> np.ndarray:
-        """(P, P) ground cost between query patches x (P, D) float64 and memory frame m."""
-        y = self.mem_feats_[m].astype(np.float64)
-        d2 = x_sq[:, None] + self._mem_sq[m][None, :] - 2.0 * (x @ y.T) + self._pos_d2
-        return np.sqrt(np.maximum(d2, 0.0))
+    def _cost_matrices(self, q: np.ndarray, cand: np.ndarray) -> np.ndarray:
+        """(C, P, P) ground costs ``M[c, i, j]`` between query patch i and patch j of memory
+        frame ``cand[c]``; q is (P, D)."""
+        x = q.astype(np.float64)
+        x_sq = (x**2).sum(1)[:, None] + self._pos_d2  # (P, P)
+        out = np.empty((len(cand), len(x), len(x)))
+        for s in range(0, len(cand), _BLOCK):
+            c = cand[s : s + _BLOCK]
+            d2 = out[s : s + len(c)]
+            y = self.mem_feats_[c].astype(np.float64)  # (B, P, D)
+            np.matmul(x, y.transpose(0, 2, 1), out=d2)  # (B, P, P): x_i . y_j
+            d2 *= -2.0
+            d2 += x_sq
+            d2 += self._mem_sq[c][:, None, :]
+            np.maximum(d2, 0.0, out=d2)
+            np.sqrt(d2, out=d2)
+        return out
 
     def _min_cost(self, q: np.ndarray, t: int, exclude: int = -1) -> float:
-        """Exact min over the window's memory frames of ``ot.emd2`` to query features q (P, D)."""
+        """Exact min over the window's memory frames of ``ot.emd2`` to query features q (P, D).
+
+        Candidates are visited in increasing relaxed-EMD bound ``max(mean_i min_j M_ij,
+        mean_j min_i M_ij)`` (each patch's mass moves at least its cheapest distance), and the
+        loop stops when the bound reaches the best EMD found; the pruned candidates cannot be
+        lower, so the minimum is the one over all candidates.
+        """
         import ot
 
         cand = self._candidates(t, exclude)
         if len(cand) == 0:  # only when every other episode is excluded and has no frames
             return 0.0
-        x = q.astype(np.float64)
-        x_sq = (x**2).sum(1)
-        lb = np.linalg.norm(self._mem_mean[cand] - x.mean(0), axis=1)
-        order = np.argsort(lb, kind="stable")
+        M = self._cost_matrices(q, cand)
+        bound = np.maximum(M.min(2).mean(1), M.min(1).mean(1))
         best = np.inf
-        for i in order:
-            if lb[i] >= best:
+        for i in np.argsort(bound, kind="stable"):
+            if bound[i] >= best:
                 break
-            M = self._cost_matrix(x, x_sq, int(cand[i]))
-            best = min(best, float(ot.emd2(self._uniform, self._uniform, M)))
+            best = min(
+                best, float(ot.emd2(self._uniform, self._uniform, M[i], check_marginals=False))
+            )
         return best
 
     def _patch_costs(self, q: np.ndarray, t: int) -> np.ndarray:
         """(P,) per-patch transport cost, minimised over every window candidate."""
         import ot
 
-        x = q.astype(np.float64)
-        x_sq = (x**2).sum(1)
-        P = len(x)
+        P = len(q)
         out = np.full(P, np.inf)
-        for m in self._candidates(t):
-            M = self._cost_matrix(x, x_sq, int(m))
-            plan = ot.emd(self._uniform, self._uniform, M)
+        for M in self._cost_matrices(q, self._candidates(t)):
+            plan = ot.emd(self._uniform, self._uniform, M, check_marginals=False)
             out = np.minimum(out, P * (plan * M).sum(1))
         return out
 
