@@ -87,11 +87,13 @@ def _fit_eval(
     record["fit_seconds"] = fit_s
     record["score_seconds"] = time.perf_counter() - t0
     record["preset"] = preset
+    if preset is not None:  # keep rows (and model/score files) of two presets apart
+        record["detector"] = f"{name}:{preset}"
     if models is not None:
         from .pipeline import save_calibration
 
-        det.save(models / name)
-        save_calibration(models / name, cal)
+        det.save(models / record["detector"].replace(":", "-"))
+        save_calibration(models / record["detector"].replace(":", "-"), cal)
     return det, cal, record, scores
 
 
@@ -140,10 +142,10 @@ def run_benchmark(
         records.append(record)
         all_scores[record["detector"]] = scores
         write_scores(
-            out / "scores" / f"{record['detector']}.npz",
+            out / "scores" / f"{record['detector'].replace(':', '-')}.npz",
             test,
             scores,
-            record["threshold"] or np.inf,
+            np.inf if record["threshold"] is None else record["threshold"],
         )
 
     results: dict[str, Any] = {
