@@ -18,7 +18,12 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   if ! "$VPY" -c "import torch" 2>/dev/null; then
     "$VPY" -m pip install -q torch==2.13.0
   fi
-  "$VPY" -m pip install -q -e ".[sim,gnn,data,dist,dev]"
+  "$VPY" -m pip install -q -e ".[sim,gnn,data,dist,perception,visual,dev]"
+  # sam2 from source without its isolated build (which would fetch a CUDA torch) and without
+  # its hard dependency pins (torchvision has no CPU build here; the video predictor needs none).
+  if ! "$VPY" -c "import sam2" 2>/dev/null; then
+    SAM2_BUILD_CUDA=0 "$VPY" -m pip install -q --no-build-isolation --no-deps "sam2==1.1.0"
+  fi
   echo "$want" > "$stamp"
 fi
 
