@@ -42,7 +42,8 @@ class MocapBody:
         rgba: Colour.
         pos: (3,) initial world position, metres.
         yaw: Rotation about world z, radians.
-        tilt: Rotation about the body x axis after the yaw, radians (a capsule lying flat).
+        tilt: Rotation about the body y axis after the yaw, radians: pi/2 lays a capsule's
+            axis (body z) flat along the yaw direction.
     """
 
     name: str
@@ -59,9 +60,9 @@ class MocapBody:
 
     def quat(self) -> list[float]:
         qz = np.array([math.cos(self.yaw / 2), 0.0, 0.0, math.sin(self.yaw / 2)])
-        qx = np.array([math.cos(self.tilt / 2), math.sin(self.tilt / 2), 0.0, 0.0])
+        qy = np.array([math.cos(self.tilt / 2), 0.0, math.sin(self.tilt / 2), 0.0])
         q = np.zeros(4)
-        mujoco.mju_mulQuat(q, qz, qx)
+        mujoco.mju_mulQuat(q, qz, qy)
         return q.tolist()
 
     def __call__(self, spec: Any) -> None:

@@ -188,12 +188,16 @@ def make_episode(
     mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
     eid = episode_id or f"{task}-{seed}-{mode}"
     kw: dict[str, Any] = {"image_size": image_size, "fps": fps, "episode_id": eid}
-    # The nominal twin: needed for the onset, and to prove a benign variation is visual only.
+    # The nominal twin. With a failure: the same scene, seed and benign variation without the
+    # failure (the onset is the departure from it). Benign only: the plain nominal episode,
+    # which the variation must leave physically bit-identical (it is visual only).
     twin: Episode | None = None
     twin_ok: bool | None = None
-    if inj_f is not None or (check and inj_b):
+    if inj_f is not None:
         twin = rollout(scene, seed, step_callbacks=benign_cbs, **kw)
         twin_ok = outcome(scene, twin, plan0)["task_success"]  # before the scene moves on
+    elif check and inj_b:
+        twin = rollout(base, seed, **kw)
     ep = rollout(
         scene,
         seed,

@@ -25,6 +25,8 @@ Hooks for failure injectors and benign variations (no scene edits needed):
 * model variations -- ``rollout(..., variation=SceneVariation(...))`` or
   ``make_scene(name, variation)``: :class:`Distractor` bodies, ``camera_shift``, lighting, or any
   ``edit(spec)`` on the :class:`mujoco.MjSpec` before compilation.
+* online monitoring -- ``rollout(..., on_record=fn)``; ``fn(frame, positions (C, 2), valid (C,))``
+  sees each frame's observation as it is recorded; returning True stops the rollout (safe stop).
 * randomness -- scenes draw only from ``scene_rng(seed)`` (stream :data:`SCENE_STREAM`);
   injectors use their own stream, e.g. ``np.random.default_rng([seed, 1])``.
 * ground truth -- ``scene.success()``, ``scene.success_breakdown()`` (also in ``ep.meta``),

@@ -36,7 +36,7 @@ class Made:
         self.ep = res["episode"]
         self.attempt = self.ep.meta["generation"]["attempt"]
         self.failure, self.benign = failure, benign
-        self.twin = fi.make_episode(task, self.ep.seed, None, benign)  # same seed and variation
+        self.twin = fi.make_episode(task, self.ep.seed)  # the plain nominal episode, same seed
 
 
 @pytest.fixture(scope="module")
@@ -140,9 +140,13 @@ def test_success_check(made, task, mode) -> None:
     out = m.ep.meta["outcome"]
     assert out["task_success"] is (m.failure is None)
     assert m.twin.meta["outcome"]["task_success"]
-    if m.failure is None:  # benign = visual only: physics bit-identical to the twin
+    if m.failure is None:  # benign = visual only: physics bit-identical to the nominal twin
         for f in ("world_positions", "actions", "proprio"):
             np.testing.assert_array_equal(getattr(m.ep, f), getattr(m.twin, f))
+        if m.benign:  # ... but the model did change
+            assert m.ep.meta["variation"] is not None and m.twin.meta["variation"] is None
+        if mode == "camera_shift":
+            assert np.abs(m.ep.positions - m.twin.positions).mean() > 1.0  # pixels moved
         return
     p = m.ep.meta["injection"]["params"]
     names = list(m.ep.entity_names)

@@ -37,7 +37,9 @@ that the new manifest does not list are deleted only after that.
 
 Executors: ``executor="process"`` with ``workers=1`` runs in this process; ``workers > 1`` uses
 a local process pool (``forkserver`` start method, ``spawn`` where unavailable), each worker
-keeping its compiled scenes and renderer across episodes. ``executor="ray"`` runs the same jobs
+keeping its compiled scenes and renderer across episodes (as with any non-fork pool, a script
+calling this with ``workers > 1`` needs the ``if __name__ == "__main__":`` guard: the workers
+import the main module). ``executor="ray"`` runs the same jobs
 as Ray tasks: a local ``ray.init(num_cpus=workers, include_dashboard=False)`` unless Ray is
 already initialised or ``RAY_ADDRESS`` names a cluster (its workers need this package
 installed). Jobs return the episode (and mp4 bytes) to the driver, which alone writes files, so
