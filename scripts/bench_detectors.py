@@ -404,7 +404,7 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
             n_emd[0] += 1
             return real(*a, **kw)
 
-        scored, every, feat, emds, cands = [], [], [], [], []
+        scored, scored_cpu, every, feat, emds, cands = [], [], [], [], [], []
         ot.emd2 = counting
         try:
             for ep in tests:
@@ -415,12 +415,13 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
                 stream = det.stream(ep)
                 for t in range(ep.T):
                     n0 = n_emd[0]
-                    t0 = time.perf_counter()
+                    c0, t0 = time.thread_time(), time.perf_counter()
                     stream.push_frame(frames[t])  # type: ignore[attr-defined]
                     dt = time.perf_counter() - t0
                     every.append(dt)
                     if t % k == 0:
                         scored.append(dt)
+                        scored_cpu.append(time.thread_time() - c0)
                         emds.append(n_emd[0] - n0)
                         cands.append(len(det._candidates(t)))
         finally:
@@ -433,6 +434,8 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
         "fit_cpu_s": fit_cpu,
         "scored_p50_ms": float(np.percentile(scored, 50) * 1e3),
         "scored_p99_ms": float(np.percentile(scored, 99) * 1e3),
+        "scored_cpu_p50_ms": float(np.percentile(scored_cpu, 50) * 1e3),
+        "scored_cpu_p99_ms": float(np.percentile(scored_cpu, 99) * 1e3),
         "per_step_mean_ms": float(np.mean(every) * 1e3),
         "features_ms_per_frame": float(np.median(feat) * 1e3),
         "emds_per_scored_frame": float(np.mean(emds)),
@@ -440,7 +443,8 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
     }
     print(
         f"fidel K={K} {side}² (memory {out['memory_frames']} frames): fit {fit_s:.1f} s | scored "
-        f"frame p50 {out['scored_p50_ms']:.1f} p99 {out['scored_p99_ms']:.1f} ms | mean per step "
+        f"frame wall p50 {out['scored_p50_ms']:.1f} p99 {out['scored_p99_ms']:.1f} ms, thread-CPU "
+        f"p50 {out['scored_cpu_p50_ms']:.1f} p99 {out['scored_cpu_p99_ms']:.1f} ms | mean per step "
         f"{out['per_step_mean_ms']:.2f} ms (stride {k}) | features {out['features_ms_per_frame']:.2f}"
         f" ms/frame | EMDs {out['emds_per_scored_frame']:.1f} of {out['candidates_per_scored_frame']:.0f}"
         " candidates per scored frame",
