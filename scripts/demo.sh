@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The main job, end to end, on the embedded default (set-up included):
 #   generate a small table-setting dataset in MuJoCo (rendered, with injected failures and benign
-#   variations) -> fit TPC and GnnT (cpu preset) -> calibrate (conformal, alpha 0.05) ->
-#   evaluate -> write the report into runs/demo/ and print the results table.
+#   variations) -> fit TPC (image and scene frames) and AP-RMS -> calibrate (conformal,
+#   alpha 0.05) -> evaluate -> write the report into runs/demo/ and print the results table.
+# GnnT is left out of the default: its cpu preset does not train within the demo's 10-minute
+# budget on 2 cores yet (add it with DETECTORS=tpc,gnnt:cpu).
 # Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -11,10 +13,10 @@ source scripts/setup.sh
 t1=$(date +%s)
 
 OUT=${OUT:-runs/demo}
-DETECTORS=${DETECTORS:-tpc,gnnt:cpu}
+DETECTORS=${DETECTORS:-tpc,tpc:scene,ap-rms}
 WORKERS=${WORKERS:-$(nproc)}
 .venv/bin/watchdog benchmark --task table_setting --out "$OUT" --detectors "$DETECTORS" \
-  --train "${TRAIN:-40}" --calib "${CALIB:-20}" --test-per-mode "${TEST_PER_MODE:-3}" \
+  --train "${TRAIN:-25}" --calib "${CALIB:-20}" --test-per-mode "${TEST_PER_MODE:-2}" \
   --video --workers "$WORKERS" --seed "${SEED:-0}" --alpha 0.05
 .venv/bin/watchdog report --results "$OUT"
 t2=$(date +%s)
