@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -132,7 +133,13 @@ def generate(
     return summary
 
 
-def sam2_speed(image_size: int, frames: int, objects: int, size: int) -> dict[str, Any]:
+def sam2_speed(
+    image_size: int, frames: int, objects: int, size: int, threads: int | None = None
+) -> dict[str, Any]:
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
     from watchdog.perception.sam2_tracker import SAM2Tracker
     from watchdog.perception.synthetic import moving_shapes
 
@@ -145,14 +152,14 @@ def sam2_speed(image_size: int, frames: int, objects: int, size: int) -> dict[st
     build = time.perf_counter() - t0
     tr.track(f[:2], init.boxes, init.found)  # warm-up
     res = tr.track(f, init.boxes, init.found)
-    import torch
-
     return {
         "image_size": image_size,
         "frames": frames,
         "objects": objects,
         "video_size": size,
         "seconds_per_frame": res.seconds_per_frame,
+        "cpu_seconds_per_frame": res.info["cpu_seconds_per_frame"],
+        "load_average_1min": os.getloadavg()[0],
         "build_seconds": build,
         "torch_threads": torch.get_num_threads(),
     }
@@ -186,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--frames", type=int, default=10)
     s.add_argument("--objects", type=int, default=5)
     s.add_argument("--size", type=int, default=256)
+    s.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     s.add_argument("--json", default=None)
     a = p.parse_args(argv)
     if a.cmd == "generate":
@@ -217,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             Path(a.json).parent.mkdir(parents=True, exist_ok=True)
             Path(a.json).write_text(json.dumps(jsonable(r), indent=2) + "\n")
         return 0
-    r = sam2_speed(a.image_size, a.frames, a.objects, a.size)
+    r = sam2_speed(a.image_size, a.frames, a.objects, a.size, a.threads)
     print(json.dumps(r, indent=2))
     if a.json:
         Path(a.json).write_text(json.dumps(r, indent=2) + "\n")

@@ -173,3 +173,18 @@ def test_select_is_round_robin_over_modes() -> None:
     eps = [E("nominal")] * 5 + [E("drop")] * 5 + [E("swap")] * 5
     got = [e.failure for e in select(eps, 6)]  # type: ignore[arg-type]
     assert sorted(got) == ["drop", "drop", "nominal", "nominal", "swap", "swap"]
+
+
+def test_identity_switches_keep_valid_correspondences() -> None:
+    # a carried object next to the gripper: tracker noise makes the plain Hungarian optimum
+    # swap the two at some steps, but each track stays within the gate of its own entity
+    T = 20
+    gt = np.zeros((T, 2, 2))
+    gt[:, 0] = (100, 100)
+    gt[:, 1] = (104, 100)
+    gv = np.ones((T, 2), bool)
+    tracks = gt.copy()
+    tracks[::2, 0] += (3.5, 0)  # every other step track 0 sits nearer entity 1
+    tracks[::2, 1] -= (3.5, 0)
+    total, _, wrong = identity_switches(tracks, gv, gt, gv, gate_px=20)
+    assert total == 0 and wrong.sum() == 0

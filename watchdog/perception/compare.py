@@ -5,8 +5,9 @@ taken only at steps where the ground-truth mask is valid. For a fair comparison 
 best run with ``centroid="mask"`` (the centroid of its segmented support, the quantity the ground
 truth measures); ``centroid="box"`` reports the plain box centre.
 
-Identity switches follow CLEAR-MOT: at each step valid tracks are matched to valid ground-truth
-entities (Hungarian on centroid distance, gated at ``gate_px``); a switch is counted whenever an
+Identity switches follow CLEAR-MOT: at each step, last step's correspondences that are still
+within ``gate_px`` are kept, the other valid tracks and ground-truth entities are matched by the
+Hungarian method on centroid distance (gated at ``gate_px``), and a switch is counted whenever an
 entity's matched track differs from the one it was last matched to.
 """
 
@@ -50,7 +51,12 @@ def identity_switches(
     gt_valid: np.ndarray,
     gate_px: float,
 ) -> tuple[int, np.ndarray, np.ndarray]:
-    """CLEAR-MOT identity switches.
+    """CLEAR-MOT identity switches (Bernardin & Stiefelhagen 2008).
+
+    Track c starts out matched to entity c (it was initialised on it). At each step, a
+    correspondence (entity, track) of the previous match that is still within ``gate_px`` is kept; the remaining valid entities and tracks are matched by the Hungarian
+    method on centroid distance, gated at ``gate_px``. A switch is counted when an entity is
+    matched to a track other than the one it was last matched to.
 
     Args:
         positions, valid: (T, C, 2) / (T, C) tracks (track c is meant for entity c).
@@ -64,22 +70,28 @@ def identity_switches(
     from scipy.optimize import linear_sum_assignment
 
     T, C = gt_valid.shape
-    last = np.full(C, -1)
+    last = np.arange(C)  # track c was initialised on entity c
     sw = np.zeros(C, np.int64)
     wrong = np.zeros(C, np.int64)
     for t in range(T):
-        g = np.flatnonzero(gt_valid[t])
-        k = np.flatnonzero(valid[t])
-        if g.size == 0 or k.size == 0:
-            continue
-        d = np.linalg.norm(gt_positions[t, g][:, None] - positions[t, k][None], axis=-1)
-        cost = np.where(d <= gate_px, d, 1e6)
-        rows, cols = linear_sum_assignment(cost)
-        for r, c in zip(rows, cols, strict=True):
-            if cost[r, c] >= 1e6:
-                continue
-            ent, trk = g[r], k[c]
-            if last[ent] >= 0 and last[ent] != trk:
+        match: dict[int, int] = {}
+        for ent in range(C):  # keep last correspondences that are still valid
+            trk = int(last[ent])
+            if trk >= 0 and gt_valid[t, ent] and valid[t, trk]:
+                if np.linalg.norm(gt_positions[t, ent] - positions[t, trk]) <= gate_px:
+                    match[ent] = trk
+        used = set(match.values())
+        g = np.array([e for e in np.flatnonzero(gt_valid[t]).tolist() if e not in match], int)
+        k = np.array([c for c in np.flatnonzero(valid[t]).tolist() if c not in used], int)
+        if g.size and k.size:
+            d = np.linalg.norm(gt_positions[t, g][:, None] - positions[t, k][None], axis=-1)
+            cost = np.where(d <= gate_px, d, 1e6)
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                if cost[r, c] < 1e6:
+                    match[int(g[r])] = int(k[c])
+        for ent, trk in match.items():
+            if last[ent] != trk:
                 sw[ent] += 1
             last[ent] = trk
             wrong[ent] += int(trk != ent)

@@ -193,7 +193,7 @@ class SAM2Tracker:
         images = self._images(frames)
         pred = self.predictor
         ids = [int(c) for c in np.flatnonzero(p)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with (
             warnings.catch_warnings(),
             mock.patch.object(svp, "load_video_frames", lambda **kw: (images, H, W)),
@@ -215,6 +215,7 @@ class SAM2Tracker:
                     raw[t, cols], out_boxes[t, cols] = cent, bx
             pred.reset_state(state)
         spf = (time.perf_counter() - t0) / T
+        cpu = (time.process_time() - c0) / T
         valid = np.isfinite(raw).all(-1) & p[None]
         return finalize(
             raw,
@@ -228,5 +229,6 @@ class SAM2Tracker:
                 "checkpoint": self.checkpoint,
                 "image_size": int(pred.image_size),
                 "device": self.device,
+                "cpu_seconds_per_frame": cpu,
             },
         )
