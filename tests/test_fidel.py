@@ -204,6 +204,19 @@ def test_push_frame_stream_equals_score(fitted, episodes):
     np.testing.assert_allclose(online, fitted.score(ep), rtol=1e-9, atol=1e-9)
 
 
+def test_online_monitor_replays_video(fitted, episodes):
+    """OnlineMonitor (as in ``watchdog monitor`` replays) == batch scoring, alarms included."""
+    from watchdog.online import OnlineMonitor
+    from watchdog.pipeline import calibrate
+
+    cal = calibrate(fitted, episodes["held_out"] + episodes["train"][:2], alpha=0.4)
+    mon = OnlineMonitor(fitted, cal)
+    ep = episodes["benign"][2]
+    log = mon.run(ep)
+    np.testing.assert_allclose(log.scores, fitted.score(ep), rtol=1e-9, atol=1e-9)
+    assert log.alarms == [bool(v > cal.threshold_) for v in log.scores]
+
+
 def test_semantic_filter_hook(episodes):
     det = FIDeL().fit(episodes["train"][:3])
     ep = episodes["benign"][0]
