@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -39,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from watchdog.episode import NOMINAL, Episode
 from watchdog.metrics import average_precision, max_mcc
 from watchdog.registry import make_detector
+from watchdog.windows import build_windows, split_episodes
 
 IMAGE_SIZE = (480, 640)  # (H, W)
 FPS = 15.0
@@ -173,14 +175,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads for training")
     a = ap.parse_args(argv)
     import torch
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
 
     train, test = dataset(a.train, a.test, seed=a.seed)
     Ts = [ep.T for ep in train]
     print(
         f"data: {len(train)} train episodes, T {min(Ts)}..{max(Ts)} (mean {np.mean(Ts):.0f}), "
-        f"C={train[0].C}; torch {torch.__version__}, {torch.get_num_threads()} threads",
+        f"C={train[0].C}; torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"load average {os.getloadavg()[0]:.1f}",
         flush=True,
     )
     rows = []
@@ -192,14 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         if not full:
             params["epochs"] = a.epochs
         det = make_detector(name, preset=preset, **params)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         det.fit(train)
-        fit_s = time.perf_counter() - t0
+        fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         cfg = det.resolved_config()  # type: ignore[attr-defined]
-        from watchdog.windows import build_windows
-
-        n_win = len(build_windows(train, cfg.window, det._window_spec(cfg)[1], 1, cfg.train_stride))  # type: ignore[attr-defined]
-        n_win = n_win * (1 - cfg.val_fraction)
+        tr, _ = split_episodes(len(train), cfg.val_fraction, a.seed)  # as fit() splits
+        L = det._window_spec(cfg)[1]  # type: ignore[attr-defined]
+        n_win = len(build_windows([train[i] for i in tr], cfg.window, L, 1, cfg.train_stride))
         if cfg.max_windows_per_epoch:
             n_win = min(n_win, cfg.max_windows_per_epoch)
         epochs_run = len(det.history_)  # type: ignore[attr-defined]
@@ -213,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             "full": full,
             "epochs_run": epochs_run,
             "fit_s": round(fit_s, 1),
+            "fit_cpu_s": round(cpu_s, 1),
             "windows_per_s": round(epochs_run * n_win / fit_s),
             "p50_ms": round(p50, 2),
             "p99_ms": round(p99, 2),
@@ -220,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
             "mcc": round(max_mcc(y, s), 3),
             "final_val_loss": det.history_[-1]["val_loss"],  # type: ignore[attr-defined]
         }
+        row["load_avg"] = round(os.getloadavg()[0], 1)  # other processes on the machine
         rows.append(row)
         print(json.dumps(row), flush=True)
     cols = [

@@ -30,7 +30,12 @@ from watchdog.gnnt import (  # noqa: E402
 from watchdog.nn.common import pick_device  # noqa: E402
 from watchdog.registry import make_detector  # noqa: E402
 from watchdog.synthetic import toy_dataset  # noqa: E402
-from watchdog.windows import build_windows, split_episodes, window_frame_index  # noqa: E402
+from watchdog.windows import (  # noqa: E402
+    FrameRing,
+    build_windows,
+    split_episodes,
+    window_frame_index,
+)
 
 VARIANTS = [
     GnnT,
@@ -236,6 +241,12 @@ def test_windows():
     assert len(va) == 2 and not set(tr) & set(va)
     assert np.array_equal(split_episodes(10, 0.2, seed=0)[1], va)
     assert len(split_episodes(1, 0.5, seed=0)[1]) == 0
+    ring: FrameRing[int] = FrameRing(4)
+    rows = []
+    for k in range(6):
+        ring.push(k)
+        rows.append(ring.window())
+    np.testing.assert_array_equal(rows, window_frame_index(6, 4))  # stream == batched windows
 
 
 def test_device_is_automatic():

@@ -20,28 +20,32 @@ heads, AdamW 1e-3 / 1e-4, batch 256, 100 epochs), ``cpu`` (narrower and fewer ep
 table-setting episodes train in minutes on 2 cores; see ``scripts/bench_gnnt.py``) and
 ``tiny`` (unit tests).
 
-Failure score (prediction heads). With ``ŷ_s[k]`` the position of step ``s + k`` predicted from
-the window ending at ``s`` (k = 1..L), the score of step t is::
+Failure score (prediction heads). Let ``ŷ_s[k]`` (C, 2) be the positions of step ``s + k``
+predicted from the window ending at step s (k = 1..L), ``p_t`` the observed image-normalised
+positions, and ``σ_{k,i}``, ``σ^e_k`` the RMS errors of horizon k on the held-out nominal
+windows (per entity i, and for pair distances; all 1 when ``score_normalize`` is off). With
+``K_t = {1..min(L, t)}`` the horizons of the predictions that target step t (those made at
+steps t−L..t−1)::
 
-    e_i(t)   = mean_{k = 1..min(L, t)}  ‖ŷ_{t-k}[k]_i − p_{t,i}‖ / σ_{k,i}
-    score(t) = max_{i valid at t} e_i(t)  (+ w_e · mean_{pairs valid at t} mean_k |d̂_ij − d_ij| / σ^e_k)
+    e_i(t)   = 1/|K_t| Σ_{k∈K_t} ‖ŷ_{t−k}[k]_i − p_{t,i}‖ / σ_{k,i}
+    r_ij(t)  = 1/|K_t| Σ_{k∈K_t} | ‖ŷ_{t−k}[k]_j − ŷ_{t−k}[k]_i‖ − ‖p_{t,j} − p_{t,i}‖ | / σ^e_k
+    score(t) = max_{i valid at t} e_i(t)  +  w_e · mean_{i<j, both valid at t} r_ij(t)
 
-i.e. the mean error of all predictions that target step t, made at steps t−L..t−1, in
-image-normalised units divided by the held-out nominal RMS error ``σ_{k,i}`` of horizon k and
-entity i (``score_normalize``; 1 otherwise), reduced over the valid entities by max (or mean,
-``score_reduce``); the edge term (``score_edge_weight`` w_e = 1 by default, 0 for the
-ablations trained without the edge model) compares predicted and observed pairwise distances,
-normalised the same way, so a spike shows in both L_pos and L_edge terms (B.2, Hypothesis). It uses steps ``<= t`` only: the predictions come
-from windows ending before t and the window of step s holds steps ``s−m+1..s``, padded by
-repeating frame 0 before the first full window. ``score(0) = 0`` (nothing predicts step 0), and
-a step without valid entities scores 0. ``gnnt-flow`` scores step t by the NLL of the window
-ending at t. Progress ``t / T_max`` uses the fitted T_max (longest training episode), clipped
-to 1, so scores are exactly prefix-invariant.
+(``score_reduce="mean"`` averages e_i over the valid entities instead of taking the max;
+``w_e = score_edge_weight``, 1 by default and 0 for the ablations trained without the edge
+model, so a failure shows in both the L_pos- and the L_edge-like term, B.2 "Hypothesis").
+Causality: step t uses predictions from windows ending at s < t, and the window of s holds
+steps s−m+1..s only, padded before the first full window by repeating frame 0 (warm-up).
+``score(0) = 0`` (nothing predicts step 0), and a step with no valid entity scores 0.
+``gnnt-flow`` instead scores step t by the NLL of the latent of the window ending at t.
+Global progress ``t / T_max`` uses the fitted T_max (the longest training episode), clipped to
+1, so a score never depends on the scored episode's length: prefix-invariant.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -52,7 +56,7 @@ from .episode import Episode
 from .errors import ConfigError
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, chunks
 from .nn.gnnt_model import GnnTNet, random_edge_index
-from .windows import progress, window_frame_index
+from .windows import FrameRing, progress, window_frame_index
 
 SCALE_FLOOR = 1e-4  # normalised units (≈ 0.01 px at 128 px): no division by a zero RMS
 
@@ -87,7 +91,10 @@ class GnnTConfig(TrainConfig):
         temporal: "transformer" (B.2), "mlp" (GNN-only, A.3) or "scene-mlp" (plain MLP, A.3).
         transformer_layers, transformer_heads, ff_mult, dropout: Transformer encoder (4, 8).
         pos_enc: Which of "time", "entity", "progress" PEs are added (Eq. 2).
-        residual: The head predicts displacements from the current position.
+        residual: The head predicts displacements from the current position. Off by default
+            (B.2 regresses absolute positions): absolute regression has to encode where
+            objects belong, so a static misplacement keeps a prediction error, while a
+            residual head learns to copy a static object wherever it lies.
         head: "predict" (future positions) or "flow" (latent density, A.4).
         lambda_pos, lambda_edge: Loss weights λ_p, λ_e (§3.2).
         flow_transforms, flow_hidden, flow_weight: MAF head (A.4) and its loss weight.
@@ -112,7 +119,7 @@ class GnnTConfig(TrainConfig):
     ff_mult: int = 4
     dropout: float = 0.1
     pos_enc: tuple[str, ...] = ("time", "entity", "progress")
-    residual: bool = True
+    residual: bool = False
     head: str = "predict"
     lambda_pos: float = 1.0
     lambda_edge: float = 1.0
@@ -166,12 +173,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "hidden": 32,
         "gat_heads": 4,
         "transformer_layers": 2,
-        "transformer_heads": 4,
+        "transformer_heads": 2,  # head dim 16: CPU attention is much faster than with dim 8
         "ff_mult": 2,
         "dropout": 0.0,
-        "epochs": 15,
+        "epochs": 20,
         "patience": 4,
-        "train_stride": 1,
+        "train_stride": 2,
         "segment": 32,
         "flow_hidden": 64,
         "flow_transforms": 2,
@@ -195,22 +202,27 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+@functools.lru_cache(maxsize=64)
 def _pair_index(C: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unordered entity pairs i < j (read-only arrays, cached)."""
     i, j = np.triu_indices(C, k=1)
+    i.setflags(write=False)
+    j.setflags(write=False)
     return i, j
 
 
 def _errors_at(
-    pred: np.ndarray, pos: np.ndarray, k: int, scale: np.ndarray, edge_scale: np.ndarray | None
+    pred: np.ndarray, pos: np.ndarray, scale: np.ndarray, edge_scale: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Normalised node (…, C) and pair (…, P) errors of horizon-k predictions ``pred`` (…, C, 2)."""
-    node = np.linalg.norm(pred - pos, axis=-1) / scale[k - 1]
+    """Normalised node (…, C) and pair (…, P) errors of predictions ``pred`` (…, C, 2) of the
+    observed ``pos``; ``scale`` (…, C) and ``edge_scale`` (…, 1) are the σ of their horizons."""
+    node = np.linalg.norm(pred - pos, axis=-1) / scale
     if edge_scale is None:
         return node, None
     i, j = _pair_index(pos.shape[-2])
     dh = np.linalg.norm(pred[..., i, :] - pred[..., j, :], axis=-1)
     do = np.linalg.norm(pos[..., i, :] - pos[..., j, :], axis=-1)
-    return node, np.abs(dh - do) / edge_scale[k - 1]
+    return node, np.abs(dh - do) / edge_scale
 
 
 def _reduce(
@@ -259,9 +271,8 @@ def prediction_scores(
     edge = np.zeros((T, C * (C - 1) // 2)) if use_edge else None
     n = np.zeros(T)
     for k in range(1, min(L, T - 1) + 1):  # predictions of step t made at t - k
-        e, pe = _errors_at(
-            yhat[: T - k, k - 1], pos[k:], k, scale, edge_scale if use_edge else None
-        )
+        es = edge_scale[k - 1 : k] if use_edge else None
+        e, pe = _errors_at(yhat[: T - k, k - 1], pos[k:], scale[k - 1], es)
         node[k:] += e
         if edge is not None and pe is not None:
             edge[k:] += pe
@@ -281,8 +292,7 @@ class _GnnTStream:
         self.cfg = self.model.cfg
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
-        self.emb: list[tuple[torch.Tensor, torch.Tensor]] = []  # last m (embedding, valid)
-        self.first: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(self.cfg.window)
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
         self.t = 0
 
@@ -293,13 +303,8 @@ class _GnnTStream:
         pt = torch.as_tensor(p, dtype=torch.float32)[None]
         vt = torch.tensor(v)[None]
         with torch.inference_mode():
-            h = model.spatial(pt, vt)[0]
-            if self.first is None:
-                self.first = (h, vt[0])
-            self.emb.append((h, vt[0]))
-            if len(self.emb) > cfg.window:
-                self.emb.pop(0)
-            items = [self.first] * (cfg.window - len(self.emb)) + self.emb
+            self.ring.push((model.spatial(pt, vt)[0], vt[0]))  # (C, d_h) embedding, validity
+            items = self.ring.window()
             win = torch.stack([e[0] for e in items])[None]
             wvalid = torch.stack([e[1] for e in items])[None]
             prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
@@ -315,19 +320,18 @@ class _GnnTStream:
         return score
 
     def _score_now(self, p: np.ndarray, v: np.ndarray) -> float:
+        """Score of the current step from the stored predictions, all horizons at once."""
         det, cfg = self.det, self.cfg
-        C = p.shape[0]
+        C, n = p.shape[0], len(self.preds)
         use_edge = cfg.score_edge_weight > 0 and C > 1
-        node = np.zeros(C)
-        edge = np.zeros(C * (C - 1) // 2) if use_edge else None
-        n = 0
-        for k, pred in enumerate(self.preds, start=1):  # same order as prediction_scores
-            e, pe = _errors_at(pred[k - 1], p, k, det.scale_, det.edge_scale_ if use_edge else None)
-            node += e
-            if edge is not None and pe is not None:
-                edge += pe
-            n += 1
-        return float(_reduce(node, edge, np.asarray(n, float), v, cfg))
+        if n == 0:
+            return float(_reduce(np.zeros(C), None, np.zeros(()), v, cfg))
+        k = np.arange(n)
+        diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
+        es = det.edge_scale_[:n, None] if use_edge else None
+        e, pe = _errors_at(diag, p, det.scale_[:n], es)
+        edge = pe.sum(0) if pe is not None else None
+        return float(_reduce(e.sum(0), edge, np.asarray(n, float), v, cfg))
 
 
 class GnnT(TorchDetector):
@@ -455,7 +459,7 @@ def _position_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> tor
 def _edge_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> torch.Tensor:
     """L_edge: predicted vs observed pairwise offsets and distances over valid pairs."""
     C = y.shape[2]
-    i, j = (torch.as_tensor(a, device=y.device) for a in _pair_index(C))
+    i, j = (torch.tensor(a, device=y.device) for a in _pair_index(C))
     oh, o = yhat[:, :, j] - yhat[:, :, i], y[:, :, j] - y[:, :, i]
     dh = torch.sqrt((oh**2).sum(-1) + 1e-12)
     d = torch.sqrt((o**2).sum(-1) + 1e-12)

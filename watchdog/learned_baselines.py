@@ -37,7 +37,7 @@ from torch import nn
 from .episode import Episode
 from .errors import ConfigError
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, _positive, chunks, mlp, sinusoid
-from .windows import window_frame_index
+from .windows import FrameRing, window_frame_index
 
 __all__ = [
     "PRESETS",
@@ -157,19 +157,15 @@ class _WindowStream:
         self.det = det
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
-        self.m = det.resolved_config().window
-        self.frames: list[tuple[torch.Tensor, torch.Tensor]] = []
-        self.first: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(
+            det.resolved_config().window
+        )
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         p = torch.as_tensor(np.asarray(positions, dtype=np.float64) / self.wh, dtype=torch.float32)
         v = torch.tensor(np.asarray(valid, dtype=bool))
-        if self.first is None:
-            self.first = (p, v)
-        self.frames.append((p, v))
-        if len(self.frames) > self.m:
-            self.frames.pop(0)
-        win = [self.first] * (self.m - len(self.frames)) + self.frames
+        self.ring.push((p, v))
+        win = self.ring.window()
         x = torch.stack([f[0] for f in win])[None]
         xv = torch.stack([f[1] for f in win])[None]
         return float(self.det._window_scores(x, xv)[0])

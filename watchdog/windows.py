@@ -24,12 +24,16 @@ Shapes::
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from .episode import Episode
+
+_Item = TypeVar("_Item")
 
 
 def window_frame_index(T: int, m: int) -> np.ndarray:
@@ -124,27 +128,25 @@ def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, 
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 
-class FrameRing:
+class FrameRing(Generic[_Item]):
     """Rolling buffer of the last ``m`` items for the incremental streams (warm-up = first item).
 
-    ``window()`` returns the ``m`` most recent items, oldest first, padded at the front with the
-    first item ever pushed, exactly like :func:`window_frame_index`.
+    :meth:`window` returns the ``m`` most recent items, oldest first, padded at the front with
+    the first item ever pushed, exactly like :func:`window_frame_index`.
     """
 
     def __init__(self, m: int) -> None:
         self.m = m
-        self._items: list[object] = []
-        self._first: object | None = None
+        self._items: deque[_Item] = deque(maxlen=m)
+        self._first: _Item | None = None
         self.count = 0
 
-    def push(self, item: object) -> None:
+    def push(self, item: _Item) -> None:
         if self._first is None:
             self._first = item
         self._items.append(item)
-        if len(self._items) > self.m:
-            self._items.pop(0)
         self.count += 1
 
-    def window(self) -> list[object]:
-        pad = self.m - len(self._items)
-        return [self._first] * pad + list(self._items)
+    def window(self) -> list[_Item]:
+        assert self._first is not None, "push an item first"
+        return [self._first] * (self.m - len(self._items)) + list(self._items)

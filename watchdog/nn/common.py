@@ -28,6 +28,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -235,7 +236,7 @@ class TorchDetector(BaseDetector):
     t_max_: int
     entity_classes_: np.ndarray
     n_classes_: int
-    history_: list[dict[str, float]]
+    history_: list[dict[str, float]]  # per epoch: losses, windows, seconds
 
     def __init__(
         self,
@@ -340,6 +341,7 @@ class TorchDetector(BaseDetector):
             history: list[dict[str, float]] = []
             bar = tqdm(range(cfg.epochs), desc=self.name, disable=not self.progress, leave=False)
             for epoch in bar:
+                t_epoch = time.perf_counter()
                 model.train()
                 perm = train.epoch_order(cfg.segment, gen)
                 if cfg.max_windows_per_epoch is not None:
@@ -356,7 +358,15 @@ class TorchDetector(BaseDetector):
                     total += float(loss.detach()) * len(idx)
                 train_loss = total / len(perm)
                 val_loss = self._eval_loss(model, val, cfg.batch_size) if val else train_loss
-                history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss})
+                history.append(
+                    {
+                        "epoch": epoch,
+                        "train_loss": train_loss,
+                        "val_loss": val_loss,
+                        "windows": len(perm),
+                        "seconds": time.perf_counter() - t_epoch,
+                    }
+                )
                 bar.set_postfix(loss=f"{train_loss:.4g}", val=f"{val_loss:.4g}")
                 if not math.isfinite(train_loss):
                     raise WatchdogError(f"{self.name}.fit: loss diverged at epoch {epoch}")
