@@ -38,7 +38,8 @@ The minimum is exact and computed with far fewer EMDs than candidates: the relax
 cheapest distance; Kusner et al. 2015) is a lower bound of the EMD, ~0.99 of it on these
 frames. The cost matrices of all candidates are computed in one batched product, candidates are
 visited in increasing bound, and the loop stops once the bound reaches the best EMD found (on
-the table-setting videos ~1 in 10 candidates needs ``ot.emd2``).
+the table-setting videos 5 of ~200 candidates need ``ot.emd2`` for a nominal frame at fit, ~36
+for test frames, which include camera shifts).
 
 Heatmap: :meth:`FIDeL.heatmap` gives, for the frame behind ``score[t]``, each patch's transport
 cost ``P · Σ_j π_ij M_ij`` (its share of the EMD, in cost units), minimised per patch over all
@@ -47,17 +48,23 @@ the candidates; :func:`heatmap_overlay` / :func:`write_heatmap` draw it over the
 Online form: the detector ignores positions. ``stream(template)`` returns a
 :class:`FidelStream` whose ``update(positions, valid)`` at step t reads frame t from the
 *template episode's video* (the recorded camera stream), and whose ``push_frame(rgb)`` takes a
-live camera frame instead; both return what ``score`` gives at that step.
+live camera frame instead; both return what ``score`` gives at that step. (A live sim rollout,
+whose mp4 does not exist yet, must use ``push_frame``.)
 
 VLM filter: out of scope here (no local VLM). :meth:`FIDeL.set_semantic_filter` is the hook: a
 callable ``(frame, heat, z, t) -> z'`` applied to scored frames whose z exceeds a level, e.g. a
 VLM from :mod:`watchdog.perception` asked whether the hot patches are task-relevant. It is not a
 hyperparameter and is not saved.
 
-Speed (CPU): decoding + hist/HOG features ~1.5 ms per scored frame at 128²; each EMD on 64×64
-patches ~0.4 ms. Decoded features and raw costs are cached per (video path, mtime, size) inside
-the instance (LRU of :data:`CACHE_SIZE` videos, not persisted, cleared by ``fit``), so repeated
-scoring of the same video (prefixes, ``check_detector``, calibrate then evaluate) is cheap.
+Speed (one CPU core, ``scripts/bench_detectors.py --sections fidel --fidel-k 30``, 256² video):
+hist/HOG features ~2.4 ms per frame; a scored frame against 30 nominal episodes (~200 window
+candidates) ~18 ms thread-CPU at p50 (84 ms p99); with the default stride 5 that is ~8 ms per
+step on average (held steps cost nothing); fit (memory + leave-one-out) ~55 s. Cost grows
+linearly with the number of nominal episodes. Decoded features and raw costs are cached per
+(video path, mtime, size) inside the instance (LRU of :data:`CACHE_SIZE` videos, not persisted,
+cleared by ``fit``), so repeated scoring of the same video (prefixes, ``check_detector``,
+calibrate then evaluate) is cheap. The memory takes ``P · D · 2`` bytes per stored frame
+(12.8 kB at the defaults: ~29 MB for 30 nominal episodes of ~24 s, saved as is in arrays.npz).
 
 Shapes::
 
