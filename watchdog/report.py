@@ -55,7 +55,8 @@ def markdown_table_to_html(md: str) -> str:
 def _tables_from_md(md: str) -> list[tuple[str, str]]:
     """(heading, html table) for each '## heading' followed by a pipe table."""
     out: list[tuple[str, str]] = []
-    heading, buf = "", []
+    heading: str = ""
+    buf: list[str] = []
     for line in [*md.splitlines(), "## end"]:
         if line.startswith("## "):
             if buf:
