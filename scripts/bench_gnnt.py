@@ -12,8 +12,9 @@ Rows, per detector (``--detectors``, each ``name[:preset]``, default ``cpu`` pre
 * ``fit_s``: wall time of ``fit`` on ``--train`` episodes (C = 5), with ``--epochs`` (the
   preset's for ``--full`` detectors, 1 for the rest, so the throughput is measured cheaply);
 * ``windows_per_s``: training windows processed per second (epochs run × windows / fit time);
-* ``p50_ms`` / ``p99_ms``: per-step ``stream.update`` latency on one thread at C = 8, m = 20
-  (a model fitted for one epoch on C = 8 data; latency does not depend on training);
+* ``p50_ms`` / ``p99_ms`` / ``p99_min_ms``: per-step ``stream.update`` latency on one thread at
+  C = 8, m = 20 (a model fitted for one epoch on C = 8 data; latency does not depend on
+  training), raw and discounting preemption (see :func:`latency`);
 * ``aupr`` / ``mcc``: step-level AUPR and max MCC on ``--test`` nominal + misplacement
   episodes, for a sanity check of the trained detector (meaningful only for full fits).
 
@@ -135,8 +136,13 @@ def dataset(n_train: int, n_test: int, n_objects: int = 4, seed: int = 0):
     return train, test
 
 
-def latency(spec: str, seed: int, steps: int) -> tuple[float, float]:
-    """p50 / p99 ms of stream.update at C = 8 (7 objects + gripper), one thread."""
+def latency(spec: str, seed: int, steps: int, passes: int = 3) -> dict[str, float]:
+    """Per-step ``stream.update`` latency at C = 8 (7 objects + gripper), one thread.
+
+    The stream runs ``passes`` times over the same episode: ``p50_ms``/``p99_ms`` are the raw
+    percentiles of all steps, ``p99_min_ms`` the 99th percentile of each step's minimum over
+    the passes, which discounts preemption by other processes on a shared machine.
+    """
     import torch
 
     name, _, preset = spec.partition(":")
@@ -144,19 +150,27 @@ def latency(spec: str, seed: int, steps: int) -> tuple[float, float]:
     det = make_detector(name, preset=preset or "cpu", epochs=1, progress=False)
     det.fit(train)
     ep = train[0]
+    n = min(steps, ep.T)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        st = det.stream(ep)
-        times = []
-        for k in range(min(steps, ep.T)):
-            t0 = time.perf_counter()
-            st.update(ep.positions[k], ep.valid[k])
-            times.append(time.perf_counter() - t0)
+        runs = []
+        for _ in range(passes):
+            st = det.stream(ep)
+            times = []
+            for k in range(n):
+                t0 = time.perf_counter()
+                st.update(ep.positions[k], ep.valid[k])
+                times.append(time.perf_counter() - t0)
+            runs.append(times[5:])  # the first steps include lazy initialisation
     finally:
         torch.set_num_threads(threads)
-    ms = np.array(times[5:]) * 1e3  # first steps include lazy initialisation
-    return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
+    ms = np.array(runs) * 1e3  # (passes, steps)
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "p99_min_ms": float(np.percentile(ms.min(0), 99)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -212,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         scores = [det.score(ep) for ep in test]
         y = np.concatenate([ep.labels for ep in test])
         s = np.concatenate(scores)
-        p50, p99 = latency(f"{name}:{preset}", a.seed, a.latency_steps)
+        lat = latency(f"{name}:{preset}", a.seed, a.latency_steps)
         row = {
             "detector": name,
             "preset": preset,
@@ -221,8 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             "fit_s": round(fit_s, 1),
             "fit_cpu_s": round(cpu_s, 1),
             "windows_per_s": round(epochs_run * n_win / fit_s),
-            "p50_ms": round(p50, 2),
-            "p99_ms": round(p99, 2),
+            **{k: round(v, 2) for k, v in lat.items()},
             "aupr": round(average_precision(y, s), 3),
             "mcc": round(max_mcc(y, s), 3),
             "final_val_loss": det.history_[-1]["val_loss"],  # type: ignore[attr-defined]
@@ -236,9 +249,11 @@ def main(argv: list[str] | None = None) -> int:
         "full",
         "epochs_run",
         "fit_s",
+        "fit_cpu_s",
         "windows_per_s",
         "p50_ms",
         "p99_ms",
+        "p99_min_ms",
         "aupr",
         "mcc",
     ]

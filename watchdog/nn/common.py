@@ -9,8 +9,9 @@ architecture and training hyperparameters live in a frozen dataclass (a subclass
 
 Training (paper Table 6: AdamW, lr 1e-3, weight decay 1e-4, batch 256) runs inside
 ``torch.random.fork_rng`` with ``torch.manual_seed(seed)`` and an explicit ``torch.Generator``
-for shuffling and noise, so two fits with the same seed agree and the caller's global RNG
-state is untouched. Early stopping watches the loss on a seeded, episode-level held-out part of
+for shuffling and noise, so two fits with the same seed agree (bit for bit on the CPU, where
+deterministic algorithms are switched on for the duration) and the caller's global RNG state
+is untouched. Early stopping watches the loss on a seeded, episode-level held-out part of
 the nominal data. The device is cuda when present (``device=None``); the fitted model is moved
 to the CPU in float32, where ``score`` and ``stream`` run.
 
@@ -114,17 +115,21 @@ def pick_device(device: str | None) -> torch.device:
 
 
 @contextlib.contextmanager
-def seeded(seed: int) -> Iterator[None]:
-    """Fork the global torch RNGs, seed them, and turn on deterministic algorithms; restore all.
+def seeded(seed: int, deterministic: bool = True) -> Iterator[None]:
+    """Fork the global torch RNGs, seed them, and (``deterministic``) turn on deterministic
+    algorithms; restore everything on exit, so nothing leaks to the caller.
 
-    Nothing leaks: the caller's RNG state and determinism flags are as before on exit.
+    Training on the CPU is bit-reproducible. On CUDA it is seeded but not forced deterministic:
+    PyG's scatter aggregation has no deterministic CUDA kernel, and cuBLAS would need
+    ``CUBLAS_WORKSPACE_CONFIG`` set, so forcing it would only flood warnings.
     """
     devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
     was = torch.are_deterministic_algorithms_enabled()
     was_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     with torch.random.fork_rng(devices=devices):
         torch.manual_seed(seed)
-        torch.use_deterministic_algorithms(True, warn_only=True)
+        if deterministic:
+            torch.use_deterministic_algorithms(True, warn_only=True)
         try:
             yield
         finally:
@@ -331,7 +336,7 @@ class TorchDetector(BaseDetector):
         device = pick_device(self.device)
         from tqdm.auto import tqdm
 
-        with seeded(self.seed):
+        with seeded(self.seed, deterministic=device.type == "cpu"):
             train = WindowTensors(train_ws, device)
             val = WindowTensors(val_ws, device) if len(val_ws) else None
             model = self._build_model(cfg, len(classes), train).to(device)
