@@ -33,7 +33,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import shutil
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -140,15 +139,13 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
 def _video_writer(path: str, height: int, width: int, fps: float) -> Any:
     import mediapy
 
-    if shutil.which("ffmpeg") is None:
-        try:
-            import imageio_ffmpeg
+    from watchdog.errors import NotAvailableError
+    from watchdog.video import ensure_ffmpeg
 
-            mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
-        except Exception:
-            raise SimError(
-                f"video_path={path!r}: writing mp4 needs ffmpeg on PATH or the imageio-ffmpeg package"
-            ) from None
+    try:
+        ensure_ffmpeg()
+    except NotAvailableError as exc:
+        raise SimError(f"video_path={path!r}: {exc}") from None
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     # ultrafast x264: encoding runs in ffmpeg's own process and must not become the bottleneck
     return mediapy.VideoWriter(
