@@ -26,7 +26,14 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 import numpy as np
 
 from .episode import Episode, check_same_entities
-from .errors import CheckError, DatasetError, EntityMismatchError, NotFittedError, WatchdogError
+from .errors import (
+    CheckError,
+    DatasetError,
+    EntityMismatchError,
+    NotFittedError,
+    UnknownNameError,
+    WatchdogError,
+)
 
 FORMAT_VERSION = 1
 
@@ -94,6 +101,8 @@ class BaseDetector:
     """
 
     name: ClassVar[str] = "base"
+    #: Named hyperparameter sets for ``from_preset`` (``watchdog fit --preset``, ``name:preset``).
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
 
     task_: str
     entity_names_: tuple[str, ...]
@@ -107,6 +116,14 @@ class BaseDetector:
             for k in sig.parameters
             if k != "self" and sig.parameters[k].kind is not inspect.Parameter.VAR_KEYWORD
         }
+
+    @classmethod
+    def from_preset(cls, preset: str, **params: Any) -> Self:
+        """The detector with the hyperparameters of ``preset``, updated by ``params``."""
+        if preset not in cls.PRESETS:
+            known = ", ".join(cls.PRESETS) or "none"
+            raise UnknownNameError(f"{cls.name}: unknown preset {preset!r}; known: {known}")
+        return cls(**(cls.PRESETS[preset] | params))
 
     def clone(self) -> Self:
         """A fresh, unfitted detector with the same hyperparameters."""

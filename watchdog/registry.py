@@ -57,10 +57,7 @@ def make_detector(name: str, preset: str | None = None, **params: Any) -> BaseDe
     """An unfitted detector; ``preset`` selects a named hyperparameter set where one exists."""
     cls = detector_class(name)
     if preset is not None:
-        from_preset = getattr(cls, "from_preset", None)
-        if from_preset is None:
-            raise UnknownNameError(f"detector {name!r} has no presets (got --preset {preset!r})")
-        return from_preset(preset, **params)  # type: ignore[no-any-return]
+        return cls.from_preset(preset, **params)
     return cls(**params)
 
 

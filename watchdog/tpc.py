@@ -73,13 +73,13 @@ Shapes::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar
 
 import numpy as np
 
 from .detector import BaseDetector
 from .episode import Episode
-from .errors import ConfigError, UnknownNameError
+from .errors import ConfigError
 from .kernels import (
     FRAMES,
     PolylineIndex,
@@ -132,15 +132,6 @@ class _TPCBase(BaseDetector):
     mu_: np.ndarray
     sigma_: np.ndarray
     corr_ref_: np.ndarray
-
-    @classmethod
-    def from_preset(cls, preset: str, **params: Any) -> Self:
-        """``"paper"``: the defaults; ``"scene"``: projections in the scene frame."""
-        if preset not in cls.PRESETS:
-            raise UnknownNameError(
-                f"{cls.name}: unknown preset {preset!r}; known: {', '.join(cls.PRESETS)}"
-            )
-        return cls(**(cls.PRESETS[preset] | params))
 
     def _validate_params(self) -> None:
         if self.frame not in FRAMES:

@@ -33,13 +33,13 @@ Shapes::
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar
 
 import numpy as np
 
 from .detector import BaseDetector
 from .episode import Episode
-from .errors import ConfigError, UnknownNameError
+from .errors import ConfigError
 from .kernels import (
     FRAMES,
     ArcLengthResampler,
@@ -75,15 +75,6 @@ class _FramedDetector(BaseDetector):
     name: ClassVar[str] = "framed-base"
     frame: str = "image"
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "scene": {"frame": "scene"}}
-
-    @classmethod
-    def from_preset(cls, preset: str, **params: Any) -> Self:
-        """``"paper"``: the defaults; ``"scene"``: positions in the scene frame."""
-        if preset not in cls.PRESETS:
-            raise UnknownNameError(
-                f"{cls.name}: unknown preset {preset!r}; known: {', '.join(cls.PRESETS)}"
-            )
-        return cls(**(cls.PRESETS[preset] | params))
 
     def _check_frame(self) -> None:
         if self.frame not in FRAMES:
