@@ -73,9 +73,12 @@ def _fit_eval(
     test: list[Episode],
     alpha: float,
     models: Path | None,
+    model_seed: int | None = None,
 ):
     name, preset = parse_detector(spec)
     det = make_detector(name, preset=preset)
+    if model_seed is not None and "seed" in det.get_params():
+        det.set_params(seed=model_seed)
     t0 = time.perf_counter()
     det.fit(train)
     fit_s = time.perf_counter() - t0
@@ -87,6 +90,7 @@ def _fit_eval(
     record["fit_seconds"] = fit_s
     record["score_seconds"] = time.perf_counter() - t0
     record["preset"] = preset
+    record["model_seed"] = det.get_params().get("seed")
     if preset is not None:  # keep rows (and model/score files) of two presets apart
         record["detector"] = f"{name}:{preset}"
     if models is not None:
@@ -124,8 +128,14 @@ def run_benchmark(
     draws: int = 5,
     video: bool = False,
     workers: int = 1,
+    model_seed: int | None = None,
 ) -> dict[str, Any]:
-    """Run the study and write its files into ``out``; returns the results.json content."""
+    """Run the study and write its files into ``out``; returns the results.json content.
+
+    ``seed`` seeds the generated dataset; ``model_seed`` (when given) replaces the ``seed``
+    of every detector that has one, so runs that differ only in it are the repeated seeds of
+    the paper's tables (``watchdog ablation`` pools them).
+    """
     if not detectors:
         raise ConfigError("--detectors is empty")
     sizes = {"train": 100, "calib": 30, "test_per_mode": 10, **(sizes or {})}
@@ -137,7 +147,9 @@ def run_benchmark(
         raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
     records, all_scores, fitted = [], {}, {}
     for spec in detectors:
-        det, _, record, scores = _fit_eval(spec, train, calib, test, alpha, out / "models")
+        det, _, record, scores = _fit_eval(
+            spec, train, calib, test, alpha, out / "models", model_seed
+        )
         fitted[record["detector"]] = det
         records.append(record)
         all_scores[record["detector"]] = scores
@@ -151,6 +163,7 @@ def run_benchmark(
     results: dict[str, Any] = {
         "task": task,
         "seed": seed,
+        "model_seed": model_seed,
         "alpha": alpha,
         "data": str(data_dir),
         "sizes": {
@@ -166,7 +179,7 @@ def run_benchmark(
     }
     if train_sizes:
         results["few_shot"] = _few_shot(
-            detectors, train, calib, test, alpha, seed, train_sizes, draws
+            detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed
         )
     results = jsonable(results)
     atomic_write_json(out / "results.json", results)
@@ -197,7 +210,7 @@ def run_benchmark(
 
 
 def _few_shot(
-    detectors, train, calib, test, alpha, seed, train_sizes, draws
+    detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed
 ) -> dict[str, dict[int, list[float]]]:
     rng = np.random.default_rng([seed, 8])
     curve: dict[str, dict[int, list[float]]] = {}
@@ -208,7 +221,7 @@ def _few_shot(
         for n in train_sizes:
             for _ in range(draws):
                 sub = [train[i] for i in sorted(rng.choice(len(train), size=n, replace=False))]
-                _, _, rec, _ = _fit_eval(spec, sub, calib, test, alpha, None)
+                _, _, rec, _ = _fit_eval(spec, sub, calib, test, alpha, None, model_seed)
                 curve.setdefault(rec["detector"], {}).setdefault(n, []).append(
                     rec["step"]["max_mcc"]
                 )
@@ -301,6 +314,7 @@ def main(a: argparse.Namespace) -> int:
         train_sizes=train_sizes,
         video=a.video,
         workers=a.workers,
+        model_seed=a.model_seed,
     )
     print((Path(a.out) / "results.md").read_text())
     below = []

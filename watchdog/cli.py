@@ -175,6 +175,7 @@ def _delegate(module: str, feature: str) -> Callable[[argparse.Namespace], int]:
 # option such as ``convert --from lerobot ...``, so main() hands them argv untouched).
 DELEGATED: dict[str, tuple[str, str]] = {
     "report": ("watchdog.report", "static HTML report of a benchmark"),
+    "ablation": ("watchdog.ablation", "pool benchmark runs over seeds into the paper's Table 3"),
     "track": (
         "watchdog.track",
         "track entities in a video, or compare a tracker with ground truth",
@@ -265,7 +266,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--detectors", required=True)
     b.add_argument("--out", required=True)
     b.add_argument("--alpha", type=float, default=0.05)
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--seed", type=int, default=0, help="dataset seed (when it is generated)")
+    b.add_argument(
+        "--model-seed",
+        type=int,
+        default=None,
+        help="seed of the learned detectors (their default when omitted); one run per seed "
+        "feeds 'watchdog ablation'",
+    )
     b.add_argument("--min-aupr", type=float, default=None)
     b.add_argument("--min-mcc", type=float, default=None)
     b.add_argument(

@@ -28,6 +28,7 @@ import numpy as np
 from .episode import Episode, check_same_entities
 from .errors import (
     CheckError,
+    ConfigError,
     DatasetError,
     EntityMismatchError,
     NotFittedError,
@@ -116,6 +117,16 @@ class BaseDetector:
             for k in sig.parameters
             if k != "self" and sig.parameters[k].kind is not inspect.Parameter.VAR_KEYWORD
         }
+
+    def set_params(self, **params: Any) -> Self:
+        """Set constructor parameters (scikit-learn style); unknown names raise ConfigError."""
+        known = self.get_params()
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise ConfigError(f"{self.name}: unknown parameters {unknown}; known: {sorted(known)}")
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
 
     @classmethod
     def from_preset(cls, preset: str, **params: Any) -> Self:

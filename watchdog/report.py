@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import html
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -46,10 +47,15 @@ def markdown_table_to_html(md: str) -> str:
     rows = [r.strip() for r in md.strip().splitlines() if r.strip().startswith("|")]
     if len(rows) < 2:
         return ""
-    cells = [[html.escape(c.strip()) for c in r.strip("|").split("|")] for r in rows]
+    cells = [[_inline(c.strip()) for c in r.strip("|").split("|")] for r in rows]
     head = "".join(f"<th>{c}</th>" for c in cells[0])
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[2:])
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _inline(cell: str) -> str:
+    """Escape a cell; ``**x**`` (the best value of a column) becomes ``<b>x</b>``."""
+    return re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", html.escape(cell))
 
 
 def _tables_from_md(md: str) -> list[tuple[str, str]]:
@@ -68,29 +74,47 @@ def _tables_from_md(md: str) -> list[tuple[str, str]]:
 
 
 def build_report(results_dir: Path) -> Path:
-    """Write ``results_dir/report.html`` and return its path."""
+    """Write ``results_dir/report.html`` and return its path.
+
+    The directory is a benchmark output (``results.json``) or an ablation output
+    (``ablation.md`` from ``watchdog ablation``); either may hold extra ``*.md`` tables.
+    """
     d = Path(results_dir)
     res_file = d / "results.json"
-    if not res_file.is_file():
-        raise DatasetError(f"{d}: no results.json (run 'watchdog benchmark --out {d}' first)")
-    try:
-        results: dict[str, Any] = json.loads(res_file.read_text())
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{res_file}: invalid JSON ({exc.msg})") from None
+    results: dict[str, Any] = {}
+    if res_file.is_file():
+        try:
+            results = json.loads(res_file.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{res_file}: invalid JSON ({exc.msg})") from None
+    elif not (d / "ablation.md").is_file():
+        raise DatasetError(
+            f"{d}: no results.json or ablation.md (run 'watchdog benchmark --out {d}' first)"
+        )
     md = (d / "results.md").read_text() if (d / "results.md").is_file() else ""
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>robot-watchdog report: {html.escape(results.get('task', ''))}</title>",
         f"<style>{_CSS}</style></head><body>",
-        f"<h1>robot-watchdog benchmark: {html.escape(results.get('task', ''))}</h1>",
-        f"<p>α = {results.get('alpha')}, seed = {results.get('seed')}, sizes = "
-        f"{html.escape(json.dumps(results.get('sizes', {})))}</p>",
     ]
+    if results:
+        parts += [
+            f"<h1>robot-watchdog benchmark: {html.escape(results.get('task', ''))}</h1>",
+            f"<p>α = {results.get('alpha')}, seed = {results.get('seed')}, model seed = "
+            f"{results.get('model_seed')}, sizes = "
+            f"{html.escape(json.dumps(results.get('sizes', {})))}</p>",
+        ]
+    else:
+        parts.append("<h1>robot-watchdog ablation study</h1>")
     for heading, table in _tables_from_md(md):
         parts += [f"<h2>{html.escape(heading)}</h2>", table]
     extra_md = sorted(p for p in d.glob("*.md") if p.name != "results.md")
     for p in extra_md:
-        for heading, table in _tables_from_md(p.read_text()):
+        text = p.read_text()
+        intro = [ln for ln in text.splitlines() if ln and not ln.startswith(("#", "|"))]
+        if intro:  # the caption line of ablation.md (seeds, α)
+            parts.append(f"<p>{html.escape(intro[0])}</p>")
+        for heading, table in _tables_from_md(text):
             parts += [f"<h2>{html.escape(heading)}</h2>", table]
     figs = [p for p in ("pr_curves.png", "metrics_bars.png", "few_shot.png") if (d / p).is_file()]
     if figs:
