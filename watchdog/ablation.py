@@ -19,7 +19,6 @@ single seed shows the mean alone.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import atomic_write_bytes, atomic_write_json
+from .dataset import atomic_write_bytes, atomic_write_json, read_json
 from .errors import ConfigError, DatasetError
 
 __all__ = ["METRICS", "TABLE3_ROWS", "ablation_markdown", "aggregate", "load_runs", "main"]
@@ -75,10 +74,7 @@ def load_runs(dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
         f = Path(d) / "results.json"
         if not f.is_file():
             raise DatasetError(f"{d}: no results.json (run 'watchdog benchmark --out {d}' first)")
-        try:
-            res = json.loads(f.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{f}: invalid JSON ({exc.msg})") from None
+        res = read_json(f)
         for key in ("task", "alpha", "results"):
             if key not in res:
                 raise DatasetError(f"{f}: missing key {key!r}; not a benchmark results.json")

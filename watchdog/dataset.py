@@ -59,6 +59,14 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
+def read_json(path: Path) -> Any:
+    """Parse a JSON file; a truncated or malformed one raises a one-line DatasetError."""
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+
+
 def write_split(
     path: str | os.PathLike[str], episodes: Iterable[Episode], *, meta: dict[str, Any] | None = None
 ) -> int:

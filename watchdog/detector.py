@@ -25,6 +25,7 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
+from .dataset import read_json
 from .episode import Episode, check_same_entities
 from .errors import (
     CheckError,
@@ -273,10 +274,7 @@ def read_header(directory: Path) -> dict[str, Any]:
     f = Path(directory) / "detector.json"
     if not f.is_file():
         raise DatasetError(f"{directory}: not a saved model (no detector.json)")
-    try:
-        header = json.loads(f.read_text())
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{f}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    header = read_json(f)
     for key in ("name", "format_version", "task", "entity_names", "image_size", "params"):
         if key not in header:
             raise DatasetError(f"{f}: missing field {key!r}")

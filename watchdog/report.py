@@ -15,7 +15,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from .dataset import atomic_write_bytes
+from .dataset import atomic_write_bytes, read_json
 from .errors import DatasetError
 
 _CSS = """
@@ -83,10 +83,7 @@ def build_report(results_dir: Path) -> Path:
     res_file = d / "results.json"
     results: dict[str, Any] = {}
     if res_file.is_file():
-        try:
-            results = json.loads(res_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{res_file}: invalid JSON ({exc.msg})") from None
+        results = read_json(res_file)
     elif not (d / "ablation.md").is_file():
         raise DatasetError(
             f"{d}: no results.json or ablation.md (run 'watchdog benchmark --out {d}' first)"
