@@ -18,14 +18,19 @@ from watchdog.synthetic import toy_dataset
 KEYS = [k for _, k in METRICS]
 
 
-def _run(task, seed, values, alpha=0.05):
+def _run(task, seed, values, alpha=0.05, seedless=("tpc",)):
     """A results.json-shaped dict: values = {detector: (tpr, tnr, aupr, mcc)}."""
     return {
         "task": task,
         "alpha": alpha,
         "model_seed": seed,
         "results": [
-            {"detector": d, "step": dict(zip(KEYS, v, strict=True))} for d, v in values.items()
+            {
+                "detector": d,
+                "model_seed": None if d in seedless else seed,
+                "step": dict(zip(KEYS, v, strict=True)),
+            }
+            for d, v in values.items()
         ],
     }
 
@@ -92,6 +97,12 @@ def test_markdown_has_the_shape_of_table_3():
     assert mlp[1] == "**90.0** ± 0.0" and mlp[3] == "30.0 ± 0.0"
     other = _table_rows(md, "Other GnnT variants and detectors (same columns)")
     assert [r.strip("|").split("|")[0].strip() for r in other[2:]] == ["lopO (C.2) [cpu]", "tpc"]
+    # TPC has no seed: its repeats are one value, shown without a spread; where lopO ties it
+    # on the printed value, both are bold
+    tpc = [c.strip() for c in other[3].strip("|").split("|")]
+    lopo = [c.strip() for c in other[2].strip("|").split("|")]
+    assert tpc[1:5] == ["**50.0**", "**90.0**", "**45.0**", "**40.0**"]
+    assert lopo[1:5] == ["**50.0** ± 0.0", "**90.0** ± 0.0", "40.0 ± 0.0", "**40.0** ± 0.0"]
     assert "Conveyor-sorting: 2 run(s), seeds [0, 1]" in md
 
 

@@ -13,7 +13,8 @@ pools the ``results.json`` of several runs, groups them by (task, detector) and 
 
 TPR, TNR and MCC are at the conformal threshold of each run (§3.4), AUPR is threshold-free,
 as in the paper's Table 3. The standard deviation is the sample one (ddof = 1); a cell with a
-single seed shows the mean alone.
+single run, or of a detector without a seed (TPC, AP-RMS: every run gives the same value),
+shows the mean alone. Equal printed means are all bold.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str
     Returns:
         ``{task: {detector: {"seeds": [...], "runs": [...], metric: {"values": [...],
         "mean": m, "std": s}}}}``; values are fractions in [0, 1] (None where undefined, which
-        the mean and std skip), std is None with fewer than two values.
+        the mean and std skip), std is None with fewer than two values or no seed.
     """
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for run in runs:
@@ -102,7 +103,8 @@ def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str
             cell = out.setdefault(run["task"], {}).setdefault(
                 det, {"seeds": [], "runs": [], **{k: {"values": []} for _, k in METRICS}}
             )
-            cell["seeds"].append(run.get("model_seed"))
+            # a detector without a seed (TPC, AP-RMS) repeats the same value in every run
+            cell["seeds"].append(rec.get("model_seed", run.get("model_seed")))
             cell["runs"].append(run.get("_dir"))
             for _, k in METRICS:
                 v = rec["step"].get(k)
@@ -112,7 +114,8 @@ def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str
             for _, k in METRICS:
                 vals = np.array([v for v in cell[k]["values"] if v is not None], dtype=float)
                 cell[k]["mean"] = float(vals.mean()) if vals.size else None
-                cell[k]["std"] = float(vals.std(ddof=1)) if vals.size >= 2 else None
+                seeded = any(x is not None for x in cell["seeds"])
+                cell[k]["std"] = float(vals.std(ddof=1)) if vals.size >= 2 and seeded else None
     return out
 
 
@@ -135,7 +138,10 @@ def _table(
 ) -> str:
     head = ["Method"] + [f"{TASK_LABELS.get(t, t)} {lab}" for t in tasks for lab, _ in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    best: dict[tuple[str, str], float] = {}
+    def pct(m: float) -> str:
+        return f"{100 * m:.1f}"
+
+    best: dict[tuple[str, str], str] = {}
     for t in tasks:
         for _, k in METRICS:
             means = [
@@ -144,7 +150,7 @@ def _table(
                 if d in agg.get(t, {}) and agg[t][d][k]["mean"] is not None
             ]
             if len(means) >= 2:  # bold marks a winner, so only where there is a comparison
-                best[(t, k)] = max(means)
+                best[(t, k)] = pct(max(means))  # as shown: equal printed values tie
     for d in detectors:
         cells = [_label(d, labels)]
         for t in tasks:
@@ -155,8 +161,8 @@ def _table(
                     cells.append("–")
                     continue
                 s = c[k]["std"] if c is not None else None
-                txt = f"{100 * m:.1f}"
-                if best.get((t, k)) == m:
+                txt = pct(m)
+                if best.get((t, k)) == txt:
                     txt = f"**{txt}**"
                 cells.append(txt if s is None else f"{txt} ± {100 * s:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
@@ -167,7 +173,7 @@ def _seeds_line(agg: Mapping[str, Mapping[str, Mapping[str, Any]]], tasks: Seque
     parts = []
     for t in tasks:
         n = sorted({len(c["seeds"]) for c in agg[t].values()})
-        seeds = sorted({s for c in agg[t].values() for s in c["seeds"]}, key=str)
+        seeds = sorted({s for c in agg[t].values() for s in c["seeds"] if s is not None})
         parts.append(f"{TASK_LABELS.get(t, t)}: {'/'.join(map(str, n))} run(s), seeds {seeds}")
     return "; ".join(parts)
 
