@@ -138,6 +138,7 @@ def _table(
 ) -> str:
     head = ["Method"] + [f"{TASK_LABELS.get(t, t)} {lab}" for t in tasks for lab, _ in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+
     def pct(m: float) -> str:
         return f"{100 * m:.1f}"
 
