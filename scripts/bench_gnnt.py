@@ -18,11 +18,15 @@ Rows, per detector (``--detectors``, each ``name[:preset]``, default ``cpu`` pre
 * ``aupr`` / ``mcc``: step-level AUPR and max MCC on ``--test`` nominal + misplacement
   episodes, for a sanity check of the trained detector (meaningful only for full fits).
 
+With ``--data DIR`` the training and check episodes come from a generated dataset instead (its
+train split, first ``--train`` episodes, and its test split).
+
 Usage::
 
     .venv/bin/python scripts/bench_gnnt.py                       # gnnt full, the rest 1 epoch
     .venv/bin/python scripts/bench_gnnt.py --full all --train 40  # everything fully trained
     .venv/bin/python scripts/bench_gnnt.py --detectors gnnt:cpu --json out.json
+    .venv/bin/python scripts/bench_gnnt.py --detectors gnnt:cpu --data runs/gnnt100/data
 """
 
 from __future__ import annotations
@@ -190,13 +194,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=None, help="torch threads for training")
+    ap.add_argument(
+        "--data",
+        default=None,
+        help="a generated dataset (e.g. watchdog generate --task table_setting): train on the "
+        "first --train episodes of its train split and check on its test split, instead of "
+        "the analytic generator",
+    )
     a = ap.parse_args(argv)
     import torch
 
     if a.threads:
         torch.set_num_threads(a.threads)
 
-    train, test = dataset(a.train, a.test, seed=a.seed)
+    if a.data:
+        from watchdog.dataset import load_episodes
+
+        train = load_episodes(a.data, "train")
+        if len(train) < a.train:
+            ap.error(f"--data {a.data}: {len(train)} train episodes, fewer than --train {a.train}")
+        train, test = train[: a.train], load_episodes(a.data, "test")
+    else:
+        train, test = dataset(a.train, a.test, seed=a.seed)
     Ts = [ep.T for ep in train]
     print(
         f"data: {len(train)} train episodes, T {min(Ts)}..{max(Ts)} (mean {np.mean(Ts):.0f}), "

@@ -3,8 +3,9 @@
 #   generate a small table-setting dataset in MuJoCo (rendered, with injected failures and benign
 #   variations) -> fit TPC (image and scene frames) and AP-RMS -> calibrate (conformal,
 #   alpha 0.05) -> evaluate -> write the report into runs/demo/ and print the results table.
-# GnnT is opt-in (DETECTORS=tpc,gnnt:cpu) to keep the demo short: its cpu preset adds about
-# 2 minutes here. The full GnnT study (ablations, learned baselines, seeds) is scripts/ablation.sh.
+# GnnT is opt-in (DETECTORS=tpc,gnnt:cpu) to keep the demo short: its cpu preset (40 epochs)
+# adds a few minutes of training here. The full GnnT study (ablations, learned baselines,
+# seeds, both tasks) is scripts/ablation.sh.
 # Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

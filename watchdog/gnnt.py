@@ -179,9 +179,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "transformer_heads": 2,  # head dim 16: CPU attention is much faster than with dim 8
         "ff_mult": 2,
         "dropout": 0.0,
-        "epochs": 20,
-        "patience": 4,
+        "epochs": 40,
+        "patience": 6,
         "train_stride": 2,
+        "max_windows_per_epoch": 12_000,  # bounds the cost for large datasets (10-minute budget)
         "segment": 32,
         "flow_hidden": 64,
         "flow_transforms": 2,
