@@ -18,10 +18,11 @@ name                      variant                                               
 Presets: ``paper`` (Table 6: m = 20, L = 15, d_h = 128, GATv2 2 × 8 heads, Transformer 4 × 8
 heads, AdamW 1e-3 / 1e-4, batch 256, 100 epochs), ``cpu`` and ``tiny`` (unit tests). ``cpu``
 keeps m = 20 and L = 15 but uses d_h = 32, GATv2 2 × 4 heads, a 2-layer 2-head Transformer,
-every 2nd window in runs of 32 consecutive windows (the GATv2 runs once per distinct frame)
-and at most 20 epochs: 100 table-setting-shaped episodes (T ≈ 458, C = 5) trained in 451 s on
-one thread of a shared 2-core machine, and a stream step at C = 8 takes ≈ 2 ms
-(``scripts/bench_gnnt.py``).
+every 2nd window in runs of 32 consecutive windows (the GATv2 runs once per distinct frame),
+at most 12,000 windows per epoch and 40 epochs (early stopping, patience 6): 100 simulated
+table-setting episodes (T ≈ 369, C = 5) trained in 306 s on 2 idle cores, and a stream step at
+C = 8 takes ≈ 2.1 ms (p50) / 2.9 ms (p99) on one thread (``scripts/bench_gnnt.py --data``).
+Twenty epochs, the earlier setting, left the model undertrained (docs/ablation.md).
 
 Failure score (prediction heads). Let ``ŷ_s[k]`` (C, 2) be the positions of step ``s + k``
 predicted from the window ending at step s (k = 1..L), ``p_t`` the observed image-normalised
