@@ -1,11 +1,10 @@
 #!/usr/bin/env bash
 # The main job, end to end, on the embedded default (set-up included):
 #   generate a small table-setting dataset in MuJoCo (rendered, with injected failures and benign
-#   variations) -> fit TPC (image and scene frames) and AP-RMS -> calibrate (conformal,
-#   alpha 0.05) -> evaluate -> write the report into runs/demo/ and print the results table.
-# GnnT is opt-in (DETECTORS=tpc,gnnt:cpu) to keep the demo short: its cpu preset (40 epochs)
-# adds a few minutes of training here. The full GnnT study (ablations, learned baselines,
-# seeds, both tasks) is scripts/ablation.sh.
+#   variations) -> fit TPC (image and scene frames), GnnT (cpu preset) and AP-RMS -> calibrate
+#   (conformal, alpha 0.05) -> evaluate -> write the report into runs/demo/ and print the
+#   results table. The full GnnT study (ablations, learned baselines, seeds, both tasks) is
+#   scripts/ablation.sh.
 # Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -14,7 +13,7 @@ source scripts/setup.sh
 t1=$(date +%s)
 
 OUT=${OUT:-runs/demo}
-DETECTORS=${DETECTORS:-tpc,tpc:scene,ap-rms}
+DETECTORS=${DETECTORS:-tpc,tpc:scene,gnnt:cpu,ap-rms}
 WORKERS=${WORKERS:-$(nproc)}
 .venv/bin/watchdog benchmark --task table_setting --out "$OUT" --detectors "$DETECTORS" \
   --train "${TRAIN:-25}" --calib "${CALIB:-20}" --test-per-mode "${TEST_PER_MODE:-2}" \
