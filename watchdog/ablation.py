@@ -199,20 +199,13 @@ def ablation_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
         f"TPR, TNR, MCC at the conformal threshold). {_seeds_line(agg, tasks)}.",
         "",
     ]
-    if t3:
-        md += [
-            "## Spatio-temporal architecture ablation (paper Table 3)",
-            "",
-            _table(agg, t3, tasks, TABLE3_ROWS),
-            "",
-        ]
-    if rest:
-        md += [
-            "## Other GnnT variants and detectors (same columns)",
-            "",
-            _table(agg, rest, tasks, OTHER_ROWS),
-            "",
-        ]
+    sections = (
+        ("Spatio-temporal architecture ablation (paper Table 3)", t3, TABLE3_ROWS),
+        ("Other GnnT variants and detectors (same columns)", rest, OTHER_ROWS),
+    )
+    for heading, rows, labels in sections:
+        if rows:
+            md += [f"## {heading}", "", _table(agg, rows, tasks, labels), ""]
     return "\n".join(md)
 
 
