@@ -32,10 +32,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from sim_tasks.mjcf import SceneVariation
+from sim_tasks.controller import minjerk
+from sim_tasks.mjcf import GEOM_SHAPES, SceneVariation
 from watchdog.errors import ConfigError
 
-from .base import BaseInjector, Hooks, Kind
+from .base import BaseInjector, Hooks, Kind, pick
 from .edits import MocapBody
 
 MOTIONS = ("static", "enters", "reaches")
@@ -60,12 +61,6 @@ _REACH_Z = {"table_setting": (0.40, 0.50), "conveyor_sorting": (0.52, 0.62)}
 _REACH_FROM_X = {"table_setting": (-0.75, 0.80), "conveyor_sorting": (-0.80, 0.80)}
 # When the reach starts, s (the episodes last ~20-30 s and ~9-14 s).
 _REACH_T0 = {"table_setting": (1.0, 14.0), "conveyor_sorting": (0.5, 6.0)}
-_SHAPE_NAMES = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
-
-
-def _minjerk(s: float) -> float:
-    s = min(max(s, 0.0), 1.0)
-    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
 def path_position(path: np.ndarray, t: float) -> np.ndarray:
@@ -74,7 +69,7 @@ def path_position(path: np.ndarray, t: float) -> np.ndarray:
         return path[0, 1:]
     for (ta, *a), (tb, *b) in itertools.pairwise(path):
         if t <= tb:
-            s = _minjerk((t - ta) / (tb - ta)) if tb > ta else 1.0
+            s = minjerk((t - ta) / (tb - ta)) if tb > ta else 1.0
             return np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
     return path[-1, 1:]
 
@@ -100,12 +95,12 @@ class DistractorInjector(BaseInjector):
 
     def sample(self, rng: np.random.Generator, scene: Any, plan: Any) -> dict[str, Any]:
         motions = self.config["motions"]
-        motion = str(motions[int(rng.integers(len(motions)))])
+        motion = pick(rng, motions)
         rgba = [*rng.uniform(0.05, 0.95, size=3).tolist(), 1.0]
         if motion == "reaches":
             return {"motion": motion, "rgba": rgba, **self._reach(rng, scene)}
         lo, hi = self.config["size"]
-        shape = str(_SHAPE_NAMES[int(rng.integers(len(_SHAPE_NAMES)))])
+        shape = pick(rng, tuple(GEOM_SHAPES))
         hxy = float(rng.uniform(lo, hi))
         hz = float(rng.uniform(lo, max(lo, min(hi * 1.5, 0.08))))
         size, zc = self._size(shape, hxy, hz)

@@ -15,15 +15,7 @@ from typing import Any
 import numpy as np
 
 from sim_tasks._gl import mujoco
-from sim_tasks.mjcf import SceneVariation, look_at_quat
-
-_SHAPES = {
-    "box": mujoco.mjtGeom.mjGEOM_BOX,
-    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
-}
+from sim_tasks.mjcf import SceneVariation, geom_type, look_at_quat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +46,9 @@ class MocapBody:
     yaw: float = 0.0
     tilt: float = 0.0
 
+    def __post_init__(self) -> None:
+        geom_type(self.shape, f"MocapBody {self.name!r}")  # fail at construction, not build
+
     @property
     def body_name(self) -> str:
         return f"distractor_{self.name}"
@@ -72,7 +67,7 @@ class MocapBody:
         size = [*self.size, 0.0, 0.0, 0.0][:3]
         body.add_geom(
             name=self.body_name,
-            type=_SHAPES[self.shape],
+            type=geom_type(self.shape, self.body_name),
             size=size,
             rgba=list(self.rgba),
             contype=0,

@@ -45,7 +45,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from watchdog.episode import NOMINAL, Episode
 from watchdog.metrics import average_precision, max_mcc
 from watchdog.registry import make_detector
-from watchdog.windows import build_windows, split_episodes
 
 IMAGE_SIZE = (480, 640)  # (H, W)
 FPS = 15.0
@@ -235,13 +234,9 @@ def main(argv: list[str] | None = None) -> int:
         t0, c0 = time.perf_counter(), time.process_time()
         det.fit(train)
         fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
-        cfg = det.resolved_config()  # type: ignore[attr-defined]
-        tr, _ = split_episodes(len(train), cfg.val_fraction, a.seed)  # as fit() splits
-        L = det._window_spec(cfg)[1]  # type: ignore[attr-defined]
-        n_win = len(build_windows([train[i] for i in tr], cfg.window, L, 1, cfg.train_stride))
-        if cfg.max_windows_per_epoch:
-            n_win = min(n_win, cfg.max_windows_per_epoch)
-        epochs_run = len(det.history_)  # type: ignore[attr-defined]
+        history = det.history_  # type: ignore[attr-defined]
+        epochs_run = len(history)
+        windows_seen = sum(h["windows"] for h in history)  # per epoch, as fit() drew them
         scores = [det.score(ep) for ep in test]
         y = np.concatenate([ep.labels for ep in test])
         s = np.concatenate(scores)
@@ -253,11 +248,11 @@ def main(argv: list[str] | None = None) -> int:
             "epochs_run": epochs_run,
             "fit_s": round(fit_s, 1),
             "fit_cpu_s": round(cpu_s, 1),
-            "windows_per_s": round(epochs_run * n_win / fit_s),
+            "windows_per_s": round(windows_seen / fit_s),
             **{k: round(v, 2) for k, v in lat.items()},
             "aupr": round(average_precision(y, s), 3),
             "mcc": round(max_mcc(y, s), 3),
-            "final_val_loss": det.history_[-1]["val_loss"],  # type: ignore[attr-defined]
+            "final_val_loss": history[-1]["val_loss"],
         }
         row["load_avg"] = round(os.getloadavg()[0], 1)  # other processes on the machine
         rows.append(row)

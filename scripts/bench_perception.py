@@ -4,7 +4,6 @@
     .venv/bin/python scripts/bench_perception.py generate --out runs/perception/ts --train 20 --calib 20
     .venv/bin/python scripts/bench_perception.py compare --data runs/perception/ts --tracker opencv
     .venv/bin/python scripts/bench_perception.py sam2-speed --image-size 256 --frames 10
-    .venv/bin/python scripts/bench_perception.py all --out runs/perception
 
 ``generate`` is a stand-in for ``watchdog generate --video`` (same layout: train/calib/test .h5
 with per-episode ``meta["video"]`` relative to the dataset directory, plus ``meta["init_boxes"]``,
@@ -166,6 +165,8 @@ def sam2_speed(
 
 
 def main(argv: list[str] | None = None) -> int:
+    from watchdog.dataset import atomic_write_json
+
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -222,13 +223,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(format_report(r))
         if a.json:
-            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(a.json).write_text(json.dumps(jsonable(r), indent=2) + "\n")
+            atomic_write_json(Path(a.json), jsonable(r))
         return 0
     r = sam2_speed(a.image_size, a.frames, a.objects, a.size, a.threads)
     print(json.dumps(r, indent=2))
     if a.json:
-        Path(a.json).write_text(json.dumps(r, indent=2) + "\n")
+        atomic_write_json(Path(a.json), r)
     return 0
 
 

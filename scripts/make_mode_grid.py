@@ -86,7 +86,9 @@ def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray,
                 # the frame the moved object is on its way (from a physics-only probe)
                 try:
                     probe = fi.make_episode(task, s, failure, benign, attempt=attempt)
-                except fi.InjectionError:
+                except fi.InjectionError as exc:
+                    if exc.retry == "scene":  # no attempt can pass on this scene seed
+                        break
                     continue
                 moved = probe.meta["injection"]["params"]["moved"]
                 grasp = next(
@@ -108,7 +110,9 @@ def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray,
                     attempt=attempt,
                     on_frame=keep,
                 )
-            except fi.InjectionError:
+            except fi.InjectionError as exc:
+                if exc.retry == "scene":
+                    break
                 continue
             idx = ep.T - 1 if want is None else want
             onset = "-" if ep.onset_step is None else str(ep.onset_step)

@@ -71,7 +71,8 @@ class PhaseInfo:
         return None
 
 
-def _minjerk(tau: float) -> float:
+def minjerk(tau: float) -> float:
+    """Minimum-jerk progress 10τ³ − 15τ⁴ + 6τ⁵ of τ clipped to [0, 1]."""
     tau = 0.0 if tau < 0.0 else 1.0 if tau > 1.0 else tau
     return tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
 
@@ -327,7 +328,7 @@ class ScriptedController:
         goal *and moving with it* (an object riding the belt).
         """
         name, task = self._name, self._task
-        s = _minjerk(self._t / self._T) if self._T > 0 else 1.0
+        s = minjerk(self._t / self._T) if self._T > 0 else 1.0
         goal = self._goal()
         if name in ("wait", "close"):
             self._pos = goal

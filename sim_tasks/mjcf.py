@@ -139,13 +139,20 @@ def gripper_constraints(objects: Sequence[str]) -> str:
 
 
 # ---------------------------------------------------------------------------------- variation
-_SHAPES = {
+GEOM_SHAPES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
     "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
     "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
     "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
     "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
 }
+
+
+def geom_type(shape: str, owner: str) -> Any:
+    """The ``mjtGeom`` of a shape name; an unknown one raises a one-line SimError."""
+    if shape not in GEOM_SHAPES:
+        raise SimError(f"{owner}: shape {shape!r} is not one of {sorted(GEOM_SHAPES)}")
+    return GEOM_SHAPES[shape]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,10 +180,7 @@ class Distractor:
     collide: bool = True
 
     def __post_init__(self) -> None:
-        if self.shape not in _SHAPES:
-            raise SimError(
-                f"Distractor {self.name!r}: shape {self.shape!r} is not one of {sorted(_SHAPES)}"
-            )
+        geom_type(self.shape, f"Distractor {self.name!r}")
         vals = [*self.size, *self.pos, *self.rgba, self.yaw]
         if not all(math.isfinite(float(v)) for v in vals) or min(self.size) <= 0:
             raise SimError(f"Distractor {self.name!r}: size/pos/rgba must be finite and size > 0")
@@ -250,7 +254,7 @@ class SceneVariation:
             size = list(d.size) + [0.0] * (3 - len(d.size))
             body.add_geom(
                 name=f"distractor_{d.name}",
-                type=_SHAPES[d.shape],
+                type=GEOM_SHAPES[d.shape],
                 size=size[:3],
                 rgba=list(d.rgba),
                 contype=1 if d.collide else 0,

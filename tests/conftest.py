@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from watchdog.dataset import write_split
 from watchdog.detector import BaseDetector
 from watchdog.episode import Episode
 from watchdog.synthetic import toy_dataset
@@ -45,3 +48,19 @@ class StepwiseNearestDetector(BaseDetector):
 @pytest.fixture(scope="session")
 def toy_data() -> tuple[list[Episode], list[Episode]]:
     return toy_dataset(12, 6, seed=3)
+
+
+def write_toy_splits(
+    d: Path, n_nominal: int, n_failures: int, *, seed: int, n_train: int, n_calib: int
+) -> Path:
+    """A toy dataset directory: the first nominal episodes train, the next calibrate, the rest
+    (with every failure) test."""
+    nom, fail = toy_dataset(n_nominal, n_failures, seed=seed)
+    splits = {
+        "train": nom[:n_train],
+        "calib": nom[n_train : n_train + n_calib],
+        "test": nom[n_train + n_calib :] + fail,
+    }
+    for split, eps in splits.items():
+        write_split(d / f"{split}.h5", eps, meta={"split": split})
+    return d

@@ -4,16 +4,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import write_toy_splits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from watchdog.ablation import METRICS, ablation_markdown, aggregate, load_runs
 from watchdog.benchmark import run_benchmark
 from watchdog.cli import main
-from watchdog.dataset import write_split
 from watchdog.errors import ConfigError, DatasetError
 from watchdog.report import build_report
-from watchdog.synthetic import toy_dataset
 
 KEYS = [k for _, k in METRICS]
 
@@ -137,11 +136,9 @@ def test_load_runs_errors(tmp_path):
 
 @pytest.fixture(scope="module")
 def toy_runs(tmp_path_factory):
-    data = tmp_path_factory.mktemp("abl_data")
-    nom, fail = toy_dataset(40, 6, seed=5)
-    write_split(data / "train.h5", nom[:16])
-    write_split(data / "calib.h5", nom[16:34])
-    write_split(data / "test.h5", nom[34:] + fail)
+    data = write_toy_splits(
+        tmp_path_factory.mktemp("abl_data"), 40, 6, seed=5, n_train=16, n_calib=18
+    )
     outs = []
     for s in (0, 1):
         out = tmp_path_factory.mktemp(f"abl_m{s}")

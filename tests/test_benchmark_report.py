@@ -6,15 +6,14 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import write_toy_splits
 
 from watchdog.benchmark import run_benchmark
 from watchdog.cli import main
-from watchdog.dataset import write_split
 from watchdog.online import OnlineMonitor
 from watchdog.pipeline import calibrate
 from watchdog.registry import make_detector
 from watchdog.report import build_report
-from watchdog.synthetic import toy_dataset
 
 CHROMIUM_FLAGS = [
     "--headless",
@@ -29,12 +28,9 @@ CHROMIUM_FLAGS = [
 
 @pytest.fixture(scope="module")
 def toy_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("toy_bench")
-    nom, fail = toy_dataset(50, 10, seed=21)
-    write_split(d / "train.h5", nom[:20])
-    write_split(d / "calib.h5", nom[20:42])
-    write_split(d / "test.h5", nom[42:] + fail)
-    return d
+    return write_toy_splits(
+        tmp_path_factory.mktemp("toy_bench"), 50, 10, seed=21, n_train=20, n_calib=22
+    )
 
 
 @pytest.fixture(scope="module")

@@ -4,20 +4,14 @@ import json
 
 import numpy as np
 import pytest
+from conftest import write_toy_splits
 
 from watchdog.cli import main
-from watchdog.dataset import write_split
-from watchdog.synthetic import toy_dataset
 
 
 @pytest.fixture(scope="module")
 def toy_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("toy")
-    nom, fail = toy_dataset(45, 8, seed=11)
-    write_split(d / "train.h5", nom[:15], meta={"split": "train"})
-    write_split(d / "calib.h5", nom[15:40], meta={"split": "calib"})
-    write_split(d / "test.h5", nom[40:] + fail, meta={"split": "test"})
-    return d
+    return write_toy_splits(tmp_path_factory.mktemp("toy"), 45, 8, seed=11, n_train=15, n_calib=25)
 
 
 def _run(capsys, *argv):

@@ -111,10 +111,10 @@ def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str
                 cell[k]["values"].append(None if v is None or not math.isfinite(v) else float(v))
     for dets in out.values():
         for cell in dets.values():
+            seeded = any(x is not None for x in cell["seeds"])
             for _, k in METRICS:
                 vals = np.array([v for v in cell[k]["values"] if v is not None], dtype=float)
                 cell[k]["mean"] = float(vals.mean()) if vals.size else None
-                seeded = any(x is not None for x in cell["seeds"])
                 cell[k]["std"] = float(vals.std(ddof=1)) if vals.size >= 2 and seeded else None
     return out
 
@@ -157,11 +157,10 @@ def _table(
         for t in tasks:
             for _, k in METRICS:
                 c = agg.get(t, {}).get(d)
-                m = None if c is None else c[k]["mean"]
-                if m is None:
+                if c is None or c[k]["mean"] is None:
                     cells.append("–")
                     continue
-                s = c[k]["std"] if c is not None else None
+                m, s = c[k]["mean"], c[k]["std"]
                 txt = pct(m)
                 if best.get((t, k)) == txt:
                     txt = f"**{txt}**"

@@ -66,6 +66,11 @@ def _ensure_data(
     return data_dir
 
 
+def _stem(detector: str) -> str:
+    """File name of a row's model and scores: ``name:preset`` -> ``name-preset``."""
+    return detector.replace(":", "-")
+
+
 def _fit_eval(
     spec: str,
     train: list[Episode],
@@ -96,8 +101,9 @@ def _fit_eval(
     if models is not None:
         from .pipeline import save_calibration
 
-        det.save(models / record["detector"].replace(":", "-"))
-        save_calibration(models / record["detector"].replace(":", "-"), cal)
+        model_dir = models / _stem(record["detector"])
+        det.save(model_dir)
+        save_calibration(model_dir, cal)
     return det, cal, record, scores
 
 
@@ -154,7 +160,7 @@ def run_benchmark(
         records.append(record)
         all_scores[record["detector"]] = scores
         write_scores(
-            out / "scores" / f"{record['detector'].replace(':', '-')}.npz",
+            out / "scores" / f"{_stem(record['detector'])}.npz",
             test,
             scores,
             np.inf if record["threshold"] is None else record["threshold"],

@@ -329,7 +329,7 @@ class FIDeL(BaseDetector):
         self.cost_std_ = max(sd, 1e-9 + 1e-6 * abs(mu))
 
     def _prepare(self) -> None:
-        """Derived lookup arrays (not persisted): squared norms, last frame per episode, costs."""
+        """Derived lookup arrays (not persisted): squared norms, last frame per episode."""
         self._mem_sq = (self.mem_feats_.astype(np.float64) ** 2).sum(-1)  # (M, P)
         E = len(self.episode_len_)
         last = np.zeros(E, np.int64)
@@ -365,7 +365,7 @@ class FIDeL(BaseDetector):
         """(C, P, P) ground costs ``M[c, i, j]`` between query patch i and patch j of memory
         frame ``cand[c]``; q is (P, D)."""
         x = q.astype(np.float64)
-        x_sq = (x**2).sum(1)[:, None] + self._pos_d2  # (P, P)
+        base = (x**2).sum(1)[:, None] + self._pos_d2  # (P, P): ‖x_i‖² + positional term
         out = np.empty((len(cand), len(x), len(x)))
         for s in range(0, len(cand), _BLOCK):
             c = cand[s : s + _BLOCK]
@@ -373,7 +373,7 @@ class FIDeL(BaseDetector):
             y = self.mem_feats_[c].astype(np.float64)  # (B, P, D)
             np.matmul(x, y.transpose(0, 2, 1), out=d2)  # (B, P, P): x_i . y_j
             d2 *= -2.0
-            d2 += x_sq
+            d2 += base
             d2 += self._mem_sq[c][:, None, :]
             np.maximum(d2, 0.0, out=d2)
             np.sqrt(d2, out=d2)

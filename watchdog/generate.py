@@ -70,10 +70,8 @@ from .dataset import SPLITS, EpisodeFile, atomic_write_json, write_split
 from .episode import NOMINAL, Episode
 from .errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 
-TASKS = ("table_setting", "conveyor_sorting")
 SPLIT_CODES = {"train": 0, "calib": 1, "test": 2}
 EXECUTORS = ("process", "ray")
-PERCEPTIONS = ("projection", "mask")
 ATTEMPTS_PER_SCENE = 5  # injector attempts on one scene seed before the scene is redrawn
 MAX_SCENES = 4  # scene seeds tried per episode before giving up
 CALIB_ALPHA = 0.05
@@ -236,9 +234,11 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
             if cfg.render:
                 with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
                     path = os.path.join(tmp, "episode.mp4") if cfg.video else None
+                    # check=False: the probe passed the checks, and the physics is asserted
+                    # equal to it below (this also skips a benign episode's nominal twin)
                     rendered = _make(
                         cfg.task, seed, job.failure, job.benign, render=True, video_path=path,
-                        perception=cfg.perception, attempt=attempt, **kw,
+                        perception=cfg.perception, attempt=attempt, check=False, **kw,
                     )  # fmt: skip
                     if path is not None:
                         video = Path(path).read_bytes()
@@ -274,11 +274,6 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
     )
 
 
-def _job_in_worker(job: Job, cfg: GenConfig) -> dict[str, Any]:
-    """Process-pool / Ray entry point (top level so it pickles by reference)."""
-    return run_job(job, cfg)
-
-
 # ----------------------------------------------------------------------------- executors
 OnResult = Callable[[Job, dict[str, Any]], None]
 
@@ -300,7 +295,7 @@ def _mp_context() -> Any:
 
 def _run_pool(jobs: Sequence[Job], cfg: GenConfig, workers: int, on_result: OnResult) -> None:
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context()) as pool:
-        futures = {pool.submit(_job_in_worker, job, cfg): job for job in jobs}
+        futures = {pool.submit(run_job, job, cfg): job for job in jobs}
         try:
             for fut in cf.as_completed(futures):
                 on_result(futures[fut], fut.result())
@@ -323,7 +318,7 @@ def _run_ray(jobs: Sequence[Job], cfg: GenConfig, workers: int, on_result: OnRes
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(_job_in_worker)
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
         cfg_ref = ray.put(cfg)
         todo = list(jobs)
         pending: dict[Any, Job] = {}
@@ -603,6 +598,8 @@ def generate_dataset(
         ConfigError: impossible counts, workers < 1, bad executor or perception, an existing
             output directory without ``resume`` / ``overwrite``, or resume with other settings.
     """
+    from failure_injectors import PERCEPTIONS, TASKS
+
     t_start = time.perf_counter()
     if task not in TASKS:
         raise UnknownNameError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
@@ -702,8 +699,7 @@ def generate_dataset(
         bar.close()
     gen_seconds = time.perf_counter() - t_gen
 
-    rows = _assemble(out, work, jobs, done, cfg, base)
-    stats = _resampling(rows)
+    stats = _assemble(out, work, jobs, done, cfg, base)
     shutil.rmtree(work, ignore_errors=True)
     return base | {
         "generated": len(pending),
@@ -724,8 +720,9 @@ def _assemble(
     done: Mapping[int, Episode],
     cfg: GenConfig,
     base: Mapping[str, Any],
-) -> list[dict[str, Any]]:
-    """Write the split files, move the videos, write the manifest; return its rows."""
+) -> dict[str, Any]:
+    """Write the split files, move the videos, write the manifest; return its resampling
+    statistics (:func:`_resampling`)."""
     final = work / "final"
     final.mkdir(parents=True, exist_ok=True)
     rows = [_row(job, done[i]) for i, job in enumerate(jobs)]
@@ -771,4 +768,4 @@ def _assemble(
         for p in videos.rglob("*.mp4"):
             if str(p) not in keep:
                 p.unlink()
-    return rows
+    return stats

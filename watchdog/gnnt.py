@@ -329,8 +329,8 @@ class _GnnTStream:
         det, cfg = self.det, self.cfg
         C, n = p.shape[0], len(self.preds)
         use_edge = cfg.score_edge_weight > 0 and C > 1
-        if n == 0:
-            return float(_reduce(np.zeros(C), None, np.zeros(()), v, cfg))
+        if n == 0:  # nothing predicts the first step
+            return 0.0
         k = np.arange(n)
         diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
         es = det.edge_scale_[:n, None] if use_edge else None

@@ -139,13 +139,11 @@ class FrameRing(Generic[_Item]):
         self.m = m
         self._items: deque[_Item] = deque(maxlen=m)
         self._first: _Item | None = None
-        self.count = 0
 
     def push(self, item: _Item) -> None:
         if self._first is None:
             self._first = item
         self._items.append(item)
-        self.count += 1
 
     def window(self) -> list[_Item]:
         assert self._first is not None, "push an item first"

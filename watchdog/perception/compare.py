@@ -54,8 +54,9 @@ def identity_switches(
     """CLEAR-MOT identity switches (Bernardin & Stiefelhagen 2008).
 
     Track c starts out matched to entity c (it was initialised on it). At each step, a
-    correspondence (entity, track) of the previous match that is still within ``gate_px`` is kept; the remaining valid entities and tracks are matched by the Hungarian
-    method on centroid distance, gated at ``gate_px``. A switch is counted when an entity is
+    correspondence (entity, track) of the previous match that is still within ``gate_px`` is
+    kept; the remaining valid entities and tracks are matched by the Hungarian method on
+    centroid distance, gated at ``gate_px``. A switch is counted when an entity is
     matched to a track other than the one it was last matched to.
 
     Args:
@@ -77,7 +78,7 @@ def identity_switches(
         match: dict[int, int] = {}
         for ent in range(C):  # keep last correspondences that are still valid
             trk = int(last[ent])
-            if trk >= 0 and gt_valid[t, ent] and valid[t, trk]:
+            if gt_valid[t, ent] and valid[t, trk]:
                 if np.linalg.norm(gt_positions[t, ent] - positions[t, trk]) <= gate_px:
                     match[ent] = trk
         used = set(match.values())
@@ -333,8 +334,7 @@ def track_split(
             raise DatasetError(
                 f"{data_dir}: episode {ep.episode_id!r} has no meta['video']; generate with --video"
             )
-        root = getattr(ep, "root", None)  # set by the dataset readers
-        video = Path(rel) if Path(rel).is_absolute() else Path(root or data_dir) / rel
+        video = Path(rel) if Path(rel).is_absolute() else Path(ep.root or data_dir) / rel
         boxes, present = oracle_boxes(ep)
         jobs.append((str(video), boxes, present, tracker, tracker_kwargs, ep.T))
     if workers > 1 and len(jobs) > 1:
