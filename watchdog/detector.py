@@ -36,6 +36,7 @@ from .errors import (
     UnknownNameError,
     WatchdogError,
 )
+from .params import ModelHeader, validate
 
 FORMAT_VERSION = 1
 
@@ -234,7 +235,8 @@ class BaseDetector:
         header = read_header(directory)
         if header["name"] != cls.name:
             raise DatasetError(f"{directory}: holds detector {header['name']!r}, not {cls.name!r}")
-        det = cls(**header["params"])
+        where = f"{directory / 'detector.json'} params"
+        det = cls(**validate(cls, header["params"], where, error=DatasetError))
         det.task_ = header["task"]
         det.entity_names_ = tuple(header["entity_names"])
         det.image_size_ = (int(header["image_size"][0]), int(header["image_size"][1]))
@@ -274,10 +276,9 @@ def read_header(directory: Path) -> dict[str, Any]:
     f = Path(directory) / "detector.json"
     if not f.is_file():
         raise DatasetError(f"{directory}: not a saved model (no detector.json)")
-    header = read_json(f)
-    for key in ("name", "format_version", "task", "entity_names", "image_size", "params"):
-        if key not in header:
-            raise DatasetError(f"{f}: missing field {key!r}")
+    header = validate(
+        ModelHeader, read_json(f), str(f), what="field", allow_extra=True, error=DatasetError
+    )
     if header["format_version"] != FORMAT_VERSION:
         raise DatasetError(
             f"{f}: format_version {header['format_version']} is not supported (expected {FORMAT_VERSION})"

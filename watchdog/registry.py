@@ -6,13 +6,17 @@ that module whose ``name`` attribute equals the key.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
+import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .detector import BaseDetector, read_header
-from .errors import NotAvailableError, UnknownNameError
+from .errors import ConfigError, DatasetError, NotAvailableError, UnknownNameError, WatchdogError
+from .params import validate
 
 DETECTOR_MODULES: dict[str, str] = {
     "tpc": "watchdog.tpc",
@@ -53,15 +57,81 @@ def detector_class(name: str) -> type[BaseDetector]:
     raise NotAvailableError(f"detector {name!r} is not implemented in {DETECTOR_MODULES[name]}")
 
 
-def make_detector(name: str, preset: str | None = None, **params: Any) -> BaseDetector:
-    """An unfitted detector; ``preset`` selects a named hyperparameter set where one exists."""
+def make_detector(
+    name: str, preset: str | None = None, *, where: str | None = None, **params: Any
+) -> BaseDetector:
+    """An unfitted detector; ``preset`` selects a named hyperparameter set where one exists.
+
+    ``params`` are checked against the class's ``__init__`` signature and annotations
+    (:func:`watchdog.params.validate`), and a torch detector's ``config`` against its config
+    dataclass, so a bad value fails here, before any data is read.
+
+    Args:
+        name: A registered detector name.
+        preset: A name of ``cls.PRESETS`` (or of a torch detector's presets).
+        where: Names the parameters' origin in error messages (default: the detector).
+        **params: Constructor arguments.
+
+    Raises:
+        UnknownNameError: Unknown detector or preset.
+        ConfigError: Unknown parameter, or a value of the wrong type or range.
+    """
     cls = detector_class(name)
+    where = where or f"detector {name!r}"
+    params = validate(cls, params, where)
+    _validate_config(cls, params.get("config"), where)
     if preset is not None:
-        return cls.from_preset(preset, **params)
-    return cls(**params)
+        if "preset" in params:
+            raise ConfigError(f"{where}: give the preset once (preset={preset!r} and in params)")
+        det = cls.from_preset(preset, **params)
+    else:
+        det = cls(**params)
+    resolve = getattr(det, "resolved_config", None)
+    if callable(resolve):  # torch detectors: preset names and config ranges, checked now
+        resolve()
+    return det
+
+
+def _validate_config(cls: type, config: Any, where: str) -> None:
+    """Type-check the overrides of a detector whose ``config`` fills a dataclass."""
+    config_cls = getattr(cls, "config_cls", None)
+    if isinstance(config, Mapping) and dataclasses.is_dataclass(config_cls):
+        validate(config_cls, config, where, what="config key")
+
+
+# Reading a corrupt payload fails in the detector's own loader with whatever numpy, zipfile,
+# safetensors or a missing key raises; a model directory is user input, so each becomes one
+# line naming the directory.
+_CORRUPT = (KeyError, IndexError, TypeError, ValueError, AttributeError, zipfile.BadZipFile)
 
 
 def load_detector(path: str | os.PathLike[str]) -> BaseDetector:
-    """Load a saved model directory, whichever detector it holds."""
+    """Load a saved model directory, whichever detector it holds.
+
+    Raises:
+        DatasetError: Not a model directory, or one whose header, arrays or weights are
+            missing, of the wrong type or unreadable (one line naming the file).
+    """
     header = read_header(Path(path))
-    return detector_class(header["name"]).load(path)
+    cls = detector_class(header["name"])
+    try:
+        return cls.load(path)
+    except WatchdogError:
+        raise
+    except Exception as exc:
+        if not isinstance(exc, _corrupt_errors()):
+            raise
+        raise DatasetError(f"{path}: corrupt {header['name']} model ({_one_line(exc)})") from None
+
+
+def _corrupt_errors() -> tuple[type[BaseException], ...]:
+    try:  # garbled weights.safetensors; the package comes with the torch extra only
+        from safetensors import SafetensorError
+    except ImportError:
+        return _CORRUPT
+    return (*_CORRUPT, SafetensorError)
+
+
+def _one_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[0] if lines else ''}"
