@@ -1,5 +1,7 @@
 """Benchmark files, floors, the HTML report in headless Chromium, and monitor == batch."""
 
+import csv
+import io
 import json
 import shutil
 import subprocess
@@ -58,6 +60,7 @@ def test_benchmark_files(bench):
         "pr_curves.png",
         "metrics_bars.png",
         "few_shot.png",
+        "episode_outcomes.png",
     ):
         assert (out / f).is_file(), f
     on_disk = json.loads((out / "results.json").read_text())
@@ -70,6 +73,27 @@ def test_benchmark_files(bench):
     )
     md = (out / "results.md").read_text()
     assert "| tpc |" in md and "misplacement / ap-rms" in md
+    header = next(ln for ln in md.splitlines() if ln.startswith("| detector |"))
+    assert "| det. | early | FAR | FAR nom. | FAR benign | delay s |" in header
+    assert "- **early**: failure episodes whose first alarm precedes the onset" in md
+
+
+def test_csv_rows_agree_with_json(bench):
+    out, results = bench
+    rows = list(csv.DictReader(io.StringIO((out / "results.csv").read_text())))
+    keys = ("early_alarm_rate", "nominal_false_alarm_rate", "false_alarm_rate", "n_benign")
+    for rec in results["results"]:
+        blocks = {("overall", "all"): rec}
+        blocks |= {("failure", m): b for m, b in rec["per_failure"].items()}
+        for (group, mode), block in blocks.items():
+            (row,) = [
+                r
+                for r in rows
+                if (r["detector"], r["group"], r["mode"]) == (rec["detector"], group, mode)
+            ]
+            for k in keys:
+                v = block["episode"][k]
+                assert (row[k] == "") if v is None else float(row[k]) == pytest.approx(v), k
     assert len(list((out / "traces").glob("*.png"))) >= 2
     assert (out / "scores" / "tpc.npz").is_file()
 
@@ -121,6 +145,9 @@ def test_report_renders_in_chromium(bench, tmp_path):
     n_img = int(dom.split('data-images="')[1].split('"')[0])
     assert n_img >= 4
     assert dom.count("<table") >= 2
+    assert "<th>early</th><th>FAR</th><th>FAR nom.</th><th>FAR benign</th>" in dom
+    assert "<dt>FAR benign</dt>" in dom  # the column legend
+    assert "episode_outcomes.png" in dom
     import matplotlib.image as mpimg
 
     img = mpimg.imread(shot)

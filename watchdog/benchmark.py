@@ -24,7 +24,7 @@ from .episode import Episode
 from .errors import ConfigError, DatasetError
 from .pipeline import calibrate, evaluate, jsonable, write_scores
 from .registry import make_detector
-from .tables import COLUMNS, overall_table, per_mode_table
+from .tables import COLUMNS, legend, overall_table, per_mode_table
 
 EXIT_BELOW_FLOOR = 3
 
@@ -107,10 +107,14 @@ def _fit_eval(
     return det, cal, record, scores
 
 
+#: Episode-block keys the CSV carries beyond the table columns.
+_CSV_EXTRA = ("miss_rate", "p90_delay_s", "n_failure", "n_nominal", "n_benign")
+
+
 def _csv_rows(records: Sequence[dict[str, Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    keys = [(g, k) for _, g, k in COLUMNS]
+    keys = [(c.group, c.key) for c in COLUMNS] + [("episode", k) for k in _CSV_EXTRA]
     w.writerow(["detector", "group", "mode", *(k for _, k in keys)])
     for r in records:
         blocks = [("overall", "all", r)]
@@ -195,7 +199,7 @@ def run_benchmark(
         "",
         f"alpha={alpha}, seed={seed}, sizes={results['sizes']}",
         "",
-        "## Overall (step level; episode detection rate, false-alarm rate, median delay)",
+        "## Overall (step level at the threshold; episode outcomes, false alarms, delay)",
         "",
         overall_table(results["results"]),
         "",
@@ -203,9 +207,13 @@ def run_benchmark(
         "",
         per_mode_table(results["results"]),
         "",
+        "Columns (episode rates are fractions; definitions in watchdog/metrics.py):",
+        "",
+        legend(),
+        "",
     ]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
-    _plots(out, results["results"], test, all_scores)
+    _plots(out, results["results"], test, all_scores, alpha)
     _videos(out, results["results"], test, all_scores, fitted)
     if train_sizes:
         plots.few_shot_curve(
@@ -239,12 +247,14 @@ def _plots(
     records: list[dict[str, Any]],
     test: list[Episode],
     all_scores: dict[str, list[np.ndarray]],
+    alpha: float,
 ) -> None:
     labels = np.concatenate([ep.labels for ep in test])
     curves = {r["detector"]: (labels, np.concatenate(all_scores[r["detector"]])) for r in records}
     aupr = {r["detector"]: r["step"]["aupr"] or 0.0 for r in records}
     plots.pr_curves(out / "pr_curves.png", curves, aupr)
     plots.metric_bars(out / "metrics_bars.png", records)
+    plots.episode_outcomes(out / "episode_outcomes.png", records, alpha)
     best = max(records, key=lambda r: r["step"]["aupr"] or 0.0)
     thr = best["threshold"] if best["threshold"] is not None else np.inf
     traces = out / "traces"

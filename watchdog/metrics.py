@@ -4,18 +4,44 @@ Step level, from continuous scores: AUPR (average precision, scikit-learn's defi
 maximum MCC over all thresholds (one sort, then cumulative counts). Step level, from the
 conformal decisions: TPR, TNR and MCC.
 
-Episode level, from the decisions: the detection rate on failure episodes, the false-alarm rate
-on nominal and benign episodes, and the detection delay in seconds. A failure episode counts as
-detected when its first alarm comes at or after the onset; a first alarm before the onset would
-have safe-stopped a robot that had not failed yet, so it counts as an early (false) alarm
-instead, and no delay is recorded for it.
+Episode level, from the decisions (``score > η``). Every episode has one outcome, fixed by its
+first alarm:
+
+- a **nominal** episode (no failure, no benign variation) or a **benign** episode (no failure,
+  at least one benign variation) is *false-alarmed* when it alarms at any step;
+- a **failure** episode is *detected* when its first alarm comes at or after the onset, *early*
+  when its first alarm comes before the onset (that alarm would have safe-stopped a robot that
+  had not failed yet, so it is a false alarm, not a detection, and records no delay), and
+  *missed* when it never alarms.
+
+The record's ``episode`` block holds:
+
+- ``detection_rate`` = detected / failure episodes;
+- ``early_alarm_rate`` = early / failure episodes;
+- ``miss_rate`` = missed / failure episodes (the three sum to 1);
+- ``nominal_false_alarm_rate`` = false-alarmed nominal / nominal episodes. This is the rate the
+  conformal threshold bounds by α (§3.4, B.4): only nominal test episodes are exchangeable
+  with the nominal calibration episodes;
+- ``benign_false_alarm_rate`` = false-alarmed benign / benign episodes (no guarantee: a benign
+  variation shifts the distribution away from the calibration data);
+- ``false_alarm_rate`` = (false-alarmed nominal + false-alarmed benign + early failure
+  episodes) / (nominal + benign + failure episodes whose onset is after step 0). Every episode
+  that had at least one step before any failure had the chance to raise a false alarm, so it
+  is counted; a failure episode with onset 0 has no such step and is left out of this rate;
+- ``median_delay_s``, ``p90_delay_s``: (first alarm − onset) / fps over detected episodes;
+- ``n_failure``, ``n_nominal``, ``n_benign``: the episode counts behind the rates.
+
+A rate with an empty denominator is NaN (``null`` in JSON, "–" in tables).
 
 Per failure mode, metrics use that mode's episodes together with every nominal and benign test
-episode, so each mode's row has the same negatives.
+episode, so each mode's row has the same negatives (and the same nominal and benign FARs); its
+``false_alarm_rate`` adds that mode's early alarms. Per benign variation, metrics use the
+episodes under that variation (``"none"``: the plain nominal ones).
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -90,29 +116,65 @@ def step_metrics(
     return {"aupr": average_precision(y, s), "max_mcc": max_mcc(y, s), **binary_metrics(y, d)}
 
 
+def episode_outcome(onset: int | None, first_alarm: int | None, benign: bool = False) -> str:
+    """The outcome of one episode (module docstring): ``"detected"``, ``"early"`` or
+    ``"missed"`` for a failure episode; ``"nominal_alarm"``, ``"nominal_quiet"``,
+    ``"benign_alarm"`` or ``"benign_quiet"`` for an episode without failure."""
+    if onset is None:
+        return ("benign" if benign else "nominal") + ("_quiet" if first_alarm is None else "_alarm")
+    if first_alarm is None:
+        return "missed"
+    return "early" if first_alarm < onset else "detected"
+
+
 def episode_metrics(
-    onsets: Sequence[int | None], first_alarms: Sequence[int | None], fps: Sequence[float]
+    onsets: Sequence[int | None],
+    first_alarms: Sequence[int | None],
+    fps: Sequence[float],
+    benign: Sequence[bool] | None = None,
 ) -> dict[str, float]:
-    """Detection rate, false-alarm rate and delay statistics (seconds)."""
-    detected, delays, n_fail, n_ok, false_alarms = 0, [], 0, 0, 0
-    for onset, alarm, f in zip(onsets, first_alarms, fps, strict=True):
-        if onset is None:
-            n_ok += 1
-            false_alarms += alarm is not None
-        else:
-            n_fail += 1
-            if alarm is not None and alarm >= onset:
-                detected += 1
-                delays.append((alarm - onset) / f)
-    d = np.asarray(delays)
+    """Episode outcome rates and delays (seconds), as defined in the module docstring.
+
+    Args:
+        onsets: Failure onset step per episode, None for an episode without failure.
+        first_alarms: First alarming step per episode, None when it never alarms.
+        fps: Frames per second per episode (for the delays).
+        benign: Per episode, whether it runs under a benign variation; it only matters for
+            episodes without failure. None: every such episode is plain nominal.
+    """
+    flags = [False] * len(onsets) if benign is None else list(benign)
+    rows = list(zip(onsets, first_alarms, fps, flags, strict=True))
+    outcomes = [episode_outcome(o, a, b) for o, a, _, b in rows]
+    c = Counter(outcomes)
+    n_fail = c["detected"] + c["early"] + c["missed"]
+    n_nom = c["nominal_alarm"] + c["nominal_quiet"]
+    n_ben = c["benign_alarm"] + c["benign_quiet"]
+    # every episode with a step before any failure could raise a false alarm; onset 0 cannot
+    chances = n_nom + n_ben + sum(o is not None and o > 0 for o in onsets)
+    delays = np.array(
+        [
+            (a - o) / f
+            for (o, a, f, _), k in zip(rows, outcomes, strict=True)
+            if k == "detected" and o is not None and a is not None  # "detected" implies both
+        ]
+    )
     return {
-        "detection_rate": detected / n_fail if n_fail else float("nan"),
-        "false_alarm_rate": false_alarms / n_ok if n_ok else float("nan"),
-        "median_delay_s": float(np.median(d)) if d.size else float("nan"),
-        "p90_delay_s": float(np.percentile(d, 90)) if d.size else float("nan"),
+        "detection_rate": _rate(c["detected"], n_fail),
+        "early_alarm_rate": _rate(c["early"], n_fail),
+        "miss_rate": _rate(c["missed"], n_fail),
+        "false_alarm_rate": _rate(c["nominal_alarm"] + c["benign_alarm"] + c["early"], chances),
+        "nominal_false_alarm_rate": _rate(c["nominal_alarm"], n_nom),
+        "benign_false_alarm_rate": _rate(c["benign_alarm"], n_ben),
+        "median_delay_s": float(np.median(delays)) if delays.size else float("nan"),
+        "p90_delay_s": float(np.percentile(delays, 90)) if delays.size else float("nan"),
         "n_failure": n_fail,
-        "n_nominal": n_ok,
+        "n_nominal": n_nom,
+        "n_benign": n_ben,
     }
+
+
+def _rate(k: int, n: int) -> float:
+    return k / n if n else float("nan")
 
 
 def evaluate_scores(
@@ -143,6 +205,7 @@ def evaluate_scores(
                 [episodes[i].onset_step for i in idx],
                 [first[i] for i in idx],
                 [episodes[i].fps for i in idx],
+                [bool(episodes[i].benign) for i in idx],
             ),
         }
 

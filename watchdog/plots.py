@@ -65,6 +65,43 @@ def metric_bars(path: Path, records: Sequence[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
+def episode_outcomes(path: Path, records: Sequence[dict[str, Any]], alpha: float) -> None:
+    """Per detector: how its failure episodes end (detected / early alarm / missed, stacked)
+    and its nominal and benign false-alarm rates against α (definitions: watchdog.metrics)."""
+    plt = _plt()
+
+    def get(r: dict[str, Any], k: str) -> float:
+        v = r["episode"].get(k)
+        return float("nan") if v is None else float(v)
+
+    names = [r["detector"] for r in records]
+    x = np.arange(len(names))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(max(8.0, 1.4 * len(names) + 4), 4))
+    bottom = np.zeros(len(names))
+    for key, lab, colour in (
+        ("detection_rate", "detected", "tab:green"),
+        ("early_alarm_rate", "early alarm", "tab:orange"),
+        ("miss_rate", "missed", "tab:gray"),
+    ):
+        h = np.nan_to_num([get(r, key) for r in records])  # NaN: no failure episode
+        ax1.bar(x, h, 0.6, bottom=bottom, label=lab, color=colour)
+        bottom += h
+    ax1.set(ylim=(0, 1.3), ylabel="fraction of failure episodes", title="Failure episodes")
+    for dx, lab in ((-0.2, "nominal"), (0.2, "benign")):
+        h = np.array([get(r, f"{lab}_false_alarm_rate") for r in records])
+        bars = ax2.bar(x + dx, np.nan_to_num(h), 0.4, label=lab)
+        ax2.bar_label(bars, ["–" if v != v else f"{v:.2f}" for v in h], fontsize=7)
+    ax2.axhline(alpha, color="red", ls="--", lw=1, label=f"α = {alpha}")
+    ax2.set(ylim=(0, 1.3), ylabel="fraction of episodes with an alarm", title="False alarms")
+    for ax in (ax1, ax2):
+        ax.set_xticks(x, names, rotation=30, ha="right")
+        ax.set_yticks(np.linspace(0, 1, 6))  # headroom above 1 is for the legend
+        ax.legend(fontsize=8, ncol=3, loc="upper center")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def score_trace(
     path: Path, episode: Episode, score: np.ndarray, threshold: float, detector: str
 ) -> None:
@@ -78,7 +115,13 @@ def score_trace(
         above = np.nonzero(score > threshold)[0]
         if above.size:
             ax.axvline(t[above[0]], color="red", lw=0.8, alpha=0.6)
-            ax.plot(t[above[0]], score[above[0]], "rv", label="first alarm")
+            early = episode.onset_step is not None and above[0] < episode.onset_step
+            ax.plot(
+                t[above[0]],
+                score[above[0]],
+                "rv",
+                label="first alarm (early: a false alarm)" if early else "first alarm",
+            )
     if episode.onset_step is not None:
         ax.axvline(
             episode.onset_step / episode.fps, color="k", ls=":", lw=1.2, label="injection onset"

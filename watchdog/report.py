@@ -17,6 +17,7 @@ from typing import Any
 
 from .dataset import atomic_write_bytes, read_json
 from .errors import DatasetError
+from .tables import COLUMNS
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2rem auto;max-width:1100px;color:#222;background:#fff}
@@ -28,6 +29,8 @@ img{max-width:100%;border:1px solid #ddd;margin:.3rem}
 .grid{display:flex;flex-wrap:wrap;gap:.5rem}
 .grid figure{margin:0;width:48%}
 video{max-width:100%}
+.legend{display:grid;grid-template-columns:max-content 1fr;gap:.1rem 1rem;font-size:.85rem}
+.legend dt{font-weight:600}.legend dd{margin:0}
 """
 
 _CHECK = """
@@ -40,6 +43,21 @@ window.addEventListener('load', function () {
 });
 </script>
 """
+
+
+_FIGURES = ("pr_curves.png", "metrics_bars.png", "episode_outcomes.png", "few_shot.png")
+
+
+def _legend() -> str:
+    """What each table column measures (the same specs the tables are built from)."""
+    items = "".join(
+        f"<dt>{html.escape(c.label)}</dt><dd>{html.escape(c.description)}</dd>" for c in COLUMNS
+    )
+    return (
+        "<h3>Columns</h3><p>Episode rates are fractions of episodes; a failure episode is "
+        "detected, alarmed early or missed, and an early alarm counts as a false alarm.</p>"
+        f"<dl class='legend'>{items}</dl>"
+    )
 
 
 def markdown_table_to_html(md: str) -> str:
@@ -105,6 +123,8 @@ def build_report(results_dir: Path) -> Path:
         parts.append("<h1>robot-watchdog ablation study</h1>")
     for heading, table in _tables_from_md(md):
         parts += [f"<h2>{html.escape(heading)}</h2>", table]
+    if results:
+        parts.append(_legend())
     extra_md = sorted(p for p in d.glob("*.md") if p.name != "results.md")
     for p in extra_md:
         text = p.read_text()
@@ -113,7 +133,7 @@ def build_report(results_dir: Path) -> Path:
             parts.append(f"<p>{html.escape(intro[0])}</p>")
         for heading, table in _tables_from_md(text):
             parts += [f"<h2>{html.escape(heading)}</h2>", table]
-    figs = [p for p in ("pr_curves.png", "metrics_bars.png", "few_shot.png") if (d / p).is_file()]
+    figs = [p for p in _FIGURES if (d / p).is_file()]
     if figs:
         parts.append("<h2>Plots</h2><div class='grid'>")
         parts += [

@@ -1,19 +1,64 @@
-"""Markdown tables of evaluate records, in the shape of the paper's Fig. 4/9."""
+"""Markdown tables of evaluate records, in the shape of the paper's Fig. 4/9.
+
+Every table, the CSV of ``watchdog benchmark`` and the legend under the tables are built from
+one list of column specs, :data:`COLUMNS`; a new column is one more :class:`Column` there (or a
+``columns=`` argument), never a copy of the table code. The episode-level definitions are those
+of :mod:`watchdog.metrics`.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
-COLUMNS = (
-    ("AUPR", "step", "aupr"),
-    ("max-MCC", "step", "max_mcc"),
-    ("TPR", "step", "tpr"),
-    ("TNR", "step", "tnr"),
-    ("MCC", "step", "mcc"),
-    ("det. rate", "episode", "detection_rate"),
-    ("FAR", "episode", "false_alarm_rate"),
-    ("delay s", "episode", "median_delay_s"),
+
+class Column(NamedTuple):
+    """One table column: header label, record block (``"step"``/``"episode"``), key, meaning."""
+
+    label: str
+    group: str
+    key: str
+    description: str
+
+
+COLUMNS: tuple[Column, ...] = (
+    Column("AUPR", "step", "aupr", "step-level average precision of the scores"),
+    Column("max-MCC", "step", "max_mcc", "step-level MCC at the best threshold"),
+    Column("TPR", "step", "tpr", "step-level true-positive rate at the conformal threshold"),
+    Column("TNR", "step", "tnr", "step-level true-negative rate at the conformal threshold"),
+    Column("MCC", "step", "mcc", "step-level MCC at the conformal threshold"),
+    Column(
+        "det.",
+        "episode",
+        "detection_rate",
+        "failure episodes whose first alarm is at or after the onset",
+    ),
+    Column(
+        "early",
+        "episode",
+        "early_alarm_rate",
+        "failure episodes whose first alarm precedes the onset (a false alarm, not a detection)",
+    ),
+    Column(
+        "FAR",
+        "episode",
+        "false_alarm_rate",
+        "false alarms (nominal, benign, early-alarmed failure episodes) / episodes with a step "
+        "before any failure",
+    ),
+    Column(
+        "FAR nom.",
+        "episode",
+        "nominal_false_alarm_rate",
+        "plain nominal episodes with any alarm (the rate α bounds)",
+    ),
+    Column(
+        "FAR benign",
+        "episode",
+        "benign_false_alarm_rate",
+        "benign-variation episodes with any alarm",
+    ),
+    Column("delay s", "episode", "median_delay_s", "median delay of the detected episodes"),
 )
 
 
@@ -25,31 +70,46 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _row(label: str, block: dict[str, Any]) -> str:
-    return "| " + " | ".join([label, *(_fmt(block[g].get(k)) for _, g, k in COLUMNS)]) + " |"
+def _row(label: str, block: dict[str, Any], columns: Sequence[Column]) -> str:
+    cells = (_fmt(block.get(c.group, {}).get(c.key)) for c in columns)
+    return "| " + " | ".join([label, *cells]) + " |"
 
 
-def _header(first: str) -> list[str]:
-    names = [first, *(c[0] for c in COLUMNS)]
+def _header(first: str, columns: Sequence[Column]) -> list[str]:
+    names = [first, *(c.label for c in columns)]
     return ["| " + " | ".join(names) + " |", "|" + "|".join("---" for _ in names) + "|"]
 
 
-def overall_table(records: Sequence[dict[str, Any]]) -> str:
-    """One row per detector, pooled over every test episode."""
-    return "\n".join([*_header("detector"), *(_row(r["detector"], r) for r in records)])
+def _detector(record: dict[str, Any]) -> str:
+    return str(record["detector"])
 
 
-def per_mode_table(records: Sequence[dict[str, Any]]) -> str:
-    """One row per (failure mode or benign variation, detector)."""
-    lines = _header("mode / detector")
-    modes = sorted({m for r in records for m in r.get("per_failure", {})})
-    for m in modes:
-        for r in records:
-            if m in r["per_failure"]:
-                lines.append(_row(f"{m} / {r['detector']}", r["per_failure"][m]))
-    benign = sorted({b for r in records for b in r.get("per_benign", {})})
-    for b in benign:
-        for r in records:
-            if b in r.get("per_benign", {}):
-                lines.append(_row(f"benign:{b} / {r['detector']}", r["per_benign"][b]))
+def overall_table(
+    records: Sequence[dict[str, Any]],
+    columns: Sequence[Column] = COLUMNS,
+    label: Callable[[dict[str, Any]], str] = _detector,
+) -> str:
+    """One row per record (detector), pooled over every test episode."""
+    rows = [_row(label(r), r, columns) for r in records]
+    return "\n".join([*_header("detector", columns), *rows])
+
+
+def per_mode_table(
+    records: Sequence[dict[str, Any]],
+    columns: Sequence[Column] = COLUMNS,
+    label: Callable[[dict[str, Any]], str] = _detector,
+) -> str:
+    """One row per (failure mode or benign variation, record)."""
+    lines = _header("mode / detector", columns)
+    for key, prefix in (("per_failure", ""), ("per_benign", "benign:")):
+        names = sorted({m for r in records for m in r.get(key, {})})
+        for m in names:
+            for r in records:
+                if m in r.get(key, {}):
+                    lines.append(_row(f"{prefix}{m} / {label(r)}", r[key][m], columns))
     return "\n".join(lines)
+
+
+def legend(columns: Sequence[Column] = COLUMNS) -> str:
+    """A Markdown bullet list: each column label and what it measures."""
+    return "\n".join(f"- **{c.label}**: {c.description}" for c in columns)
