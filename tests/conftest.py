@@ -1,8 +1,24 @@
-"""Shared fixtures and small test-only detectors."""
+"""Shared fixtures, small test-only detectors, and the suite's environment policy.
+
+Environment policy (README, "Tests"):
+
+* MuJoCo with offscreen rendering is required, never optional: before collection the suite
+  imports ``sim_tasks`` (which picks ``MUJOCO_GL``) and renders one frame; if that fails the
+  run stops with one :class:`pytest.UsageError` naming ``MUJOCO_GL`` and ``scripts/setup.sh``.
+  The project's own packages are imported directly by the tests (no ``importorskip``).
+* Optional third-party extras (torch, torch_geometric, zuko, cv2, imageio_ffmpeg, transformers,
+  hydra, sam2, pyarrow, ray): on a developer's machine a test whose extra is missing may skip
+  (``pytest.importorskip``). With ``CI=true`` every skip fails the run (so a missing extra, which
+  ``scripts/setup.sh`` always installs, is an error), except the reasons in
+  :data:`CI_ALLOWED_SKIPS`: packages that cannot be installed on the project's stack at all.
+"""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Generator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -64,3 +80,72 @@ def write_toy_splits(
     for split, eps in splits.items():
         write_split(d / f"{split}.h5", eps, meta={"split": split})
     return d
+
+
+# ----------------------------------------------------------------------------- environment policy
+# Skip reasons CI accepts (prefix match): a package that cannot be installed next to the
+# project's pinned stack, with the reason spelt out where the test skips.
+CI_ALLOWED_SKIPS = ("lerobot-dataset unavailable:",)
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def _require_mujoco() -> None:
+    """Import MuJoCo the way the package does and render one offscreen frame, or stop the run."""
+    try:
+        # sim_tasks first: it chooses MUJOCO_GL before mujoco is imported
+        from sim_tasks.render import FrameRenderer, mujoco
+
+        model = mujoco.MjModel.from_xml_string(
+            '<mujoco><worldbody><camera name="c" pos="0 0 1"/><geom size=".1"/></worldbody>'
+            "</mujoco>"
+        )
+        r = FrameRenderer(model, "c", 8, 8, np.zeros(1, np.int32), 1)
+        r.update(mujoco.MjData(model))
+        r.render_rgb()
+        r.close()
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise pytest.UsageError(
+            f"MuJoCo offscreen rendering is unavailable (MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL')!r}): {type(exc).__name__}: {first}. The tests need "
+            "it: run 'bash scripts/setup.sh' (installs mujoco, picks MUJOCO_GL=egl or osmesa), "
+            "or set MUJOCO_GL=egl (Mesa EGL) / MUJOCO_GL=osmesa (libosmesa6)."
+        ) from None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    _require_mujoco()
+
+
+def _skip_reason(rep: Any) -> str:
+    lr = rep.longrepr
+    return str(lr[2]) if isinstance(lr, tuple) and len(lr) == 3 else str(lr)
+
+
+def _fail_skip_in_ci(rep: Any) -> None:
+    """With CI=true, turn a skip (not an xfail) into a failure unless its reason is allowed."""
+    if not (_in_ci() and rep.skipped and not hasattr(rep, "wasxfail")):
+        return
+    reason = _skip_reason(rep).removeprefix("Skipped: ")
+    if reason.startswith(CI_ALLOWED_SKIPS):
+        return
+    rep.outcome = "failed"
+    rep.longrepr = (
+        f"skipped under CI=true ({reason}): CI runs every test; install what it needs "
+        "(scripts/setup.sh installs every extra)"
+    )
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Generator[None, Any, None]:
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector) -> Generator[None, Any, None]:
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sim_tasks
 from watchdog.detector import check_detector
 from watchdog.episode import Episode
 from watchdog.errors import ConfigError, DatasetError
@@ -19,8 +20,6 @@ from watchdog.features import HistHogExtractor, make_extractor, patch_centres
 from watchdog.fidel import FIDeL, heatmap_overlay, read_frame, write_heatmap
 from watchdog.registry import make_detector
 from watchdog.video import read_video
-
-sim_tasks = pytest.importorskip("sim_tasks")
 
 N_FRAMES = 30
 SIZE = (96, 96)

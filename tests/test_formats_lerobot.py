@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sim_tasks
+
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
@@ -143,9 +145,6 @@ def test_v3_write_is_atomic_and_refuses_existing(tmp_path, splits):
 
 
 def test_sim_rollout_round_trips(tmp_path):
-    sim_tasks = pytest.importorskip("sim_tasks")
-    if not hasattr(sim_tasks, "rollout"):
-        pytest.skip("sim_tasks.rollout not available")
     scene = sim_tasks.make_scene("table_setting")
     ep = sim_tasks.rollout(scene, 3)
     ep = ep.replace(meta={**ep.meta, "model_xml": scene.mjcf()})
@@ -520,21 +519,55 @@ def test_v3_copies_episode_videos(tmp_path, splits):
     assert not (tmp_path / "lr2").exists()
 
 
-def test_loads_with_lerobot_dataset_when_installed(tmp_path, splits):
-    """Optional: the real ``LeRobotDataset`` reads what we write (skipped without lerobot)."""
+# Why the real loader cannot run on this project's stack (conftest.CI_ALLOWED_SKIPS accepts it):
+# lerobot-dataset 0.4.4 (the standalone LeRobotDataset; import name ``ledataset``) imports
+# torchvision at module level, whose PyPI wheels are CUDA builds that fail next to CPU torch
+# ("operator torchvision::nms does not exist"), and pins huggingface-hub<0.36 where
+# transformers 5 needs >=2.4 (pip: ResolutionImpossible); 0.5.0 needs Python >= 3.12, numpy < 2.3
+# and torchvision < 0.26; the full ``lerobot`` 0.5 needs Python >= 3.12 too.
+LEROBOT_UNAVAILABLE = (
+    "lerobot-dataset unavailable: LeRobotDataset needs torchvision (no CPU wheel on PyPI) and "
+    "huggingface-hub<0.36 (transformers 5 needs >=2.4)"
+)
+
+
+def _lerobot_dataset_cls():
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except Exception:
+    except ImportError:
         try:
             from ledataset.datasets.lerobot_dataset import LeRobotDataset
-        except Exception:
-            pytest.skip("lerobot is not installed")
+        except ImportError as exc:
+            pytest.skip(f"{LEROBOT_UNAVAILABLE} ({exc})")
+    return LeRobotDataset
+
+
+def test_real_lerobot_dataset_reads_the_v3_export(tmp_path, splits):
+    """The real ``LeRobotDataset`` reads every frame of what we write, and its window queries."""
+    LeRobotDataset = _lerobot_dataset_cls()
     d = tmp_path / "lr"
     write_dataset(splits, d, "lerobot")
     ds = LeRobotDataset("local/watchdog", root=d)
-    assert ds.num_episodes == 13 and len(ds) == sum(e.T for v in splits.values() for e in v)
-    item = ds[len(ds) - 1]
-    assert item["task"] == "toy_pick_place" and int(item["label"]) == 1
+    eps = [e for s in ("train", "calib", "test") for e in splits[s]]
+    assert ds.num_episodes == len(eps) == 13 and len(ds) == sum(e.T for e in eps)
+    assert ds.meta.info["splits"] == {"train": "0:5", "calib": "5:7", "test": "7:13"}
+    k = 0
+    for i, ep in enumerate(eps):
+        for t in range(ep.T):
+            item = ds[k]
+            assert (int(item["episode_index"]), int(item["frame_index"])) == (i, t)
+            assert item["task"] == "toy_pick_place" and int(item["label"]) == ep.labels[t]
+            np.testing.assert_allclose(item[lr.TRACKS].numpy(), ep.positions[t].ravel(), 1e-6)
+            assert item[lr.TRACKS_VALID].numpy().tolist() == ep.valid[t].tolist()
+            np.testing.assert_allclose(item[lr.ACTION].numpy(), ep.actions[t], 1e-6)
+            k += 1
+    # a causal window through the loader's delta_timestamps, padded before the episode start
+    win = LeRobotDataset(
+        "local/watchdog", root=d, delta_timestamps={lr.TRACKS: [-2 / 15, -1 / 15, 0.0]}
+    )
+    first = win[0]
+    assert first[lr.TRACKS].shape == (3, 6)
+    assert first[f"{lr.TRACKS}_is_pad"].tolist() == [True, True, False]
 
 
 def test_errors_are_watchdog_errors(tmp_path):

@@ -11,12 +11,11 @@ import warnings
 import numpy as np
 import pytest
 
-fi = pytest.importorskip("failure_injectors")
-
-import watchdog.generate as gen  # noqa: E402
-from watchdog.cli import main  # noqa: E402
-from watchdog.dataset import load_split  # noqa: E402
-from watchdog.errors import ConfigError, UnknownNameError  # noqa: E402
+import failure_injectors as fi
+import watchdog.generate as gen
+from watchdog.cli import main
+from watchdog.dataset import load_split
+from watchdog.errors import ConfigError, UnknownNameError
 
 TASK = "conveyor_sorting"  # the shorter episodes
 SMALL = {"n_train": 2, "n_calib": 1, "n_test_per_mode": 1}

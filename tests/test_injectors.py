@@ -9,10 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-fi = pytest.importorskip("failure_injectors")
-
-from watchdog.errors import ConfigError, UnknownNameError  # noqa: E402
-from watchdog.generate import GenConfig, Job, run_job  # noqa: E402
+import failure_injectors as fi
+from watchdog.errors import ConfigError, UnknownNameError
+from watchdog.generate import GenConfig, Job, run_job
 
 FIELDS = ("positions", "valid", "world_positions", "actions", "proprio")
 CASES = [
@@ -222,3 +221,77 @@ def test_failure_and_benign_combine() -> None:
     assert ep.meta["benign_params"] == alone.meta["benign_params"]
     k = ep.onset_step
     np.testing.assert_array_equal(ep.positions[:k], alone.positions[:k])
+
+
+# ------------------------------------------------------------------ localisation ground truth
+# The entities each failure acts on (issue #22), from its params; benign variations: none.
+AFFECTED = {
+    "misplacement": lambda p: [p["obj"]],
+    "swap": lambda p: list(p["pair"]),
+    "drop": lambda p: [p["obj"]],
+    "missed_object": lambda p: [p["obj"]],
+    "wrong_bin": lambda p: [p["obj"]],
+    "order_violation": lambda p: [p["moved"], p["before"]],
+}
+
+
+@pytest.mark.parametrize(("task", "mode"), CASES, ids=IDS)
+def test_affected_entities_recorded(made, task, mode) -> None:
+    ep = made[(task, mode)].ep
+    row = ep.summary()
+    if mode not in fi.FAILURES:
+        assert ep.affected == () and row["affected"] == []
+        for name, params in ep.meta["benign_params"].items():
+            assert fi.make_injector(name, task).affected(params) == []
+        return
+    inj = ep.meta["injection"]
+    want = AFFECTED[mode](inj["params"])
+    assert inj["affected"] == want == list(ep.affected) == row["affected"]
+    assert set(want) <= set(ep.entity_names) and "gripper" not in want
+    assert len(set(want)) == len(want) == (2 if mode in ("swap", "order_violation") else 1)
+    if mode == "order_violation":  # the jumper is picked where the nominal plan picks `before`
+        i = inj["params"]["index"]
+        assert ep.meta["outcome"]["picked"][i] == want[0]
+        assert made[(task, "nominal")].ep.meta["outcome"]["picked"][i] == want[1]
+    assert ep.prefix(ep.onset_step).affected == ()  # cut before the onset: nominal, no truth
+
+
+def _departures(ep, twin, tol: float = 1e-3) -> dict[str, int]:
+    """First step each entity's world position is more than ``tol`` m from the twin's."""
+    n = min(ep.T, twin.T)
+    d = np.linalg.norm(ep.world_positions[:n] - twin.world_positions[:n], axis=-1)  # (n, C)
+    return {
+        name: int(np.argmax(d[:, c] > tol))
+        for c, name in enumerate(ep.entity_names)
+        if (d[:, c] > tol).any()
+    }
+
+
+@pytest.mark.parametrize(
+    ("task", "mode"), FAILURE_CASES, ids=[f"{t}-{m}" for t, m in FAILURE_CASES]
+)
+def test_affected_entities_are_the_first_to_depart(made, task, mode) -> None:
+    # The ground truth agrees with the physics: the first object to move differently from
+    # the nominal twin is an affected one, and every affected entity does move differently,
+    # except that a skipped object only departs once the twin picks it, which can come after
+    # the (shorter) injected recording has ended (conveyor_sorting seed 7: only the gripper
+    # departs); these seeds have it.
+    m = made[(task, mode)]
+    dep = _departures(m.ep, m.twin)
+    assert set(m.ep.affected) <= set(dep), dep
+    objects = {n: t for n, t in dep.items() if n != "gripper"}
+    first = min(objects.values())
+    assert {n for n, t in objects.items() if t == first} <= set(m.ep.affected), dep
+
+
+def test_failure_modes_name_their_entities() -> None:
+    # every failure mode overrides ``affected``; one that does not refuses to guess
+    class Silent(fi.BaseInjector):
+        name = "silent"
+        tasks = ("table_setting",)
+
+    with pytest.raises(NotImplementedError, match="silent"):
+        Silent("table_setting").affected({"obj": "fork"})
+    for cls in fi.FAILURES.values():
+        assert cls.affected is not fi.BaseInjector.affected, cls.name
+    assert fi.make_injector("lighting", "table_setting").affected({}) == []

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-fi = pytest.importorskip("failure_injectors")
-sim_tasks = pytest.importorskip("sim_tasks")
+import failure_injectors as fi
+import sim_tasks
 
 
 class Recorder:

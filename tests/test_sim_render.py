@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-sim_tasks = pytest.importorskip("sim_tasks")
-
-from sim_tasks import Distractor, PinholeCamera, SceneVariation  # noqa: E402
+import sim_tasks
+from sim_tasks import Distractor, PinholeCamera, SceneVariation
 
 SCENE_NAMES = sorted(sim_tasks.SCENES)
 

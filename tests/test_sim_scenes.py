@@ -9,10 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-sim_tasks = pytest.importorskip("sim_tasks")
-
-from watchdog.episode import Episode  # noqa: E402
-from watchdog.errors import ConfigError, UnknownNameError, WatchdogError  # noqa: E402
+import sim_tasks
+from watchdog.episode import Episode
+from watchdog.errors import ConfigError, UnknownNameError, WatchdogError
 
 SCENE_NAMES = sorted(sim_tasks.SCENES)
 

@@ -3,6 +3,10 @@
 Each recorded frame's tracks go through :class:`~watchdog.online.OnlineMonitor`; the score is
 streamed to stdout and the rollout stops at the first alarm (the paper's safe-stop, B.4.3). With
 ``--inject MODE`` the rollout carries that failure (same injectors as ``watchdog generate``).
+
+The live camera uses the detector's training image size (``image_size_``): pixel tracks at
+another size would be out of distribution from the first step. The recording rate is the
+scene's unless ``--fps`` gives the training data's (models do not store it).
 """
 
 from __future__ import annotations
@@ -46,14 +50,37 @@ def run_monitor(
     benign: list[str] | None = None,
     seed: int = 0,
     render: bool = False,
+    fps: float | None = None,
     stop_at_alarm: bool = True,
     echo: bool = True,
 ) -> dict[str, Any]:
-    """Roll out one live episode and monitor it; returns the JSON summary."""
+    """Roll out one live episode and monitor it.
+
+    Args:
+        task: Scene name; must be the detector's task.
+        model: A fitted and calibrated model directory.
+        inject: Failure mode to inject, or None (nominal).
+        benign: Benign variations.
+        seed: Scene seed (>= 0), as in ``watchdog generate``.
+        render: Track mask centroids of rendered frames instead of camera projections.
+        fps: Recording rate (None: the scene's); should be the training data's.
+        stop_at_alarm: Safe-stop: end the rollout at the first alarm.
+        echo: Print one line per step (step, score, threshold, alarm).
+
+    Returns:
+        The JSON summary: ``task, detector, inject, benign, seed, threshold``; ``alarm_step``
+        (first alarm, or None); ``onset_step`` (the injection's true onset, known even when the
+        rollout stopped before it; None for nominal); ``delay_steps`` (alarm - onset, negative
+        for an early alarm; None unless both exist); ``steps`` (steps monitored);
+        ``stopped_at_step`` (the frame at which the rollout itself stopped, None if it ran to
+        the end) and ``stopped_early``; ``latency_ms_p50`` / ``latency_ms_p99`` per update.
+    """
     import sim_tasks
 
     from .generate import make_episode
 
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: must be >= 0")
     det, cal = load_model(model)
     if cal is None:
         raise ConfigError(
@@ -68,14 +95,11 @@ def run_monitor(
             f"{model}: detector was fitted on {det.task_!r} {list(det.entity_names_)}, not {task!r} "
             f"{list(scene_cls.entity_names)}"
         )
+    rate = float(scene_cls.default_fps if fps is None else fps)
     mon = OnlineMonitor(det, cal)
     mon.reset(
         _template(
-            task,
-            tuple(scene_cls.entity_names),
-            scene_cls.entity_classes,
-            det.image_size_,
-            float(scene_cls.default_fps),
+            task, tuple(scene_cls.entity_names), scene_cls.entity_classes, det.image_size_, rate
         )
     )
 
@@ -96,9 +120,18 @@ def run_monitor(
         list(benign or ()),
         render=render,
         perception="mask" if render else "projection",
+        image_size=det.image_size_,
+        fps=rate,
         on_record=on_record,
     )
     lat = np.asarray(mon.log.latency_ms)
+    alarm = mon.log.first_alarm
+    onset = (
+        ep.onset_step
+        if ep.onset_step is not None
+        else (ep.meta.get("injection") or {}).get("onset_step")
+    )
+    stopped = ep.meta.get("stopped_at_frame")
     summary = {
         "task": task,
         "detector": det.name,
@@ -106,12 +139,12 @@ def run_monitor(
         "benign": list(benign or ()),
         "seed": seed,
         "threshold": cal.threshold_,
-        "alarm_step": mon.log.first_alarm,
-        "onset_step": ep.onset_step
-        if ep.onset_step is not None
-        else (ep.meta.get("injection") or {}).get("onset_step"),
+        "alarm_step": alarm,
+        "onset_step": onset,
+        "delay_steps": None if alarm is None or onset is None else alarm - onset,
         "steps": len(mon.log.scores),
-        "stopped_early": bool(mon.log.first_alarm is not None and stop_at_alarm),
+        "stopped_at_step": stopped,
+        "stopped_early": stopped is not None,
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
     }
@@ -130,6 +163,12 @@ def main(a: argparse.Namespace) -> int:
     p.add_argument(
         "--render", action="store_true", help="track mask centroids from rendered frames"
     )
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="recording rate of the training data (default: the scene's)",
+    )
     p.add_argument("--no-stop", action="store_true", help="keep running after the first alarm")
     p.add_argument("--json", default=None, help="write the summary JSON here")
     p.add_argument("--quiet", action="store_true", help="do not stream per-step scores")
@@ -141,15 +180,18 @@ def main(a: argparse.Namespace) -> int:
         benign=[b for b in (args.benign or "").split(",") if b],
         seed=args.seed,
         render=args.render,
+        fps=args.fps,
         stop_at_alarm=not args.no_stop,
         echo=not args.quiet,
     )
     if args.json:
         atomic_write_json(Path(args.json), jsonable(summary))
     alarm = summary["alarm_step"]
+    p99 = summary["latency_ms_p99"]
     print(
         f"alarm at step {alarm}" if alarm is not None else "no alarm",
-        f"(onset {summary['onset_step']}, {summary['steps']} steps, p99 {summary['latency_ms_p99']:.3f} ms/step)",
+        f"(onset {summary['onset_step']}, {summary['steps']} steps, "
+        f"p99 {'-' if p99 is None else f'{p99:.3f}'} ms/step)",
         file=sys.stderr,
     )
     return 0

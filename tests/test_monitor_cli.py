@@ -1,0 +1,141 @@
+"""End to end: ``watchdog monitor`` watches a live MuJoCo rollout (generate -> fit -> calibrate ->
+monitor), safe-stops at the first alarm and writes its JSON summary."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import failure_injectors as fi
+from watchdog.cli import main
+from watchdog.generate import generate_dataset
+from watchdog.pipeline import load_model
+
+TASK = "conveyor_sorting"  # the shorter episodes
+# Not the camera's default 256x256: the live rollout must use the model's image size, or every
+# pixel track is out of distribution and the monitor alarms at step 0.
+SIZE = (96, 128)
+SEED = 2  # a misplacement whose onset comes early in the episode
+STEP = re.compile(r"^step +(\d+) +score +(\S+) +threshold +(\S+)( +ALARM)?$")
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("monitor")
+    with pytest.warns(UserWarning, match="n_calib=4"):
+        generate_dataset(
+            TASK, d / "data", seed=3, n_train=5, n_calib=4, n_test_per_mode=0, image_size=SIZE
+        )
+    m = d / "tpc"
+    assert main(["fit", "--detector", "tpc", "--data", str(d / "data"), "--out", str(m)]) == 0
+    # n=4 calibration episodes: alpha 0.2 gives the finite rank ceil(5 * 0.8) = 4
+    assert main(["calibrate", "--model", str(m), "--data", str(d / "data"), "--alpha", "0.2"]) == 0
+    return m
+
+
+@pytest.fixture(scope="module")
+def injected():
+    """The same injected episode, rolled out offline in full (no monitor)."""
+    return fi.make_episode(TASK, SEED, "misplacement", image_size=SIZE)
+
+
+def _monitor(capsys, model: Path, out: Path, *args: str) -> tuple[dict, str, str]:
+    capsys.readouterr()
+    code = main(["monitor", "--task", TASK, "--model", str(model), "--json", str(out), *args])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    return json.loads(out.read_text()), stdout, stderr
+
+
+def test_safe_stop_at_the_alarm_after_an_injected_misplacement(capsys, tmp_path, model, injected):
+    det, cal = load_model(model)
+    s, stdout, stderr = _monitor(
+        capsys, model, tmp_path / "m.json", "--inject", "misplacement", "--seed", str(SEED)
+    )
+    onset = injected.onset_step
+    assert onset is not None and s["onset_step"] == onset  # the true onset, from the full rollout
+    alarm = s["alarm_step"]
+    assert alarm is not None and onset <= alarm < injected.T - 1
+    # the rollout itself stopped at the alarm step: nothing after it was simulated or monitored
+    assert s["stopped_at_step"] == alarm and s["stopped_early"] is True
+    assert s["steps"] == alarm + 1 and s["delay_steps"] == alarm - onset
+    assert s["task"] == TASK and s["detector"] == "tpc" and s["inject"] == "misplacement"
+    assert s["benign"] == [] and s["seed"] == SEED and s["threshold"] == cal.threshold_
+    assert 0 <= s["latency_ms_p50"] <= s["latency_ms_p99"]
+    # one streamed line per monitored step; only the last one alarms
+    rows = [STEP.match(line) for line in stdout.splitlines()]
+    assert all(rows) and [int(r[1]) for r in rows] == list(range(alarm + 1))
+    assert [bool(r[4]) for r in rows] == [False] * alarm + [True]
+    # the live scores are the offline causal scores of the full episode, up to the alarm
+    offline = det.score(injected)
+    np.testing.assert_allclose([float(r[2]) for r in rows], offline[: alarm + 1], atol=1e-4)
+    assert int(np.argmax(offline > cal.threshold_)) == alarm
+    assert stderr.strip() == (
+        f"alarm at step {alarm} (onset {onset}, {alarm + 1} steps, "
+        f"p99 {s['latency_ms_p99']:.3f} ms/step)"
+    )
+
+
+def test_no_stop_runs_to_the_end_with_the_same_first_alarm(capsys, tmp_path, model, injected):
+    stopped, _, _ = _monitor(
+        capsys, model, tmp_path / "a.json", "--inject", "misplacement", "--seed", str(SEED)
+    )
+    s, stdout, _ = _monitor(
+        capsys,
+        model,
+        tmp_path / "b.json",
+        "--inject",
+        "misplacement",
+        "--seed",
+        str(SEED),
+        "--no-stop",
+        "--quiet",
+    )
+    assert stdout == ""  # --quiet
+    assert s["alarm_step"] == stopped["alarm_step"]  # causal: later steps cannot move it
+    assert s["stopped_at_step"] is None and s["stopped_early"] is False
+    assert s["steps"] == injected.T and s["onset_step"] == injected.onset_step
+
+
+def test_nominal_rollout_raises_no_alarm(capsys, tmp_path, model):
+    s, _, stderr = _monitor(capsys, model, tmp_path / "n.json", "--seed", "0", "--quiet")
+    nominal = fi.make_episode(TASK, 0, image_size=SIZE)
+    assert s["alarm_step"] is None and s["onset_step"] is None and s["delay_steps"] is None
+    assert s["inject"] is None and s["stopped_at_step"] is None and not s["stopped_early"]
+    assert s["steps"] == nominal.T
+    assert stderr.startswith(f"no alarm (onset None, {nominal.T} steps")
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--seed", "-1"], "--seed -1: must be >= 0"),
+        (["--inject", "order_violation"], "order_violation"),
+        (["--benign", "nope"], "unknown benign variation 'nope'"),
+    ],
+)
+def test_bad_arguments_give_one_line(capsys, tmp_path, model, args, needle):
+    capsys.readouterr()
+    out = tmp_path / "x.json"
+    code = main(["monitor", "--task", TASK, "--model", str(model), "--json", str(out), *args])
+    err = capsys.readouterr().err
+    assert code == 1 and needle in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_wrong_task_and_uncalibrated_model_give_one_line(capsys, tmp_path, model):
+    capsys.readouterr()
+    assert main(["monitor", "--task", "table_setting", "--model", str(model)]) == 1
+    err = capsys.readouterr().err
+    assert "fitted on 'conveyor_sorting'" in err and len(err.strip().splitlines()) == 1
+    raw = tmp_path / "raw"
+    data = model.parent / "data"
+    assert main(["fit", "--detector", "tpc", "--data", str(data), "--out", str(raw)]) == 0
+    capsys.readouterr()
+    assert main(["monitor", "--task", TASK, "--model", str(raw)]) == 1
+    err = capsys.readouterr().err
+    assert "not calibrated" in err and len(err.strip().splitlines()) == 1
