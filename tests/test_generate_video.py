@@ -14,10 +14,9 @@ import warnings
 import numpy as np
 import pytest
 
-fi = pytest.importorskip("failure_injectors")
-
-from watchdog.dataset import load_split  # noqa: E402
-from watchdog.generate import generate_dataset  # noqa: E402
+import failure_injectors as fi
+from watchdog.dataset import load_split
+from watchdog.generate import generate_dataset
 
 TASK = "conveyor_sorting"
 SIZE = (64, 64)
