@@ -101,16 +101,23 @@ class FrameRenderer:
             self._scene,
         )
 
+    def _bind(self) -> None:
+        """Make the GL context current and draw into this model's offscreen buffer: another
+        model's ``MjrContext`` may have bound its own since (the first frame after a switch
+        between scene variations came out black)."""
+        _gl_context()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
+
     def render_rgb(self) -> np.ndarray:
         """(H, W, 3) uint8 of the last ``update``; a view valid until the next call."""
-        _gl_context()
+        self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._ctx)
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
         return self._rgb[::-1]
 
     def _seg_pass(self) -> int:
         """Draw the segmentation pass into ``self._seg``; returns the scene's geom count."""
-        _gl_context()
+        self._bind()
         flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True

@@ -11,8 +11,16 @@ import pytest
 from watchdog.cli import main
 from watchdog.dataset import load_split, write_split
 from watchdog.episode import Episode
+from watchdog.errors import DatasetError
 from watchdog.perception import OracleInitialiser, OracleTracker
+from watchdog.perception.compare import compare_episode
 from watchdog.perception.frames import read_frames
+from watchdog.perception.groundtruth import (
+    GroundTruth,
+    MaskRecorder,
+    read_ground_truth,
+    write_ground_truth,
+)
 from watchdog.perception.synthetic import moving_shapes
 
 pytest.importorskip("cv2")
@@ -251,11 +259,19 @@ def test_unreadable_video(tmp_path, capsys) -> None:
     assert "cannot read video" in capsys.readouterr().err
 
 
-def _dataset(root: Path) -> None:
-    """train/calib/test of synthetic videos; test episodes get a fake failure half-way."""
+def _record(frames: np.ndarray, ent: np.ndarray, C: int) -> GroundTruth:
+    rec = MaskRecorder(C)
+    for i, (f, e) in enumerate(zip(frames, ent, strict=True)):
+        rec(i, f, e)
+    return rec.result()
+
+
+def _dataset(root: Path, *, truth: bool = True) -> None:
+    """train/calib/test of synthetic videos with stored ground truth; test episodes get a fake
+    failure half-way."""
     names = ("obj0", "obj1", "gripper")
     for split, seeds in (("train", range(4)), ("calib", range(10, 13)), ("test", range(20, 24))):
-        eps = []
+        eps, truths = [], []
         for k, s in enumerate(seeds):
             frames, ent, _ = moving_shapes(T=24, size=(64, 64), n_objects=2, seed=s)
             rel = f"videos/{split}_{s}.mp4"
@@ -263,6 +279,7 @@ def _dataset(root: Path) -> None:
             _write_mp4(root / rel, frames)
             init = OracleInitialiser(ent[0], names).initialise(frames[0], "synthetic")
             gt = OracleTracker(ent, interpolate=False).track(frames, init.boxes, init.found)
+            truths.append(_record(frames, ent, len(names)))
             fail = split == "test" and k % 2 == 1
             onset = 12 if fail else None
             labels = np.zeros(24, np.int8)
@@ -282,10 +299,12 @@ def _dataset(root: Path) -> None:
                     onset_step=onset,
                     seed=s,
                     episode_id=f"{split}-{s}",
-                    meta={"video": rel, "init_boxes": [b.tolist() for b in init.boxes]},
+                    meta={"video": rel},
                 )
             )
         write_split(root / f"{split}.h5", eps)
+        if truth:
+            write_ground_truth(root / f"{split}.h5", truths)
 
 
 def test_compare_on_dataset(tmp_path, capsys) -> None:
@@ -326,3 +345,60 @@ def test_compare_on_dataset(tmp_path, capsys) -> None:
     assert r["median_px"] < 1.5 and r["identity_switches"] == 0
     assert 0 <= r["aupr_oracle"]["tpc"] <= 1 and 0 <= r["aupr_tracked"]["tpc"] <= 1
     assert "AUPR oracle" in capsys.readouterr().out
+
+
+def test_mask_recorder_matches_the_oracle_backends() -> None:
+    """The recorder's bincount reduction equals OracleTracker / OracleInitialiser on the masks."""
+    frames, ent, names = moving_shapes(T=30, size=(96, 80), n_objects=3, seed=7)
+    gt = _record(frames, ent, len(names))
+    init = OracleInitialiser(ent[0], names).initialise(frames[0], "synthetic")
+    np.testing.assert_array_equal(gt.boxes0, init.boxes)
+    tr = OracleTracker(ent, interpolate=False).track(frames, init.boxes, init.found)
+    np.testing.assert_array_equal(gt.valid, tr.valid)
+    np.testing.assert_allclose(gt.centroids[gt.valid], tr.raw[tr.valid], atol=1e-9)
+    assert (~gt.valid).any(), "the synthetic video hides an object for a few frames"
+    c = compare_episode(tr, gt)
+    assert np.nanmax(c.errors) < 1e-9 and c.valid_agree.all() and c.switches.sum() == 0
+    # the comparison is not blind: ground truth moved by (3, 4) px reads as a 5 px error
+    moved = GroundTruth(gt.boxes0, gt.centroids + np.array([3.0, 4.0]), gt.valid, gt.image_size)
+    np.testing.assert_allclose(compare_episode(tr, moved).errors[gt.valid], 5.0, atol=1e-9)
+
+
+def test_ground_truth_round_trip_and_errors(tmp_path) -> None:
+    _dataset(tmp_path / "ds")
+    f = tmp_path / "ds" / "test.h5"
+    truths = read_ground_truth(f)
+    eps = load_split(f)  # the episode readers ignore the extra group
+    assert len(truths) == len(eps) == 4
+    frames, ent, _ = moving_shapes(T=24, size=(64, 64), n_objects=2, seed=20)
+    again = _record(frames, ent, 3)
+    got = truths[0]
+    assert got is not None and got.min_pixels == 4 and got.pixels is not None
+    np.testing.assert_array_equal(got.centroids, again.centroids)
+    np.testing.assert_array_equal(got.pixels, again.pixels)
+    with pytest.raises(DatasetError, match="3 ground truths for 4 episodes"):
+        write_ground_truth(f, truths[:3])
+    short = _record(frames[:10], ent[:10], 3)
+    with pytest.raises(DatasetError, match="T=10"):
+        write_ground_truth(f, [short, None, None, None])
+    with pytest.raises(DatasetError, match="centroids must be"):
+        GroundTruth(got.boxes0, got.centroids[:, :2], got.valid, got.image_size)
+
+
+def test_oracle_compare_is_exact(tmp_path) -> None:
+    _dataset(tmp_path / "ds")
+    js = tmp_path / "o.json"
+    argv = ["track", "--data", str(tmp_path / "ds"), "--tracker", "oracle", "--compare"]
+    assert main([*argv, "--detectors", "", "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert r["max_px"] == 0.0 and r["validity_agreement"] == 1.0 and r["identity_switches"] == 0
+    assert r["per_mode"]["nominal"]["episodes"] == 2 and r["per_mode"]["drop"]["episodes"] == 2
+
+
+def test_compare_without_ground_truth_is_one_line(tmp_path, capsys) -> None:
+    _dataset(tmp_path / "ds", truth=False)
+    rc = main(["track", "--data", str(tmp_path / "ds"), "--tracker", "opencv", "--compare"])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "error:" in ln]
+    assert rc == 1 and len(lines) == 1 and "Traceback" not in err
+    assert "no stored perception ground truth" in lines[0] and "regenerate" in lines[0]

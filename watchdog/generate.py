@@ -5,9 +5,15 @@ Layout of a dataset directory ``DIR``::
     train.h5        nominal expert episodes (n_train)
     calib.h5        nominal episodes (n_calib), for conformal calibration
     test.h5         n_test_per_mode each of: nominal, every benign variation, every failure mode
-    manifest.json   one row per episode (split, index, id, failure, benign, onset, seed, digest,
-                    attempts, ...), the generation config and the resampling statistics
+    manifest.json   one row per episode (split, index, id, failure, benign, onset, affected
+                    entities, seed, digest, attempts, ...), the generation config and the
+                    resampling statistics
     videos/<split>/<episode_id>.mp4      with --video; meta["video"] is this path relative to DIR
+    /episodes/<NNNNNN>/ground_truth     in each split file, whenever frames are rendered (--video
+                                        or mask perception): frame-0 mask boxes, per-step mask
+                                        centroids and validity
+                                        (:mod:`watchdog.perception.groundtruth`); the tracker
+                                        comparison reads it instead of replaying the simulator
     .work/          only while generating (per-episode shards; removed when complete)
 
 Seeds: episode ``k`` of mode ``m`` in split ``s`` gets the scene seed
@@ -69,6 +75,7 @@ import numpy as np
 from .dataset import SPLITS, EpisodeFile, atomic_write_json, write_split
 from .episode import NOMINAL, Episode
 from .errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
+from .perception.groundtruth import GroundTruth, read_ground_truth, write_ground_truth
 
 SPLIT_CODES = {"train": 0, "calib": 1, "test": 2}
 EXECUTORS = ("process", "ray")
@@ -78,6 +85,7 @@ CALIB_ALPHA = 0.05
 MANIFEST_SCHEMA = "robot-watchdog/manifest"
 MANIFEST_VERSION = 1
 GENERATOR_VERSION = 1  # bump when generation changes what a given seed produces
+MIN_MASK_PIXELS = 4  # sim_tasks.rollout's default: smaller masks are invalid observations
 
 __all__ = [
     "GenerationError",
@@ -196,14 +204,19 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
     perception) tries are physics-only probes and only the accepted one is rendered: physics is
     deterministic and unaffected by rendering, which is asserted here.
 
+    The rendered call also records the segmentation-mask ground truth
+    (:class:`~watchdog.perception.groundtruth.MaskRecorder`); with mask perception its validity
+    and valid centroids are asserted equal to the episode's.
+
     Returns:
-        ``{"episode": Episode, "video": bytes | None, "attempts", "rerolls", "reasons",
-        "seconds"}``; the episode's ``meta["generation"]`` records the same.
+        ``{"episode": Episode, "video": bytes | None, "truth": GroundTruth | None, "attempts",
+        "rerolls", "reasons", "seconds"}``; the episode's ``meta["generation"]`` records the
+        same.
 
     Raises:
         GenerationError: no valid episode after ``MAX_SCENES * ATTEMPTS_PER_SCENE`` tries.
     """
-    from failure_injectors import PHYSICAL_FIELDS, InjectionError, first_difference
+    from failure_injectors import InjectionError
     from failure_injectors import make_episode as _make
 
     t0 = time.perf_counter()
@@ -231,22 +244,9 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
                     break
                 continue
             video: bytes | None = None
+            truth: GroundTruth | None = None
             if cfg.render:
-                with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
-                    path = os.path.join(tmp, "episode.mp4") if cfg.video else None
-                    # check=False: the probe passed the checks, and the physics is asserted
-                    # equal to it below (this also skips a benign episode's nominal twin)
-                    rendered = _make(
-                        cfg.task, seed, job.failure, job.benign, render=True, video_path=path,
-                        perception=cfg.perception, attempt=attempt, check=False, **kw,
-                    )  # fmt: skip
-                    if path is not None:
-                        video = Path(path).read_bytes()
-                if first_difference(rendered, ep, PHYSICAL_FIELDS) is not None:
-                    raise GenerationError(
-                        f"{job.episode_id}: rendering changed the physics (non-deterministic)"
-                    )
-                ep = rendered
+                ep, video, truth = _render(job, cfg, seed, attempt, ep, kw)
             meta = dict(ep.meta)
             meta["generation"] = {
                 "job": job.key(),
@@ -263,6 +263,7 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
             return {
                 "episode": ep,
                 "video": video,
+                "truth": truth,
                 "attempts": attempts,
                 "rerolls": reroll,
                 "reasons": reasons,
@@ -272,6 +273,45 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
         f"{job.episode_id}: no correctly labelled {job.mode} episode after {attempts} attempts "
         f"(last reasons: {'; '.join(reasons[-3:])})"
     )
+
+
+def _render(
+    job: Job, cfg: GenConfig, seed: int, attempt: int, probe: Episode, kw: Mapping[str, Any]
+) -> tuple[Episode, bytes | None, GroundTruth]:
+    """Render the accepted attempt: the episode, its mp4 bytes and its mask ground truth."""
+    from failure_injectors import PHYSICAL_FIELDS, first_difference, get_scene
+    from failure_injectors import make_episode as _make
+
+    from .perception.groundtruth import MaskRecorder
+
+    recorder = MaskRecorder(len(get_scene(cfg.task).entity_names), min_pixels=MIN_MASK_PIXELS)
+    video: bytes | None = None
+    with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
+        path = os.path.join(tmp, "episode.mp4") if cfg.video else None
+        # check=False: the probe passed the checks, and the physics is asserted equal to it
+        # below (this also skips a benign episode's nominal twin)
+        rendered = _make(
+            cfg.task, seed, job.failure, job.benign, render=True, video_path=path,
+            perception=cfg.perception, attempt=attempt, check=False, on_frame=recorder, **kw,
+        )  # fmt: skip
+        if path is not None:
+            video = Path(path).read_bytes()
+    if first_difference(rendered, probe, PHYSICAL_FIELDS) is not None:
+        raise GenerationError(
+            f"{job.episode_id}: rendering changed the physics (non-deterministic)"
+        )
+    truth = recorder.result()
+    if rendered.meta.get("min_mask_pixels") != MIN_MASK_PIXELS or truth.T != rendered.T:
+        raise GenerationError(f"{job.episode_id}: the mask ground truth does not match the episode")
+    if cfg.perception == "mask":  # two reductions of the same masks must agree
+        same = np.array_equal(truth.valid, rendered.valid) and np.allclose(
+            truth.centroids[truth.valid], rendered.positions[rendered.valid], atol=1e-6
+        )
+        if not same:
+            raise GenerationError(
+                f"{job.episode_id}: the mask ground truth differs from the mask positions"
+            )
+    return rendered, video, truth
 
 
 # ----------------------------------------------------------------------------- executors
@@ -356,7 +396,10 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _load_shard(path: Path, job: Job, cfg: GenConfig, work: Path, out: Path) -> Episode | None:
+Done = tuple[Episode, GroundTruth | None]  # an episode and its mask ground truth
+
+
+def _load_shard(path: Path, job: Job, cfg: GenConfig, work: Path, out: Path) -> Done | None:
     """The shard's episode if it is complete and belongs to ``job`` under ``cfg``."""
     if not path.is_file():
         return None
@@ -365,32 +408,39 @@ def _load_shard(path: Path, job: Job, cfg: GenConfig, work: Path, out: Path) -> 
             if len(f) != 1:
                 return None
             ep = f[0]
-    except (DatasetError, OSError):
+        (truth,) = read_ground_truth(path)
+    except (DatasetError, OSError, ValueError):
         return None  # unreadable: regenerate it
-    return _accept(ep, job, cfg, work, out)
+    return _accept((ep, truth), job, cfg, work, out)
 
 
-def _load_previous(out: Path, cfg: GenConfig) -> dict[str, Episode]:
+def _load_previous(out: Path, cfg: GenConfig) -> dict[str, Done]:
     """Episodes of a complete dataset in ``out`` by id (resume with other counts or modes)."""
-    eps: dict[str, Episode] = {}
+    eps: dict[str, Done] = {}
     for split in SPLITS:
         path = out / f"{split}.h5"
         if not path.is_file():
             continue
         try:
             with EpisodeFile(path) as f:
-                for ep in f:
-                    eps[ep.episode_id] = ep
+                got = list(f)
+            truths = read_ground_truth(path)
         except (DatasetError, OSError):
             continue  # unreadable: its episodes are regenerated
+        for ep, truth in zip(got, truths, strict=True):
+            eps[ep.episode_id] = (ep, truth)
     return eps
 
 
-def _accept(ep: Episode, job: Job, cfg: GenConfig, work: Path, out: Path) -> Episode | None:
-    """``ep`` if it was generated for ``job`` under ``cfg`` (and its video is intact)."""
+def _accept(done: Done, job: Job, cfg: GenConfig, work: Path, out: Path) -> Done | None:
+    """``done`` if it was generated for ``job`` under ``cfg`` (and its video and ground truth
+    are there)."""
+    ep, truth = done
     gen = ep.meta.get("generation") or {}
     if gen.get("job") != job.key() or gen.get("config") != cfg.digest():
         return None
+    if cfg.render and (truth is None or truth.T != ep.T):
+        return None  # e.g. written before the ground truth was stored: regenerate
     if cfg.video:
         want = gen.get("video_sha256")
         staged, final = _staged_video(work, job), _final_video(out, job)
@@ -398,7 +448,19 @@ def _accept(ep: Episode, job: Job, cfg: GenConfig, work: Path, out: Path) -> Epi
         ok = any(p.is_file() and _sha256_file(p) == want for p in (staged, final))
         if not ok:
             return None
-    return ep
+    return done
+
+
+def _write_split(path: Path, done: Sequence[Done], meta: dict[str, Any]) -> None:
+    """:func:`write_split` plus the ground-truth groups, atomically (temp name + rename)."""
+    tmp = path.with_name(f".{path.name}.gt-{os.getpid()}")
+    try:
+        write_split(tmp, (ep for ep, _ in done), meta=meta)
+        if any(truth is not None for _, truth in done):
+            write_ground_truth(tmp, [truth for _, truth in done])
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _write_result(work: Path, job: Job, res: Mapping[str, Any]) -> None:
@@ -413,7 +475,9 @@ def _write_result(work: Path, job: Job, res: Mapping[str, Any]) -> None:
             os.replace(tmp, dst)
         finally:
             tmp.unlink(missing_ok=True)
-    write_split(_shard_path(work, job), [res["episode"]], meta={"shard": job.key()})
+    shard = _shard_path(work, job)
+    shard.parent.mkdir(parents=True, exist_ok=True)
+    _write_split(shard, [(res["episode"], res.get("truth"))], meta={"shard": job.key()})
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -455,6 +519,7 @@ def _row(job: Job, ep: Episode) -> dict[str, Any]:
         "failure": ep.failure,
         "benign": list(ep.benign),
         "onset_step": ep.onset_step,
+        "affected": list(ep.affected),
         "seed": ep.seed,
         "T": ep.T,
         "sha256": ep.digest(),
@@ -664,13 +729,13 @@ def generate_dataset(
     atomic_write_json(work / "config.json", cfg.to_json())
     # a complete dataset with the same settings but other counts or modes: keep its episodes
     previous = _load_previous(out, cfg) if reuse is not None else {}
-    done: dict[int, Episode] = {}  # position in jobs -> episode
+    done: dict[int, Done] = {}  # position in jobs -> episode and ground truth
     for i, job in enumerate(jobs):
-        ep = _load_shard(_shard_path(work, job), job, cfg, work, out)
-        if ep is None and job.episode_id in previous:
-            ep = _accept(previous[job.episode_id], job, cfg, work, out)
-        if ep is not None:
-            done[i] = ep
+        got = _load_shard(_shard_path(work, job), job, cfg, work, out)
+        if got is None and job.episode_id in previous:
+            got = _accept(previous[job.episode_id], job, cfg, work, out)
+        if got is not None:
+            done[i] = got
     pending = [j for i, j in enumerate(jobs) if i not in done]
     position = {(j.split, j.index): i for i, j in enumerate(jobs)}
 
@@ -683,7 +748,7 @@ def generate_dataset(
 
     def on_result(job: Job, res: dict[str, Any]) -> None:
         _write_result(work, job, res)
-        done[position[(job.split, job.index)]] = res["episode"]
+        done[position[(job.split, job.index)]] = (res["episode"], res.get("truth"))
         bar.update(1)
 
     try:
@@ -713,11 +778,14 @@ def generate_dataset(
     }
 
 
+_GT_NOTE = "per-episode group 'ground_truth' (watchdog.perception.groundtruth)"
+
+
 def _assemble(
     out: Path,
     work: Path,
     jobs: Sequence[Job],
-    done: Mapping[int, Episode],
+    done: Mapping[int, Done],
     cfg: GenConfig,
     base: Mapping[str, Any],
 ) -> dict[str, Any]:
@@ -725,17 +793,17 @@ def _assemble(
     statistics (:func:`_resampling`)."""
     final = work / "final"
     final.mkdir(parents=True, exist_ok=True)
-    rows = [_row(job, done[i]) for i, job in enumerate(jobs)]
+    rows = [_row(job, done[i][0]) for i, job in enumerate(jobs)]
     for split in SPLITS:
-        eps = (done[i] for i, j in enumerate(jobs) if j.split == split)
-        write_split(
+        _write_split(
             final / f"{split}.h5",
-            eps,
+            [done[i] for i, j in enumerate(jobs) if j.split == split],
             meta={
                 "task": cfg.task,
                 "split": split,
                 "generator": "watchdog.generate",
                 "config": cfg.to_json(),
+                "ground_truth": _GT_NOTE if cfg.render else None,
             },
         )
     if cfg.video:
@@ -758,6 +826,7 @@ def _assemble(
         "failures": base["failures"],
         "benign": base["benign"],
         "resampling": stats,
+        "ground_truth": _GT_NOTE if cfg.render else None,
         "episodes": rows,
     }
     atomic_write_json(out / "manifest.json", manifest)

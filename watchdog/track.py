@@ -7,8 +7,10 @@ Two forms::
 
 The first writes an Episode-compatible track file (a native .h5 split holding one nominal
 episode with labels 0), which ``watchdog info`` / ``score`` read. The second runs the tracker on
-a generated dataset's videos (``meta["video"]``), compares it with the simulator's mask
-centroids, and fits/calibrates/scores detectors on oracle tracks and on tracked tracks.
+a generated dataset's videos (``meta["video"]``), initialised from the stored frame-0 mask boxes,
+compares it with the stored mask centroids and validity (the dataset's ``ground_truth`` groups,
+:mod:`watchdog.perception.groundtruth`; the simulator is never replayed), and
+fits/calibrates/scores detectors on oracle tracks and on tracked tracks.
 """
 
 from __future__ import annotations
@@ -257,7 +259,10 @@ def run_compare(a: argparse.Namespace) -> int:
     if not a.compare:
         raise ConfigError("--data needs --compare (tracker vs ground truth)")
     if a.initialiser != "oracle":
-        raise ConfigError("--compare initialises from the simulator (--initialiser oracle)")
+        raise ConfigError(
+            "--compare initialises from the dataset's stored frame-0 mask boxes "
+            "(--initialiser oracle)"
+        )
     if a.max_episodes is not None and a.max_episodes < 1:
         raise ConfigError(f"--max-episodes must be >= 1, got {a.max_episodes}")
     if not Path(a.data).is_dir():

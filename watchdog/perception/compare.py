@@ -1,7 +1,9 @@
 """Tracker tracks versus ground truth, and what they do to failure detection.
 
-Ground truth is the simulator's mask centroids (the dataset's positions and validity). Errors are
-taken only at steps where the ground-truth mask is valid. For a fair comparison a box tracker is
+Everything comes from the dataset, never from a simulator replay: the video (``meta["video"]``)
+and the stored ground truth (:mod:`watchdog.perception.groundtruth`: frame-0 mask boxes, which
+initialise the tracker, and per-step mask centroids and validity). Errors are taken only at steps
+where the ground-truth mask is valid. For a fair comparison a box tracker is
 best run with ``centroid="mask"`` (the centroid of its segmented support, the quantity the ground
 truth measures); ``centroid="box"`` reports the plain box centre.
 
@@ -24,11 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from ..episode import Episode
+from ..episode import NOMINAL, Episode
 from ..errors import ConfigError, DatasetError
-from .initialiser import OracleInitialiser
+from .groundtruth import GROUP, GroundTruth, read_ground_truth
 from .tracker import make_tracker
-from .tracks import Tracks
+from .tracks import Tracks, finalize
 
 
 def default_gate(image_size: tuple[int, int]) -> float:
@@ -113,25 +115,33 @@ class EpisodeComparison:
 
 def compare_episode(
     tracks: Tracks | tuple[np.ndarray, np.ndarray],
-    gt: Episode,
+    gt: Episode | GroundTruth,
     gate_px: float | None = None,
     seconds_per_frame: float = float("nan"),
+    *,
+    episode_id: str | None = None,
 ) -> EpisodeComparison:
-    """Compare one episode's tracks (a :class:`Tracks` or (positions, valid)) with ``gt``."""
+    """Compare one episode's tracks (a :class:`Tracks` or (positions, valid)) with ``gt``.
+
+    ``gt`` is stored :class:`GroundTruth` (its mask centroids and validity) or an Episode whose
+    positions and validity are the ground truth.
+    """
     if isinstance(tracks, Tracks):
         pos, val, spf = tracks.positions, tracks.valid, tracks.seconds_per_frame
     else:
         pos, val = (np.asarray(a) for a in tracks)
         spf = seconds_per_frame
-    if pos.shape != gt.positions.shape:
-        raise ConfigError(
-            f"episode {gt.episode_id!r}: tracks are {pos.shape}, ground truth {gt.positions.shape}"
-        )
+    if isinstance(gt, GroundTruth):
+        gt_pos, eid = gt.positions, episode_id or ""
+    else:
+        gt_pos, eid = gt.positions, episode_id or gt.episode_id
+    if pos.shape != gt_pos.shape:
+        raise ConfigError(f"episode {eid!r}: tracks are {pos.shape}, ground truth {gt_pos.shape}")
     gate = default_gate(gt.image_size) if gate_px is None else float(gate_px)
-    _, sw, wrong = identity_switches(pos, val, gt.positions, gt.valid, gate)
+    _, sw, wrong = identity_switches(pos, val, gt_pos, gt.valid, gate)
     return EpisodeComparison(
-        episode_id=gt.episode_id,
-        errors=centroid_errors(pos, gt.positions, gt.valid),
+        episode_id=eid,
+        errors=centroid_errors(pos, gt_pos, gt.valid),
         valid_agree=np.asarray(val, bool) == gt.valid,
         switches=sw,
         wrong_identity=wrong,
@@ -182,6 +192,30 @@ def summarise(comps: Sequence[EpisodeComparison], entity_names: Sequence[str]) -
     }
 
 
+def episode_mode(ep: Episode) -> str:
+    """The episode's mode: its failure, else its benign variations, else ``nominal``."""
+    if ep.failure != NOMINAL:
+        return ep.failure
+    return "+".join(ep.benign) or NOMINAL
+
+
+def per_mode(comps: Sequence[EpisodeComparison], modes: Sequence[str]) -> dict[str, Any]:
+    """Pooled centroid error and validity agreement per mode (``modes[i]`` of ``comps[i]``)."""
+    out: dict[str, Any] = {}
+    for mode in dict.fromkeys(modes):
+        sel = [c for c, m in zip(comps, modes, strict=True) if m == mode]
+        errs = np.concatenate([c.errors.ravel() for c in sel])
+        out[mode] = {
+            **_stats(errs),
+            "validity_agreement": float(
+                np.mean(np.concatenate([c.valid_agree.ravel() for c in sel]))
+            ),
+            "identity_switches": int(sum(int(c.switches.sum()) for c in sel)),
+            "episodes": len(sel),
+        }
+    return out
+
+
 def tracked_episode(ep: Episode, tracks: Tracks, info: dict[str, Any] | None = None) -> Episode:
     """``ep`` with its positions and validity replaced by the tracker's (meta records the source)."""
     meta = dict(ep.meta)
@@ -190,88 +224,38 @@ def tracked_episode(ep: Episode, tracks: Tracks, info: dict[str, Any] | None = N
     return ep.replace(positions=tracks.positions, valid=tracks.valid, meta=meta)
 
 
-# ----------------------------------------------------------------------------- initial boxes
-def _variation(js: Any) -> Any:
-    if not js:
-        return None
-    from sim_tasks.mjcf import Distractor, SceneVariation
+# ----------------------------------------------------------------------------- stored truth
+def load_truth(path: Path, episodes: Sequence[Episode]) -> list[GroundTruth]:
+    """The stored ground truth of ``episodes`` (all of split file ``path``, in file order).
 
-    if js.get("edit"):
-        raise DatasetError(f"scene variation with a model edit {js['edit']!r} cannot be replayed")
-    return SceneVariation(
-        distractors=tuple(Distractor(**_tuples(d)) for d in js.get("distractors", [])),
-        camera_shift=tuple(js.get("camera_shift", (0.0, 0.0, 0.0))),
-        light_scale=float(js.get("light_scale", 1.0)),
-        light_shift=tuple(js.get("light_shift", (0.0, 0.0, 0.0))),
-    )
-
-
-def _tuples(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-
-
-class _Stop(Exception):
-    pass
-
-
-def sim_first_frame(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
-    """Replay a simulated episode's frame 0: RGB (H, W, 3) and entity image (H, W).
-
-    Frame 0 is recorded before the controller's first step, so failure injections (plan hooks,
-    step callbacks) do not change it; benign variations are rebuilt from ``meta["variation"]``.
+    Raises:
+        DatasetError: an episode has no ground truth group, or it does not fit the episode.
     """
-    try:
-        import sim_tasks
-    except ImportError as exc:
-        raise DatasetError(
-            f"episode {ep.episode_id!r}: initial boxes need meta['init_boxes'] or sim_tasks ({exc})"
-        ) from None
-    if ep.seed is None:
-        raise DatasetError(f"episode {ep.episode_id!r}: no seed, cannot replay frame 0")
-    got: dict[str, np.ndarray] = {}
-
-    def on_frame(i: int, rgb: np.ndarray, ent: np.ndarray) -> None:
-        got["rgb"], got["ent"] = rgb.copy(), ent.copy()
-        raise _Stop
-
-    scene = sim_tasks.make_scene(ep.task)
-    try:
-        sim_tasks.rollout(
-            scene,
-            ep.seed,
-            render=True,
-            image_size=ep.image_size,
-            fps=ep.fps,
-            variation=_variation(ep.meta.get("variation")),
-            on_frame=on_frame,
-        )
-    except _Stop:
-        pass
-    if "ent" not in got:
-        raise DatasetError(f"episode {ep.episode_id!r}: replay recorded no frame")
-    return got["rgb"], got["ent"]
-
-
-def oracle_boxes(ep: Episode, frame0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Frame-0 oracle boxes (C, 4) and present (C,) of a simulated episode.
-
-    Uses ``meta["init_boxes"]`` (a list of [x1, y1, x2, y2] or null per entity) when the dataset
-    stored them, else replays frame 0 of the simulation.
-    """
-    stored = ep.meta.get("init_boxes")
-    if stored is not None:
-        if len(stored) != ep.C:
+    truths = read_ground_truth(path)
+    if len(truths) != len(episodes):
+        raise DatasetError(f"{path}: {len(truths)} ground truths for {len(episodes)} episodes")
+    out = []
+    for ep, gt in zip(episodes, truths, strict=True):
+        if gt is None:
             raise DatasetError(
-                f"episode {ep.episode_id!r}: meta['init_boxes'] has {len(stored)} rows, {ep.C} entities"
+                f"{path}: episode {ep.episode_id!r} has no stored perception ground truth "
+                f"(no {GROUP!r} group); regenerate the dataset with `watchdog generate --video`"
             )
-        b = np.array([[np.nan] * 4 if r is None else r for r in stored], dtype=np.float64)
-        return b, np.asarray(np.isfinite(b).all(1))
-    rgb, ent = sim_first_frame(ep)
-    init = OracleInitialiser(
-        ent, ep.entity_names, min_pixels=int(ep.meta.get("min_mask_pixels") or 4)
+        if (gt.T, gt.C) != (ep.T, ep.C) or gt.image_size != ep.image_size:
+            raise DatasetError(
+                f"{path}: episode {ep.episode_id!r}: ground truth is T={gt.T}, C={gt.C}, "
+                f"{gt.image_size}; the episode T={ep.T}, C={ep.C}, {ep.image_size}"
+            )
+        out.append(gt)
+    return out
+
+
+def truth_tracks(gt: GroundTruth) -> Tracks:
+    """The stored ground truth as :class:`Tracks` (``--tracker oracle``: a self-check whose
+    errors must be zero)."""
+    return finalize(
+        gt.centroids, gt.valid, backend="oracle", seconds_per_frame=0.0, interpolate=False
     )
-    res = init.initialise(rgb if frame0 is None else frame0, ep.task)
-    return res.boxes, res.found
 
 
 # ----------------------------------------------------------------------------- datasets
@@ -317,40 +301,57 @@ def select(episodes: Sequence[Episode], n: int | None) -> list[Episode]:
     return out
 
 
+def _video(data_dir: Path, ep: Episode) -> Path:
+    rel = ep.meta.get("video") or ep.meta.get("video_path")
+    if not rel:
+        raise DatasetError(
+            f"{data_dir}: episode {ep.episode_id!r} has no meta['video']; generate with --video"
+        )
+    return Path(rel) if Path(rel).is_absolute() else Path(ep.root or data_dir) / rel
+
+
 def track_split(
     data_dir: Path,
     episodes: Sequence[Episode],
+    truths: Sequence[GroundTruth],
     tracker: str,
     tracker_kwargs: dict[str, Any],
     *,
     workers: int = 1,
+    gate_px: float | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[list[Episode], list[EpisodeComparison]]:
-    """Track every episode's video; return tracked episodes and their comparisons."""
-    jobs = []
-    for ep in episodes:
-        rel = ep.meta.get("video") or ep.meta.get("video_path")
-        if not rel:
-            raise DatasetError(
-                f"{data_dir}: episode {ep.episode_id!r} has no meta['video']; generate with --video"
-            )
-        video = Path(rel) if Path(rel).is_absolute() else Path(ep.root or data_dir) / rel
-        boxes, present = oracle_boxes(ep)
-        jobs.append((str(video), boxes, present, tracker, tracker_kwargs, ep.T))
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            results = list(ex.map(_track_job, jobs))
+    """Track every episode's video from its stored frame-0 boxes; compare with the stored truth.
+
+    ``tracker="oracle"`` reads the stored ground truth instead of a video (a self-check).
+
+    Returns:
+        The tracked episodes (positions and validity replaced) and their comparisons.
+    """
+    if tracker == "oracle":
+        results = [
+            (t.positions, t.valid, t.raw, t.seconds_per_frame, t.info)
+            for t in map(truth_tracks, truths)
+        ]
     else:
-        results = []
-        for ep, job in zip(episodes, jobs, strict=True):
-            results.append(_track_job(job))
-            if progress:
-                progress(ep.episode_id)
+        jobs = [
+            (str(_video(data_dir, ep)), gt.boxes0, gt.present0, tracker, tracker_kwargs, ep.T)
+            for ep, gt in zip(episodes, truths, strict=True)
+        ]
+        if workers > 1 and len(jobs) > 1:
+            with ProcessPoolExecutor(max_workers=workers) as ex:
+                results = list(ex.map(_track_job, jobs))
+        else:
+            results = []
+            for ep, job in zip(episodes, jobs, strict=True):
+                results.append(_track_job(job))
+                if progress:
+                    progress(ep.episode_id)
     out_eps, comps = [], []
-    for ep, (pos, val, raw, spf, info) in zip(episodes, results, strict=True):
+    for ep, gt, (pos, val, raw, spf, info) in zip(episodes, truths, results, strict=True):
         tr = Tracks(pos, val, raw, None, tracker, spf, info)
         out_eps.append(tracked_episode(ep, tr))
-        comps.append(compare_episode(tr, ep))
+        comps.append(compare_episode(tr, gt, gate_px, episode_id=ep.episode_id))
     return out_eps, comps
 
 
@@ -409,10 +410,16 @@ def compare_dataset(
 ) -> dict[str, Any]:
     """Run ``tracker`` on a generated dataset's videos and report against the ground truth.
 
+    Reads only the dataset: each episode's video and its stored ground truth (frame-0 boxes,
+    mask centroids and validity; :mod:`watchdog.perception.groundtruth`). The simulator is never
+    imported, so every failure mode and benign variation (a distractor included) works, and so
+    does any dataset converted into the native format with that group added.
+
     Args:
         data_dir: Dataset directory with ``train.h5``/``calib.h5``/``test.h5`` whose episodes
-            carry ``meta["video"]`` (mp4 path relative to ``data_dir``).
-        tracker, tracker_kwargs: Backend name and arguments (see :func:`make_tracker`).
+            carry ``meta["video"]`` (mp4 path relative to ``data_dir``) and a ground-truth group.
+        tracker, tracker_kwargs: Backend name and arguments (see :func:`make_tracker`);
+            ``oracle`` returns the stored ground truth itself (a self-check: zero error).
         detectors: Detectors to fit on oracle and on tracked tracks (empty: skip detection).
         max_episodes: At most this many episodes per split (test: round-robin over modes).
         alpha: Conformal level for calibration.
@@ -424,36 +431,42 @@ def compare_dataset(
     Returns:
         The report dict (``tracker``, ``median_px``, ``p90_px``, ``identity_switches``,
         ``validity_agreement``, ``per_entity``, ``aupr_oracle``/``aupr_tracked`` per detector,
-        ``detection`` details).
+        ``detection`` details). "Oracle" tracks for detection are the dataset's own positions.
+
+    Raises:
+        DatasetError: a split file, a video or an episode's ground truth is missing (the
+            message says to regenerate with ``watchdog generate --video``).
     """
     from ..dataset import load_split
 
     data = Path(data_dir)
     kwargs = dict(tracker_kwargs or {})
-    if tracker == "oracle":
-        raise ConfigError(
-            "compare: the oracle tracks are the dataset's own positions; pick opencv or sam2"
-        )
     splits = ("train", "calib", "test") if detectors else ("test",)
     oracle: dict[str, list[Episode]] = {}
     tracked: dict[str, list[Episode]] = {}
     comps: list[EpisodeComparison] = []
+    modes: list[str] = []
     t0 = time.perf_counter()
     for split in splits:
         f = data / f"{split}.h5"
         if not f.is_file():
             raise DatasetError(f"{data}: no {split}.h5")
-        eps = select(load_split(f), max_episodes)
+        every = load_split(f)
+        truth = dict(zip((id(e) for e in every), load_truth(f, every), strict=True))
+        eps = select(every, max_episodes)
         oracle[split] = eps
         tracked[split], c = track_split(
-            data, eps, tracker, kwargs, workers=workers, progress=progress
+            data,
+            eps,
+            [truth[id(e)] for e in eps],
+            tracker,
+            kwargs,
+            workers=workers,
+            gate_px=gate_px,
+            progress=progress,
         )
-        if gate_px is not None:
-            c = [
-                compare_episode((t.positions, t.valid), e, gate_px, x.seconds_per_frame)
-                for t, e, x in zip(tracked[split], eps, c, strict=True)
-            ]
         comps.extend(c)
+        modes.extend(episode_mode(e) for e in eps)
         if save_tracks is not None:
             from ..dataset import write_split
 
@@ -467,13 +480,15 @@ def compare_dataset(
     report: dict[str, Any] = {
         "tracker": tracker,
         "tracker_kwargs": kwargs,
-        "initialiser": "oracle",
+        "initialiser": "oracle",  # the stored frame-0 mask boxes
+        "ground_truth": f"stored ({GROUP!r} group)",
         "data": str(data),
         "task": oracle[splits[0]][0].task,
         "image_size": list(oracle[splits[0]][0].image_size),
         "n_episodes": {s: len(v) for s, v in oracle.items()},
         "gate_px": default_gate(oracle[splits[0]][0].image_size) if gate_px is None else gate_px,
         **summary,
+        "per_mode": per_mode(comps, modes),
         "tracking_seconds": time.perf_counter() - t0,
     }
     if detectors:
