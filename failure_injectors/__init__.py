@@ -22,6 +22,13 @@ lighting            yes            yes               model edit: key light, tint
 
 The nominal workspace shift (±4 cm, table setting) is part of every nominal episode already.
 
+Each injector names the entities it acts on (``Injector.affected``), the ground truth of failure
+localisation (:mod:`watchdog.localisation`): ``meta["injection"]["affected"]``, read as
+:attr:`watchdog.episode.Episode.affected` and shown in the manifest and ``watchdog info``.
+misplacement, drop, missed_object, wrong_bin: ``[obj]``; swap: both objects of the pair;
+order_violation: ``[moved, before]`` (the object picked too early, the one it jumped).
+Benign variations affect none (``[]``), and so do episodes read from foreign formats.
+
 :func:`make_episode` rolls out one labelled episode (exact onset from the nominal twin, see
 :mod:`failure_injectors.onset`); :func:`watchdog.generate.generate_dataset` builds datasets.
 """

@@ -12,6 +12,10 @@ benign variation of it. It works in three stages, all deterministic given its pa
    effect (a misplacement that still landed within tolerance, a drop that landed in place), or
    None when it did. A failed check means the episode would be mislabelled: the caller resamples.
 
+``affected(params)`` names the entities the injection acts on, the ground truth of failure
+localisation (issue #22): ``make_episode`` records it as ``meta["injection"]["affected"]``.
+Benign variations affect none (``[]``): they change no entity's physics.
+
 Injectors never touch ``np.random`` globals; :func:`injector_rng` gives each (seed, injector,
 attempt) its own stream, stream 1 of the seed (the scene uses stream 0).
 """
@@ -109,6 +113,10 @@ class Injector(Protocol):
         """Why the injection did not take effect on ``episode``, or None if it did."""
         ...
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The entity names the injection acts on (``[]`` for a benign variation)."""
+        ...
+
 
 def _range(name: str, value: Any, lo_bound: float, hi_bound: float) -> tuple[float, float]:
     """Validate a (lo, hi) option within [lo_bound, hi_bound]."""
@@ -174,6 +182,16 @@ class BaseInjector:
 
     def hooks(self, params: Mapping[str, Any]) -> Hooks:
         return Hooks()
+
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The entities the injection acts on: none for a benign variation (visual only).
+
+        Every failure mode overrides this; a new one that forgets would silently record no
+        ground truth, so the default refuses.
+        """
+        if self.kind == "failure":
+            raise NotImplementedError(f"failure mode {self.name!r} does not name its entities")
+        return []
 
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         ok = bool(episode.meta["outcome"]["task_success"])

@@ -82,6 +82,10 @@ class Drop(BaseInjector):
 
         return Hooks(step_callbacks=(drop,))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The carried object that is released."""
+        return [str(params["obj"])]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         obj = params["obj"]
         if not any(e["event"] == EVENT for e in episode.meta["events"]):

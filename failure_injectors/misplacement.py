@@ -110,6 +110,10 @@ class Misplacement(BaseInjector):
         obj, off = params["obj"], tuple(params["offset"])
         return Hooks(plan_hook=lambda plan, scene: plan.offset_target(obj, off))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The misplaced object."""
+        return [str(params["obj"])]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         obj = params["obj"]
         if breakdown(episode)[obj]:

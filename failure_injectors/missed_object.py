@@ -34,6 +34,10 @@ class MissedObject(BaseInjector):
         obj = params["obj"]
         return Hooks(plan_hook=lambda plan, scene: plan.remove(obj))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The skipped object (the later objects are only picked earlier, not wrongly)."""
+        return [str(params["obj"])]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         obj = params["obj"]
         if breakdown(episode)[obj]:

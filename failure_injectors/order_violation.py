@@ -44,6 +44,17 @@ class OrderViolation(BaseInjector):
         order = list(params["order"])
         return Hooks(plan_hook=lambda plan, scene: plan.reorder(order))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """``[moved, before]``: the object picked too early and the one it jumped.
+
+        At the onset the controller heads for ``moved`` when the nominal plan heads for
+        ``before``: those two are the first to depart from the nominal twin. Objects between
+        them in the nominal order (when ``moved`` jumps more than one place) are also picked
+        later, but only as a knock-on of the same single reordering, so they are not counted;
+        two entities keep the mode comparable with ``swap`` under top-2 localisation.
+        """
+        return [str(params["moved"]), str(params["before"])]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         out = episode.meta["outcome"]
         if out["picked"] != list(params["order"]):

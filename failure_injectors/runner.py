@@ -138,7 +138,9 @@ def make_episode(
     Returns:
         An Episode (positions (T, C, 2), valid (T, C), labels (T,) = 1 from ``onset_step`` on,
         world_positions (T, C, 3), actions (T, 5), proprio (T, 6)). ``meta["injection"]`` is
-        ``{kind, onset_step, params, attempt, seed}`` (None for nominal/benign episodes),
+        ``{kind, onset_step, affected, params, attempt, seed, options}`` (None for
+        nominal/benign episodes; ``affected``: the entity names the failure acts on, see
+        ``Injector.affected``),
         ``meta["benign_params"]`` the benign variations' params, ``meta["outcome"]`` the task
         check (:func:`outcome`).
 
@@ -243,6 +245,7 @@ def make_episode(
         meta["injection"] = {
             "kind": inj_f.name,
             "onset_step": onset,
+            "affected": _affected(inj_f, fail_params, ep.entity_names, eid),
             "params": fail_params,
             "attempt": int(attempt),
             "seed": int(seed),
@@ -266,6 +269,20 @@ def make_episode(
     if check and not stopped:
         _verify(out, twin, inj_f, fail_params, inj_b, benign_params, twin_ok)
     return out
+
+
+def _affected(
+    inj: BaseInjector, params: Mapping[str, Any], entity_names: Sequence[str], eid: str
+) -> list[str]:
+    """``inj.affected(params)``, checked to name entities of the episode (localisation truth)."""
+    names = inj.affected(params)
+    unknown = [n for n in names if n not in entity_names]
+    if unknown or len(set(names)) != len(names):
+        raise ConfigError(
+            f"{eid}: {inj.name} names affected entities {names}, which are not distinct "
+            f"entities of the episode {list(entity_names)}"
+        )
+    return names
 
 
 def _verify(

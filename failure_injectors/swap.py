@@ -47,6 +47,10 @@ class Swap(BaseInjector):
         a, b = params["pair"]
         return Hooks(plan_hook=lambda plan, scene: plan.swap_targets(a, b))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """Both objects of the pair (each ends at the other's target)."""
+        return [str(o) for o in params["pair"]]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         b = breakdown(episode)
         wrong = [o for o in params["pair"] if not b[o]]

@@ -34,6 +34,10 @@ class WrongBin(BaseInjector):
         obj, b, target = params["obj"], params["bin"], tuple(params["target"])
         return Hooks(plan_hook=lambda plan, scene: plan.set_target(obj, target, label=f"bin:{b}"))
 
+    def affected(self, params: Mapping[str, Any]) -> list[str]:
+        """The item sent to the wrong bin."""
+        return [str(params["obj"])]
+
     def check(self, episode: Episode, params: Mapping[str, Any]) -> str | None:
         obj = params["obj"]
         landed = episode.meta["outcome"]["bins"][obj]

@@ -225,6 +225,18 @@ class Episode:
     def is_failure(self) -> bool:
         return self.onset_step is not None
 
+    @property
+    def affected(self) -> tuple[str, ...]:
+        """Entities the failure acts on, ``meta["injection"]["affected"]`` (issue #22).
+
+        Empty when none is recorded: nominal and benign episodes, a prefix cut before the
+        onset, and episodes read from foreign formats (their readers record no injection).
+        """
+        inj = self.meta.get("injection")
+        if self.onset_step is None or not isinstance(inj, Mapping):
+            return ()
+        return tuple(str(n) for n in inj.get("affected") or ())
+
     def prefix(self, t: int) -> Episode:
         """The episode's first ``t`` steps (1 <= t <= T); labels and onset are cut to match."""
         if not 1 <= t <= self.T:
@@ -279,6 +291,7 @@ class Episode:
             "failure": self.failure,
             "benign": list(self.benign),
             "onset_step": self.onset_step,
+            "affected": list(self.affected),
             "T": self.T,
             "fps": self.fps,
             "seed": self.seed,
