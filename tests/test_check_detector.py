@@ -2,15 +2,77 @@ import numpy as np
 import pytest
 from conftest import StepwiseNearestDetector
 
-from watchdog.detector import check_detector, read_header
+from watchdog.detector import check_detector, gap_variants, read_header
+from watchdog.episode import forward_fill
 from watchdog.errors import CheckError, DatasetError, EntityMismatchError, NotFittedError
+
+
+class Masked(StepwiseNearestDetector):
+    """The stepwise detector, averaging only over the entities valid at t (0 if none)."""
+
+    name = "test-masked"
+
+    def _score(self, episode):
+        t = np.minimum(np.arange(episode.T), self.experts_.shape[1] - 1)
+        d = np.linalg.norm(self.experts_[:, t] - episode.normalized_positions[None], axis=-1)
+        v = episode.valid[None]  # (1, T, C)
+        return self.scale * (np.where(v, d, 0).sum(-1) / np.maximum(v.sum(-1), 1)).min(0)
 
 
 def test_good_detector_passes(toy_data, tmp_path):
     nom, fail = toy_data
-    check_detector(
-        StepwiseNearestDetector(), nom[:8], test_episodes=fail + nom[8:], tmp_dir=tmp_path
-    )
+    tests = fail + nom[8:]
+    report = check_detector(Masked(), nom[:8], test_episodes=tests, tmp_dir=tmp_path)
+    assert (report.episodes, report.gap_variants) == (len(tests), 3)  # every episode used
+    assert check_detector(Masked(), nom[:8], test_episodes=tests, max_episodes=2).episodes == 2
+
+
+def test_gap_variants(toy_data):
+    nom, _ = toy_data
+    lead, mid, never = gap_variants(nom[:2])
+    assert mid.episode_id.startswith(nom[1].episode_id)  # the k-th variant from episode k % n
+    a, b = lead.T // 3, mid.T // 3
+    assert not lead.valid[:a, 0].any() and lead.valid[a:, 0].all()
+    assert not mid.valid[b : 2 * mid.T // 3, 1].any() and mid.valid[:b, 1].all()
+    assert not never.valid[:, 2].any()
+    for ep in (lead, mid, never):  # the one causal rule: zeros before the first, then held
+        np.testing.assert_array_equal(ep.positions, forward_fill(ep.positions, ep.valid))
+    assert np.all(lead.positions[:a, 0] == 0) and np.all(never.positions[:, 2] == 0)
+    held = mid.positions[b : 2 * mid.T // 3, 1]
+    assert np.all(held == mid.positions[b - 1, 1])
+
+
+def test_placeholder_reader_is_caught(toy_data):
+    """The unmasked stepwise detector reads the positions at invalid steps: refused."""
+    nom, fail = toy_data
+    with pytest.raises(CheckError, match="positions at invalid steps"):
+        check_detector(StepwiseNearestDetector(), nom[:6], test_episodes=fail[:1])
+
+
+class BackFill(Masked):
+    """Fills invalid steps from the first later valid value, as forward_fill once did."""
+
+    name = "test-backfill"
+
+    def _score(self, episode):
+        pos, v = episode.positions.copy(), episode.valid
+        for c in range(episode.C):
+            idx = np.flatnonzero(v[:, c])
+            if idx.size:
+                nxt = idx[np.minimum(np.searchsorted(idx, np.arange(episode.T)), idx.size - 1)]
+                pos[:, c] = pos[nxt, c]
+        ep = episode.replace(positions=pos, valid=np.ones_like(v))
+        return super()._score(ep)
+
+
+class ValidityPeek(Masked):
+    """Reads the validity of the next step (positions untouched)."""
+
+    name = "test-validity-peek"
+
+    def _score(self, episode):
+        nxt = np.r_[episode.valid[1:].sum(-1), 0]
+        return super()._score(episode) + 0.0 * nxt + (nxt == 0) * 1e-3
 
 
 class Leaky(StepwiseNearestDetector):
@@ -61,6 +123,8 @@ class NanScore(StepwiseNearestDetector):
         (NoisyFit, "same seed"),
         (NoSelf, "did not return self"),
         (NanScore, "non-finite"),
+        (BackFill, "not causal|prefix invariance"),
+        (ValidityPeek, "not causal|prefix invariance"),
     ],
 )
 def test_broken_detectors_are_caught(toy_data, cls, msg):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -204,6 +205,13 @@ def test_score_definition():
     np.testing.assert_allclose(
         prediction_scores(yhat, pos, valid, scale, escale, mean_cfg)[3], 1 / 6
     )
+    valid[1, 0] = False  # the erring prediction came from a step where entity 0 was unseen
+    np.testing.assert_allclose(prediction_scores(yhat, pos, valid, scale, escale, cfg)[3], 0)
+    valid[:3, 0] = False  # nothing predicted entity 0 from an observation: only entity 1 counts
+    yhat[2, 0, 1] = [0.6, 0.8]  # made at s=2 for t=3 (k=1), entity 1, error 1
+    np.testing.assert_allclose(prediction_scores(yhat, pos, valid, scale, escale, cfg)[3], 1 / 3)
+    valid[:] = True
+    yhat[2, 0, 1] = 0.0
     # edge term: |d̂ - d| of the one pair, averaged over the 3 predictions, weight 2
     edge_cfg = GnnTConfig(horizon=3, score_edge_weight=2.0)
     d_err = abs(np.hypot(0.3, 0.4) - 0.0)
@@ -249,8 +257,37 @@ def test_windows():
     np.testing.assert_array_equal(rows, window_frame_index(6, 4))  # stream == batched windows
 
 
-def test_device_is_automatic():
-    assert pick_device(None).type == ("cuda" if torch.cuda.is_available() else "cpu")
+@pytest.mark.parametrize("cuda", [True, False])
+def test_pick_device(cuda, monkeypatch):
+    """The real pick_device: auto follows CUDA availability, names pass through, junk is refused."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: cuda)
+    want = torch.device("cuda" if cuda else "cpu")
+    assert pick_device(None) == want and pick_device("auto") == want
+    assert pick_device("cpu") == torch.device("cpu")
+    assert pick_device("cuda:1") == torch.device("cuda", 1)  # explicit names are not checked
+    with pytest.raises(ConfigError, match="unknown device 'gpu0'"):
+        pick_device("gpu0")
+
+
+def test_seeded_restores_determinism_state(monkeypatch):
+    """Training switches deterministic algorithms and cuDNN flags on, and restores them."""
+    from watchdog.nn.common import CUBLAS_WORKSPACE, seeded
+
+    monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
+    cudnn = torch.backends.cudnn
+    monkeypatch.setattr(cudnn, "benchmark", True)
+    before = (torch.are_deterministic_algorithms_enabled(), cudnn.deterministic)
+    with seeded(0):
+        assert torch.are_deterministic_algorithms_enabled()
+        assert torch.is_deterministic_algorithms_warn_only_enabled()
+        assert cudnn.deterministic and not cudnn.benchmark
+        assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == CUBLAS_WORKSPACE
+    assert (torch.are_deterministic_algorithms_enabled(), cudnn.deterministic) == before
+    assert cudnn.benchmark and "CUBLAS_WORKSPACE_CONFIG" not in os.environ
+    monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":16:8")  # a user's setting is kept
+    with seeded(0):
+        assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":16:8"
+    assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":16:8"
 
 
 def test_import_watchdog_does_not_load_torch():

@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 
 from watchdog.detector import check_detector  # noqa: E402
 from watchdog.errors import ConfigError  # noqa: E402
-from watchdog.learned_baselines import AERecon, LogpZO, LopO  # noqa: E402
+from watchdog.learned_baselines import AERecon, LogpZO, LopO, WindowFeatures  # noqa: E402
 from watchdog.registry import make_detector  # noqa: E402
 from watchdog.synthetic import toy_dataset  # noqa: E402
 from watchdog.windows import window_frame_index  # noqa: E402
@@ -68,9 +68,9 @@ def _windows(det, ep):
 def test_logpzo_is_one_step_noise_norm(data):
     train, tests = data
     det = LogpZO(preset="tiny", progress=False).fit(train)
-    x, _ = _windows(det, tests[0])
+    x, xv = _windows(det, tests[0])
     with torch.no_grad():
-        f = det.model_.features(x)
+        f = det.model_.features(x, xv)
         z = f + det.model_(f, torch.zeros(len(f)))
     np.testing.assert_allclose(det.score(tests[0]), (z.double() ** 2).sum(-1).numpy(), rtol=1e-6)
 
@@ -80,7 +80,7 @@ def test_lopo_probes_fixed_and_likelihood_sane(data):
     det = LopO(preset="tiny", progress=False).fit(train)
     probes = det.model_.probes
     cfg = det.resolved_config()
-    assert probes.shape == (cfg.ode_steps, cfg.n_probes, 2 * cfg.window * 3)
+    assert probes.shape == (cfg.ode_steps, cfg.n_probes, 3 * cfg.window * 3)  # positions, validity
     assert set(probes.unique().tolist()) == {-1.0, 1.0}
     s1, s2 = det.score(tests[0]), det.score(tests[0])
     np.testing.assert_array_equal(s1, s2)  # deterministic: the probes are stored, not redrawn
@@ -94,12 +94,32 @@ def test_lopo_probes_fixed_and_likelihood_sane(data):
             return xt[:, :D] * a
 
     det.model_.net = Diag()
-    x, _ = _windows(det, tests[0])
+    x, xv = _windows(det, tests[0])
     with torch.no_grad():
-        f = det.model_.features(x).double()
+        f = det.model_.features(x, xv).double()
     x1 = f * (1 + a.double() / cfg.ode_steps) ** cfg.ode_steps
     expect = 0.5 * (x1**2).sum(-1) + 0.5 * D * np.log(2 * np.pi) - float(a.double().sum())
     np.testing.assert_allclose(det.score(tests[0]), expect.numpy(), rtol=1e-5)
+
+
+def test_window_features_mask_invalid_entries():
+    """Standardised over valid entries only (numpy masked arrays agree); 0 + flag where invalid."""
+    rng = np.random.default_rng(0)
+    x = torch.as_tensor(rng.normal(size=(50, 4, 3, 2)), dtype=torch.float32)
+    xv = torch.as_tensor(rng.random((50, 4, 3)) < 0.7)
+    feats = WindowFeatures(4 * 3 * 2)
+    feats.fit(x, xv, floor=1e-3)
+    flat = x.reshape(50, -1).double().numpy()
+    mask = ~WindowFeatures.mask(xv).numpy()
+    ref = np.ma.masked_array(flat, mask)
+    np.testing.assert_allclose(feats.mean.numpy(), ref.mean(0).filled(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(feats.std.numpy(), ref.std(0).filled(0), rtol=1e-5, atol=1e-6)
+    f = feats(x, xv)
+    assert f.shape == (50, 3 * 4 * 3)
+    assert torch.all(f[:, :24][torch.as_tensor(mask)] == 0)
+    np.testing.assert_array_equal(f[:, 24:].numpy(), xv.reshape(50, -1).numpy())
+    junk = torch.where(xv[..., None], x, torch.full_like(x, 1e6))  # placeholders ignored
+    torch.testing.assert_close(feats(junk, xv), f)
 
 
 def test_baselines_flag_a_large_misplacement():

@@ -7,6 +7,7 @@ tests/test_fidel.py.
 import numpy as np
 import pytest
 
+from watchdog.detector import gap_variants
 from watchdog.online import OnlineMonitor
 from watchdog.pipeline import calibrate
 from watchdog.registry import detector_class, detector_names, make_detector
@@ -22,8 +23,24 @@ def data():
     return nom[:10], nom[10:30], fail + nom[28:]
 
 
+def _live(ep, fill):
+    """The episode as a live tracker hands it over: ``fill`` (NaN, junk) at invalid steps."""
+    return np.where(ep.valid[..., None], ep.positions, fill)
+
+
+def _replay(mon, ep, pos, stop_at_alarm=False):
+    mon.reset(ep)
+    for t in range(ep.T):
+        _, alarm = mon.update((pos[t], ep.valid[t]))
+        if alarm and stop_at_alarm:
+            break
+    return mon.log
+
+
 @pytest.mark.parametrize("name", TRACK_DETECTORS)
 def test_monitor_equals_batch(name, data):
+    """Offline score == OnlineMonitor replay, also on leading / interior / never-seen gaps whose
+    invalid entries arrive as NaN or as junk (the monitor applies the one causal fill rule)."""
     train, calib, test = data
     det = (
         make_detector(name, preset="tiny", progress=False) if name in TORCH else make_detector(name)
@@ -35,14 +52,42 @@ def test_monitor_equals_batch(name, data):
     tol = (
         dict(rtol=1e-5, atol=1e-6) if name in TORCH else dict(rtol=1e-9, atol=1e-9)
     )  # float32 batching
-    for ep in test[:2]:
+    episodes = [*test[:2], *gap_variants(test)]
+    assert all((~ep.valid).any() for ep in episodes[2:])
+    rng = np.random.default_rng(0)
+    for ep in episodes:
         batch = det.score(ep)
         log = mon.run(ep)
         np.testing.assert_allclose(log.scores, batch, **tol)
         assert log.alarms == [bool(s > cal.threshold_) for s in log.scores]
-        stopped = mon.run(ep, stop_at_alarm=True)
-        if stopped.first_alarm is not None:
-            assert len(stopped.scores) == stopped.first_alarm + 1
+        for fill in (np.nan, rng.uniform(0, 128, size=ep.positions.shape)):
+            live = _replay(mon, ep, _live(ep, fill))
+            np.testing.assert_allclose(live.scores, batch, **tol)
+
+
+@pytest.mark.parametrize("name", ["tpc", "ap-rms", "gnnt"])
+def test_monitor_alarm_and_safe_stop(name, data):
+    """A threshold inside the score range must alarm, at the first step above it, and stop
+    there; a threshold at the maximum never alarms (strict rule 1(S_t > η), B.4.3)."""
+    train, calib, test = data
+    det = (
+        make_detector(name, preset="tiny", progress=False) if name in TORCH else make_detector(name)
+    )
+    det.fit(train)
+    cal = calibrate(det, calib, alpha=0.2)
+    ep = test[0]
+    assert ep.is_failure
+    batch = det.score(ep)
+    assert batch.max() > batch.min()
+    cal.threshold_ = float(0.5 * (batch.min() + batch.max()))
+    expect = int(np.argmax(batch > cal.threshold_))
+    stopped = OnlineMonitor(det, cal).run(ep, stop_at_alarm=True)
+    assert stopped.first_alarm == expect
+    assert len(stopped.scores) == expect + 1 and stopped.alarms[-1]
+    assert not any(stopped.alarms[:-1])
+    cal.threshold_ = float(batch.max())  # the maximum itself is not above η
+    quiet = OnlineMonitor(det, cal).run(ep, stop_at_alarm=True)
+    assert quiet.first_alarm is None and len(quiet.scores) == ep.T and not any(quiet.alarms)
 
 
 def test_monitor_rejects_bad_observations(data):
@@ -60,3 +105,51 @@ def test_monitor_rejects_bad_observations(data):
     pos[1] = np.nan  # invalid and missing: filled with the last valid centroid
     s, _ = mon.update((pos, np.array([True, False, True])))
     assert np.isfinite(s)
+
+
+def test_monitor_fill_is_the_one_rule():
+    """OnlineMonitor's per-step fill == episode.forward_fill == CausalFill, on random gaps."""
+    from watchdog.episode import CausalFill, forward_fill
+
+    rng = np.random.default_rng(1)
+    T, C = 40, 4
+    valid = rng.random((T, C)) < 0.5
+    valid[:, 3] = False  # never seen
+    raw = np.where(valid[..., None], rng.uniform(0, 100, (T, C, 2)), np.nan)
+    expect = forward_fill(raw, valid)
+    fill = CausalFill(C)
+    got = np.stack([fill.update(raw[t], valid[t]) for t in range(T)])
+    np.testing.assert_array_equal(got, expect)
+
+    class Echo:  # records what the detector's stream receives
+        def __init__(self):
+            self.seen = []
+
+        def update(self, positions, valid):
+            self.seen.append(np.array(positions))
+            return 0.0
+
+    class EchoDetector:
+        def stream(self, template):
+            self.echo = Echo()
+            return self.echo
+
+    class Cal:
+        threshold_ = 1.0
+
+    from watchdog.synthetic import toy_dataset
+
+    (tpl,), _ = toy_dataset(1, 0, seed=0)
+    tpl = tpl.replace(
+        entity_names=tuple("abcd"),
+        entity_classes=np.arange(4),
+        positions=np.zeros((tpl.T, 4, 2)),
+        valid=np.ones((tpl.T, 4), bool),
+    )
+    det = EchoDetector()
+    mon = OnlineMonitor(det, Cal())  # type: ignore[arg-type]
+    mon.reset(tpl)
+    junk = np.where(valid[..., None], raw, 1e6)  # finite junk at invalid steps is ignored too
+    for t in range(T):
+        mon.update((junk[t], valid[t]))
+    np.testing.assert_array_equal(np.stack(det.echo.seen), expect)

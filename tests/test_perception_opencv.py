@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from watchdog.episode import forward_fill
 from watchdog.errors import ConfigError
 from watchdog.perception import OracleInitialiser, OracleTracker, make_tracker
 from watchdog.perception.compare import compare_episode, identity_switches
@@ -43,15 +44,16 @@ def test_color_tracker_follows_masks(scene) -> None:
     assert (tr.valid == gt_val).mean() > 0.95
 
 
-def test_hidden_gap_is_interpolated(scene) -> None:
+def test_hidden_gap_is_held_causally(scene) -> None:
+    """Over the hidden gap the last valid centroid is held (no look-ahead to the reappearance)."""
     frames, _, _, boxes, found = scene
     tr = OpenCVTracker().track(frames, boxes, found)
     gap = np.flatnonzero(~tr.valid[:, 0])
-    assert gap.size > 0
-    a, b = gap[0] - 1, gap[-1] + 1
-    w = (gap - a) / (b - a)
-    expect = tr.raw[a, 0][None] * (1 - w[:, None]) + tr.raw[b, 0][None] * w[:, None]
-    np.testing.assert_allclose(tr.positions[gap, 0], expect, atol=1e-9)
+    assert gap.size > 0 and gap[0] > 0
+    np.testing.assert_array_equal(
+        tr.positions[gap, 0], np.repeat(tr.raw[gap[0] - 1, 0][None], gap.size, 0)
+    )
+    np.testing.assert_array_equal(tr.positions, forward_fill(tr.raw, tr.valid))
     assert np.isnan(tr.raw[gap, 0]).all()
 
 

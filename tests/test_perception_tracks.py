@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import watchdog
+from watchdog.episode import forward_fill
 from watchdog.errors import ConfigError, UnknownNameError
 from watchdog.perception import (
     OracleInitialiser,
@@ -19,7 +20,7 @@ from watchdog.perception import (
 )
 from watchdog.perception.compare import compare_episode, identity_switches, select, summarise
 from watchdog.perception.synthetic import moving_shapes
-from watchdog.perception.tracks import check_boxes, entity_masks, finalize
+from watchdog.perception.tracks import check_boxes, entity_masks, finalize, interpolate_gaps
 
 
 def test_import_watchdog_stays_light() -> None:
@@ -36,16 +37,18 @@ def test_import_watchdog_stays_light() -> None:
     assert watchdog.__version__
 
 
-def test_fill_tracks_forward_fill_then_interpolate() -> None:
+def test_fill_tracks_is_causal_and_interpolation_is_offline() -> None:
     raw = np.full((7, 1, 2), np.nan)
     valid = np.array([0, 1, 1, 0, 0, 1, 0], bool)[:, None]
     raw[1, 0] = (10, 0)
     raw[2, 0] = (12, 4)
     raw[5, 0] = (18, 10)
-    ff = fill_tracks(raw, valid, interpolate=False)
-    np.testing.assert_allclose(ff[:, 0, 0], [10, 10, 12, 12, 12, 18, 18])
-    it = fill_tracks(raw, valid)
-    # leading gap: first valid; interior gap: straight line; trailing gap: last valid
+    ff = fill_tracks(raw, valid)
+    # leading gap: the zero placeholder (no look-ahead); gaps: last valid held
+    np.testing.assert_allclose(ff[:, 0, 0], [0, 10, 12, 12, 12, 18, 18])
+    np.testing.assert_allclose(ff[:, 0, 1], [0, 0, 4, 4, 4, 10, 10])
+    np.testing.assert_array_equal(ff, forward_fill(raw, valid))  # the one rule
+    it = interpolate_gaps(raw, valid)  # offline, for plots: first valid, straight line, last
     np.testing.assert_allclose(it[:, 0, 0], [10, 10, 12, 14, 16, 18, 18])
     np.testing.assert_allclose(it[:, 0, 1], [0, 0, 4, 6, 8, 10, 10])
 
@@ -53,6 +56,7 @@ def test_fill_tracks_forward_fill_then_interpolate() -> None:
 def test_fill_tracks_never_valid_is_zero() -> None:
     out = fill_tracks(np.full((3, 2, 2), np.nan), np.zeros((3, 2), bool))
     assert np.all(out == 0)
+    assert np.all(interpolate_gaps(np.full((3, 2, 2), np.nan), np.zeros((3, 2), bool)) == 0)
 
 
 @settings(max_examples=40, deadline=None)
@@ -64,18 +68,36 @@ def test_fill_tracks_properties(mask: list[bool], seed: int) -> None:
     out = fill_tracks(raw, valid)
     assert np.isfinite(out).all()
     np.testing.assert_array_equal(out[valid[:, 0]], raw[valid[:, 0]])
-    if valid.any():
+    for t in range(1, len(mask) + 1):  # causal: a prefix's fill is the fill's prefix
+        np.testing.assert_array_equal(fill_tracks(raw[:t], valid[:t]), out[:t])
+    first = int(np.argmax(valid[:, 0])) if valid.any() else len(mask)
+    assert np.all(out[:first] == 0)  # placeholder before the first valid step
+    it = interpolate_gaps(raw, valid)
+    np.testing.assert_array_equal(it[valid[:, 0]], raw[valid[:, 0]])
+    if valid.any():  # the offline fill stays inside the range of the valid centroids
         idx = np.flatnonzero(valid[:, 0])
         lo = np.minimum.reduce([raw[i, 0] for i in idx])
         hi = np.maximum.reduce([raw[i, 0] for i in idx])
-        assert (out[:, 0] >= lo - 1e-9).all() and (out[:, 0] <= hi + 1e-9).all()
+        assert (it[:, 0] >= lo - 1e-9).all() and (it[:, 0] <= hi + 1e-9).all()
+
+
+def test_trackers_default_to_the_causal_fill() -> None:
+    frames, ent, _ = moving_shapes(T=12, size=(48, 48), n_objects=2, seed=1)
+    ent = ent.copy()
+    ent[3:6][ent[3:6] == 0] = -1  # entity 0 hidden over steps 3..5
+    boxes = np.tile([0.0, 0.0, 2.0, 2.0], (3, 1))
+    tr = OracleTracker(ent).track(frames, boxes)
+    assert not tr.valid[3:6, 0].any()
+    np.testing.assert_array_equal(tr.positions, forward_fill(tr.raw, tr.valid))
+    off = OracleTracker(ent, interpolate=True).track(frames, boxes)  # explicit, offline only
+    np.testing.assert_array_equal(off.positions, interpolate_gaps(tr.raw, tr.valid))
 
 
 def test_finalize_marks_nan_as_invalid() -> None:
     raw = np.array([[[1.0, 2.0]], [[np.nan, np.nan]], [[3.0, 4.0]]])
     tr = finalize(raw, np.ones((3, 1), bool), backend="x", seconds_per_frame=0.0)
     assert tr.valid[:, 0].tolist() == [True, False, True]
-    np.testing.assert_allclose(tr.positions[1, 0], [2, 3])
+    np.testing.assert_allclose(tr.positions[1, 0], [1, 2])  # held, not interpolated
 
 
 def test_mask_centroids() -> None:

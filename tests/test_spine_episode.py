@@ -6,6 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from watchdog import Episode, EpisodeError, forward_fill
+from watchdog.episode import PLACEHOLDER, CausalFill
 from watchdog.synthetic import toy_episode
 
 
@@ -86,16 +87,29 @@ def test_digest_tracks_content():
     assert dataclasses.replace(a, episode_id="other").digest() == a.digest()
 
 
-@given(st.lists(st.booleans(), min_size=1, max_size=30))
-def test_forward_fill_property(mask):
-    valid = np.array(mask)[:, None]
-    T = valid.shape[0]
-    pos = np.arange(T, dtype=float)[:, None, None].repeat(2, -1)
+@given(st.lists(st.lists(st.booleans(), min_size=3, max_size=3), min_size=1, max_size=30))
+def test_forward_fill_is_the_causal_rule(rows):
+    """Held last valid value after a gap, zeros before the first valid step, no look-ahead;
+    junk at invalid steps is ignored; CausalFill gives the same one step at a time."""
+    valid = np.array(rows, dtype=bool)  # (T, C)
+    T, C = valid.shape
+    pos = np.stack([np.arange(T) * 10.0 + c for c in range(C)], 1)[..., None].repeat(2, -1)
     out = forward_fill(np.where(valid[..., None], pos, np.nan), valid)
-    if not valid.any():
-        assert (out == 0).all()
-        return
-    first = int(np.argmax(valid[:, 0]))
     for t in range(T):
-        src = max([k for k in range(t + 1) if valid[k, 0]], default=first)
-        assert out[t, 0, 0] == src
+        for c in range(C):
+            src = [k for k in range(t + 1) if valid[k, c]]
+            assert out[t, c, 0] == (pos[src[-1], c, 0] if src else PLACEHOLDER)
+    junk = np.where(valid[..., None], pos, -7.0)
+    np.testing.assert_array_equal(forward_fill(junk, valid), out)
+    for t in range(1, T + 1):  # a prefix's fill is the fill's prefix
+        np.testing.assert_array_equal(forward_fill(pos[:t], valid[:t]), out[:t])
+    fill = CausalFill(C)
+    np.testing.assert_array_equal(np.stack([fill.update(junk[t], valid[t]) for t in range(T)]), out)
+
+
+def test_forward_fill_no_longer_back_fills():
+    """The issue's example: [nan, nan, nan, 10, nan, 20] -> [0, 0, 0, 10, 10, 20]."""
+    x = np.array([np.nan, np.nan, np.nan, 10, np.nan, 20])
+    valid = np.isfinite(x)[:, None]
+    pos = np.stack([x, x], -1)[:, None]
+    np.testing.assert_array_equal(forward_fill(pos, valid)[:, 0, 0], [0, 0, 0, 10, 10, 20])

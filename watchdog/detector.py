@@ -1,8 +1,11 @@
 """The detector contract, a narrow base class, and ``check_detector``.
 
 A Detector learns from nominal episodes only and maps an episode to a causal per-step failure
-score (higher is more anomalous). ``score[t]`` may use steps ``0..t`` only: the monitor calls
-detectors online, and :func:`check_detector` enforces it (gymnasium's ``check_env`` spirit).
+score (higher is more anomalous). ``score[t]`` may use steps ``0..t`` only (positions and
+validity), and never a position at a step where the entity is invalid (that is a causal fill
+placeholder, :func:`~watchdog.episode.forward_fill`, not an observation): the monitor calls
+detectors online, and :func:`check_detector` enforces both, on the given episodes and on gap
+variants of them (gymnasium's ``check_env`` spirit).
 
 Saved models are directories, loadable without pickle::
 
@@ -14,6 +17,7 @@ Saved models are directories, loadable without pickle::
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import os
@@ -26,7 +30,7 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 import numpy as np
 
 from .dataset import read_json
-from .episode import Episode, check_same_entities
+from .episode import Episode, check_same_entities, forward_fill
 from .errors import (
     CheckError,
     ConfigError,
@@ -292,34 +296,97 @@ def _other_task(ep: Episode) -> Episode:
     return ep.replace(task=ep.task + "_other", entity_names=names)
 
 
+@dataclasses.dataclass(frozen=True)
+class CheckReport:
+    """What :func:`check_detector` ran: how many given episodes and built gap variants."""
+
+    episodes: int
+    gap_variants: int
+
+
+def gap_variants(episodes: Sequence[Episode]) -> list[Episode]:
+    """Three episodes with the gaps a live tracker produces, built from ``episodes``.
+
+    One entity is unobserved over the first third (leading gap), one over the middle third
+    (interior gap), one throughout (never seen); positions follow the one causal fill rule
+    (:func:`~watchdog.episode.forward_fill`). The k-th variant comes from episode ``k % n`` and
+    hides entity ``k % C``; the episode ids say which.
+    """
+    out = []
+    for k, kind in enumerate(("leading", "interior", "never")):
+        ep = episodes[k % len(episodes)]
+        c, T = k % ep.C, ep.T
+        lo, hi = {
+            "leading": (0, max(1, T // 3)),
+            "interior": (T // 3, max(T // 3 + 1, 2 * T // 3)),
+        }.get(kind, (0, T))
+        valid = ep.valid.copy()
+        valid[lo:hi, c] = False
+        out.append(
+            ep.replace(
+                valid=valid,
+                positions=forward_fill(ep.positions, valid),
+                episode_id=f"{ep.episode_id}+{kind}-gap-{ep.entity_names[c]}",
+                meta={**ep.meta, "gap": [kind, ep.entity_names[c], lo, hi]},
+            )
+        )
+    return out
+
+
+def _scramble_invalid(ep: Episode, valid: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(T, C, 2) positions of ``ep`` with every entry where ``valid`` is False drawn at random."""
+    H, W = ep.image_size
+    pos = ep.positions.copy()
+    noise = rng.uniform(0, [W, H], size=pos.shape)
+    return np.where(valid[..., None], pos, noise)
+
+
 def check_detector(
     detector: BaseDetector,
     episodes: Sequence[Episode],
     *,
     test_episodes: Sequence[Episode] | None = None,
+    max_episodes: int | None = None,
     n_prefix: int = 4,
     tmp_dir: str | os.PathLike[str] | None = None,
     rtol: float = 1e-9,
     atol: float = 1e-9,
-) -> None:
+) -> CheckReport:
     """Check that an unfitted ``detector`` honours the Detector contract; raise CheckError if not.
 
     Checks: scoring before fit raises :class:`NotFittedError`; ``fit`` returns self; scores are
     finite with shape (T,); two fits from the same hyperparameters (and so the same seed) give
-    the same scores; prefix invariance ``score(ep.prefix(t))[-1] == score(ep)[t-1]``; changing
-    steps after t leaves ``score[:t]`` unchanged; ``stream`` reproduces ``score``; an episode of
-    another task's entity list is refused; save/load round-trips the scores.
+    the same scores; prefix invariance ``score(ep.prefix(t))[-1] == score(ep)[t-1]``; the
+    positions at invalid steps are not read (drawing them at random leaves every score
+    unchanged: no placeholder is consumed); causality: scrambling the positions *and* the
+    validity of steps >= t (the positions then re-filled by the one causal rule) leaves
+    ``score[:t]`` unchanged; ``stream`` fed the random invalid positions reproduces ``score``;
+    an episode of another task's entity list is refused; save/load round-trips the scores.
+
+    Every test episode is checked, plus :func:`gap_variants` of them (a leading gap, an
+    interior gap, an entity never seen).
 
     Args:
         detector: An unfitted detector.
-        episodes: Nominal episodes to fit on.
+        episodes: Nominal episodes to fit on (all of them are used).
         test_episodes: Episodes to score (defaults to ``episodes``).
+        max_episodes: Check only the first ``max_episodes`` test episodes (default all); the
+            returned report says how many were checked.
         n_prefix: How many prefix lengths to test per episode.
         tmp_dir: Where to save the model for the round trip (a temp dir by default).
         rtol, atol: Tolerances for the equality checks (floating-point reassociation only).
+
+    Returns:
+        :class:`CheckReport` with the number of given test episodes checked and gap variants.
     """
     name = getattr(detector, "name", type(detector).__name__)
-    tests = list(test_episodes if test_episodes is not None else episodes)[:3]
+    given = list(test_episodes if test_episodes is not None else episodes)
+    if max_episodes is not None:
+        given = given[: max(1, int(max_episodes))]
+    if not given:
+        raise CheckError(f"{name}: no test episodes given")
+    variants = gap_variants(given)
+    tests = given + variants
 
     def close(a: np.ndarray, b: np.ndarray) -> bool:
         return bool(np.allclose(a, b, rtol=rtol, atol=atol))
@@ -341,36 +408,7 @@ def check_detector(
     twin = detector.clone().fit(list(episodes))
     rng = np.random.default_rng(0)
     for ep in tests:
-        s = detector.score(ep)
-        if s.shape != (ep.T,):
-            raise CheckError(f"{name}: score shape {s.shape} != ({ep.T},)")
-        if not np.isfinite(s).all():
-            raise CheckError(f"{name}: non-finite scores on episode {ep.episode_id!r}")
-        if not close(twin.score(ep), s):
-            raise CheckError(f"{name}: two fits with the same seed give different scores")
-        lengths = np.unique(np.r_[1, ep.T, rng.integers(1, ep.T + 1, size=max(0, n_prefix - 2))])
-        for t in lengths:
-            st = detector.score(ep.prefix(int(t)))
-            if not close(st[-1:], s[t - 1 : t]) or not close(st, s[:t]):
-                raise CheckError(
-                    f"{name}: prefix invariance broken on {ep.episode_id!r} at t={t}: "
-                    f"{st[-1]!r} != {s[t - 1]!r}"
-                )
-        # Causality: scramble the future after t; score[:t] must not move.
-        t = int(rng.integers(1, ep.T)) if ep.T > 1 else 1
-        pos = ep.positions.copy()
-        H, W = ep.image_size
-        pos[t:] = rng.uniform(0, [W, H], size=pos[t:].shape)
-        s2 = detector.score(ep.replace(positions=pos))
-        if not close(s2[:t], s[:t]):
-            raise CheckError(f"{name}: score[:{t}] changed when steps >= {t} changed (not causal)")
-        stream = detector.stream(ep)
-        online = np.array([stream.update(ep.positions[k], ep.valid[k]) for k in range(ep.T)])
-        if not close(online, s):
-            k = int(np.argmax(~np.isclose(online, s, rtol=rtol, atol=atol)))
-            raise CheckError(
-                f"{name}: stream differs from score at step {k}: {online[k]!r} != {s[k]!r}"
-            )
+        _check_episode(detector, twin, ep, rng, n_prefix, close, name)
 
     try:
         detector.score(_other_task(tests[0]))
@@ -385,4 +423,62 @@ def check_detector(
         loaded = type(detector).load(path)
         for ep in tests:
             if not close(loaded.score(ep), detector.score(ep)):
-                raise CheckError(f"{name}: save/load changed the scores")
+                raise CheckError(f"{name}: save/load changed the scores on {ep.episode_id!r}")
+    return CheckReport(episodes=len(given), gap_variants=len(variants))
+
+
+def _check_episode(
+    detector: BaseDetector,
+    twin: BaseDetector,
+    ep: Episode,
+    rng: np.random.Generator,
+    n_prefix: int,
+    close: Callable[[np.ndarray, np.ndarray], bool],
+    name: str,
+) -> None:
+    """The per-episode checks of :func:`check_detector`."""
+    eid = ep.episode_id
+    s = detector.score(ep)
+    if s.shape != (ep.T,):
+        raise CheckError(f"{name}: score shape {s.shape} != ({ep.T},)")
+    if not np.isfinite(s).all():
+        raise CheckError(f"{name}: non-finite scores on episode {eid!r}")
+    if not close(twin.score(ep), s):
+        raise CheckError(f"{name}: two fits with the same seed give different scores on {eid!r}")
+    lengths = np.unique(np.r_[1, ep.T, rng.integers(1, ep.T + 1, size=max(0, n_prefix - 2))])
+    for t in lengths:
+        st = detector.score(ep.prefix(int(t)))
+        if not close(st[-1:], s[t - 1 : t]) or not close(st, s[:t]):
+            raise CheckError(
+                f"{name}: prefix invariance broken on {eid!r} at t={t}: {st[-1]!r} != {s[t - 1]!r}"
+            )
+    # Placeholders: a position at an invalid step is a fill, not an observation.
+    junk = _scramble_invalid(ep, ep.valid, rng)
+    if (~ep.valid).any() and not close(detector.score(ep.replace(positions=junk)), s):
+        raise CheckError(
+            f"{name}: scores on {eid!r} changed when only positions at invalid steps changed "
+            "(the detector reads fill placeholders; mask them with validity)"
+        )
+    # Causality: scramble positions and validity from t on; score[:t] must not move. A gap
+    # variant is cut where its gap ends, so a back-filled leading gap would show.
+    gap = ep.meta.get("gap")
+    t = int(rng.integers(1, ep.T)) if ep.T > 1 else 1
+    if isinstance(gap, list) and 0 < int(gap[3]) < ep.T:
+        t = int(gap[3])
+    H, W = ep.image_size
+    pos, valid = ep.positions.copy(), ep.valid.copy()
+    pos[t:] = rng.uniform(0, [W, H], size=pos[t:].shape)
+    valid[t:] = rng.random(valid[t:].shape) < 0.7
+    s2 = detector.score(ep.replace(positions=forward_fill(pos, valid), valid=valid))
+    if not close(s2[:t], s[:t]):
+        raise CheckError(
+            f"{name}: score[:{t}] on {eid!r} changed when the positions or validity of steps "
+            f">= {t} changed (not causal)"
+        )
+    stream = detector.stream(ep)
+    online = np.array([stream.update(junk[k], ep.valid[k]) for k in range(ep.T)])
+    if not close(online, s):
+        k = next(i for i in range(ep.T) if not close(online[i : i + 1], s[i : i + 1]))
+        raise CheckError(
+            f"{name}: stream differs from score on {eid!r} at step {k}: {online[k]!r} != {s[k]!r}"
+        )

@@ -52,7 +52,9 @@ class Episode:
         entity_classes: (C,) coarse class index per entity.
         positions: (T, C, 2) image-plane centroids in pixels.
         valid: (T, C) whether each entity was observed at each step. Invalid entries hold the
-            forward-filled last valid centroid (paper B.1), never NaN.
+            causal fill of :func:`forward_fill` by convention (last valid centroid, zeros before
+            the first), never NaN; detectors must not read them (check_detector scrambles
+            them).
         labels: (T,) 0/1 step labels, 1 from ``onset_step`` on.
         image_size: (H, W) of the image the pixels refer to.
         fps: Recording rate.
@@ -315,24 +317,62 @@ def check_same_entities(
     return first.task, first.entity_names
 
 
+#: Causal placeholder of an entity before its first valid step (and of one never seen): the
+#: image origin, flagged invalid. Zeros are what the live paths always used; any constant would
+#: do, because no detector reads a position where ``valid`` is False (check_detector enforces it).
+PLACEHOLDER = 0.0
+
+
 def forward_fill(positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Forward-fill invalid positions with the last valid one (backward-fill a leading gap).
+    """The one causal fill rule of every path (loaders, perception, rollout, online monitor).
+
+    Position ``[t, c]`` of the output depends only on steps ``0..t`` of entity c:
+
+    * at a valid step, the observed position;
+    * after a gap opens, the last valid position, held (paper B.1's forward fill);
+    * before the first valid step (and throughout for an entity never seen),
+      :data:`PLACEHOLDER` (zeros). Those steps stay flagged invalid.
+
+    Departure from the paper (B.1): the paper back-fills a leading gap and interpolates an
+    interior gap once the entity reappears; both use steps after t, so an offline score
+    would see information a live monitor never has. The offline interpolation survives only
+    as :func:`watchdog.perception.tracks.interpolate_gaps`, for plots.
+
+    Whatever ``positions`` holds at invalid steps (NaN, stale or future values) is ignored.
+    :class:`CausalFill` applies the same rule one step at a time.
 
     Args:
         positions: (T, C, 2), may hold NaN where invalid.
         valid: (T, C) bool.
 
     Returns:
-        (T, C, 2) float64 with every entry finite when each entity is valid at least once; an
-        entity never valid is filled with zeros.
+        (T, C, 2) float64, finite wherever the valid positions are.
     """
-    pos = np.array(positions, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
     T, C = valid.shape
-    idx = np.where(valid, np.arange(T)[:, None], -1)  # (T, C)
+    idx = np.where(valid, np.arange(T)[:, None], -1)  # (T, C) last valid step so far, -1: none
     np.maximum.accumulate(idx, axis=0, out=idx)
-    first = np.where(valid.any(0), valid.argmax(0), 0)  # (C,)
-    idx = np.where(idx < 0, first[None, :], idx)
-    out = pos[idx, np.arange(C)[None, :]]
-    never = ~valid.any(0)
-    out[:, never] = 0.0
+    out = pos[np.maximum(idx, 0), np.arange(C)[None, :]]  # (T, C, 2)
+    out[idx < 0] = PLACEHOLDER
     return out
+
+
+class CausalFill:
+    """:func:`forward_fill` one step at a time (the online monitor's and the rollout's view).
+
+    Example::
+
+        fill = CausalFill(C)
+        for t in range(T):
+            pos_t = fill.update(raw[t], valid[t])  # == forward_fill(raw, valid)[t]
+    """
+
+    def __init__(self, n_entities: int) -> None:
+        self._last = np.full((int(n_entities), 2), PLACEHOLDER)
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Step t: (C, 2) positions (NaN allowed where invalid), (C,) valid -> (C, 2) filled."""
+        v = np.asarray(valid, dtype=bool)
+        self._last = np.where(v[:, None], np.asarray(positions, dtype=np.float64), self._last)
+        return self._last.copy()

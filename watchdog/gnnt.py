@@ -41,6 +41,14 @@ model, so a failure shows in both the L_pos- and the L_edge-like term, B.2 "Hypo
 Causality: step t uses predictions from windows ending at s < t, and the window of s holds
 steps s−m+1..s only, padded before the first full window by repeating frame 0 (warm-up).
 ``score(0) = 0`` (nothing predicts step 0), and a step with no valid entity scores 0.
+
+Validity (the one causal fill rule, :func:`~watchdog.episode.forward_fill`): the network sees
+``[x · v ‖ v ‖ e]`` per node, so an unobserved entity's placeholder position never enters it;
+relations to it are dropped from the graph and its tokens are masked in attention. A prediction
+ŷ_s[k]_i counts in e_i(t) (and in the training loss and σ) only if i was valid at the source
+step s as well as at t (pairs: both entities at both steps). Departure from the paper (B.1,
+B.2): the paper interpolates gaps offline and feeds the filled positions as if observed, which
+uses steps after t; here a score never depends on a position at an invalid step.
 ``gnnt-flow`` instead scores step t by the NLL of the latent of the window ending at t.
 Global progress ``t / T_max`` uses the fitted T_max (the longest training episode), clipped to
 1, so a score never depends on the scored episode's length: prefix-invariant.
@@ -231,23 +239,48 @@ def _errors_at(
 
 
 def _reduce(
-    node: np.ndarray, edge: np.ndarray | None, n: np.ndarray, valid: np.ndarray, cfg: Any
+    node: np.ndarray,
+    edge: np.ndarray | None,
+    n: np.ndarray,
+    ne: np.ndarray | None,
+    valid: np.ndarray,
+    cfg: Any,
 ) -> np.ndarray:
-    """Mean over the n predictions, reduce over valid entities (and pairs); 0 where undefined."""
-    cnt = np.maximum(n, 1)[..., None]
-    e = node / cnt
-    any_valid = valid.any(-1)
+    """Mean over the counted predictions, reduce over usable entities (and pairs); 0 where none.
+
+    Shapes: node, n (…, C) error sums and counts; edge, ne (…, P); valid (…, C). An entity is
+    usable at t when it is valid at t and at least one prediction of it was made from a step
+    where it was valid.
+    """
+    e = node / np.maximum(n, 1)
+    use = valid & (n > 0)
     if cfg.score_reduce == "max":
-        s = np.where(valid, e, -np.inf).max(-1)
+        s = np.where(use, e, -np.inf).max(-1)
     else:
-        s = np.where(valid, e, 0.0).sum(-1) / np.maximum(valid.sum(-1), 1)
-    s = np.where(any_valid & (n > 0), s, 0.0)
-    if edge is not None and cfg.score_edge_weight > 0:
+        s = np.where(use, e, 0.0).sum(-1) / np.maximum(use.sum(-1), 1)
+    s = np.where(use.any(-1), s, 0.0)
+    if edge is not None and ne is not None and cfg.score_edge_weight > 0:
         i, j = _pair_index(valid.shape[-1])
-        pv = valid[..., i] & valid[..., j]
-        pe = np.where(pv, edge / cnt, 0.0).sum(-1) / np.maximum(pv.sum(-1), 1)
-        s = s + cfg.score_edge_weight * np.where(n > 0, pe, 0.0)
+        pv = valid[..., i] & valid[..., j] & (ne > 0)
+        pe = np.where(pv, edge / np.maximum(ne, 1), 0.0).sum(-1) / np.maximum(pv.sum(-1), 1)
+        s = s + cfg.score_edge_weight * pe
     return np.asarray(s, dtype=np.float64)
+
+
+def _accumulate(
+    e: np.ndarray, pe: np.ndarray | None, src_valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Mask errors (…, C) / (…, P) by the validity (…, C) of the step the prediction came from.
+
+    A prediction of entity i made while i was unobserved rests on no observation of i (its
+    input there is the causal placeholder, masked), so it is not counted.
+    """
+    node = np.where(src_valid, e, 0.0)
+    if pe is None:
+        return node, src_valid, None, None
+    i, j = _pair_index(src_valid.shape[-1])
+    pv = src_valid[..., i] & src_valid[..., j]
+    return node, src_valid, np.where(pv, pe, 0.0), pv
 
 
 def prediction_scores(
@@ -271,18 +304,20 @@ def prediction_scores(
     """
     T, C = valid.shape
     L = yhat.shape[1]
+    P = C * (C - 1) // 2
     use_edge = cfg.score_edge_weight > 0 and C > 1
-    node = np.zeros((T, C))
-    edge = np.zeros((T, C * (C - 1) // 2)) if use_edge else None
-    n = np.zeros(T)
+    node, n = np.zeros((T, C)), np.zeros((T, C))
+    edge, ne = (np.zeros((T, P)), np.zeros((T, P))) if use_edge else (None, None)
     for k in range(1, min(L, T - 1) + 1):  # predictions of step t made at t - k
         es = edge_scale[k - 1 : k] if use_edge else None
         e, pe = _errors_at(yhat[: T - k, k - 1], pos[k:], scale[k - 1], es)
-        node[k:] += e
-        if edge is not None and pe is not None:
-            edge[k:] += pe
-        n[k:] += 1
-    return _reduce(node, edge, n, valid, cfg)
+        a, c, b, d = _accumulate(e, pe, valid[: T - k])
+        node[k:] += a
+        n[k:] += c
+        if edge is not None and ne is not None and b is not None and d is not None:
+            edge[k:] += b
+            ne[k:] += d
+    return _reduce(node, edge, n, ne, valid, cfg)
 
 
 class _GnnTStream:
@@ -299,6 +334,7 @@ class _GnnTStream:
         self.wh = np.array([W, H], dtype=np.float64)
         self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(self.cfg.window)
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
+        self.src_valid: list[np.ndarray] = []  # validity (C,) of step t - k
         self.t = 0
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
@@ -320,7 +356,8 @@ class _GnnTStream:
                 score = self._score_now(p, v)
                 yhat = model.predict(tokens, pt)[0].numpy().astype(np.float64)
                 self.preds.insert(0, yhat)
-                del self.preds[cfg.horizon :]
+                self.src_valid.insert(0, v)
+                del self.preds[cfg.horizon :], self.src_valid[cfg.horizon :]
         self.t += 1
         return score
 
@@ -335,8 +372,10 @@ class _GnnTStream:
         diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
         es = det.edge_scale_[:n, None] if use_edge else None
         e, pe = _errors_at(diag, p, det.scale_[:n], es)
-        edge = pe.sum(0) if pe is not None else None
-        return float(_reduce(e.sum(0), edge, np.asarray(n, float), v, cfg))
+        a, c, b, d = _accumulate(e, pe, np.stack(self.src_valid))
+        edge = b.sum(0) if b is not None else None
+        ne = d.sum(0) if d is not None else None
+        return float(_reduce(a.sum(0), edge, c.sum(0), ne, v, cfg))
 
 
 class GnnT(TorchDetector):
@@ -376,7 +415,7 @@ class GnnT(TorchDetector):
         if gen is not None and cfg.noise_std > 0:  # B.2: x + ε, ε ~ N(0, σ² I), training only
             fpos = fpos + cfg.noise_std * torch.randn(fpos.shape, generator=gen).to(fpos.device)
         yhat, tokens = model(fpos, batch["fvalid"], batch["inv"], batch["progress"])
-        y, yv = batch["y"], batch["yv"]
+        y, yv = batch["y"], _target_mask(batch)
         loss = cfg.lambda_pos * _position_loss(yhat, y, yv)
         if cfg.lambda_edge > 0 and y.shape[2] > 1:
             loss = loss + cfg.lambda_edge * _edge_loss(yhat, y, yv)
@@ -399,7 +438,7 @@ class GnnT(TorchDetector):
                 b = held_out.batch(torch.arange(sl.start, sl.stop))
                 yhat, _ = model(b["fpos"], b["fvalid"], b["inv"], b["progress"])
                 yh, y = yhat.double().numpy(), b["y"].double().numpy()
-                yv = b["yv"].numpy()
+                yv = _target_mask(b).numpy()
                 e2 = ((yh - y) ** 2).sum(-1)
                 sq += np.where(yv, e2, 0).sum(0)
                 cnt += yv.sum(0)
@@ -453,6 +492,12 @@ class GnnT(TorchDetector):
         """Incremental scorer equal to ``score`` (to float32 batching reassociation)."""
         self._check_episode(template)
         return _GnnTStream(self, template)
+
+
+def _target_mask(batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(B, L, C) targets that count: valid at the target and at the window's last step."""
+    src = batch["fvalid"][batch["inv"][:, -1]]  # (B, C) validity of the source step
+    return batch["yv"] & src[:, None, :]
 
 
 def _position_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> torch.Tensor:

@@ -3,8 +3,12 @@
 All three are trained on nominal windows only and score step t from the window of the m steps
 ending at t (warm-up: frame 0 repeated), as FAIL-Detect [10] and the AE-Recon baseline [41] do
 with observation features. The window feature ``O`` is the flattened (m, C, 2) image-normalised
-positions, standardised per dimension with the training mean and std (std floored at
-``std_floor``).
+positions, standardised per dimension with the training mean and std over the valid entries
+(std floored at ``std_floor``), set to 0 (the training mean) where the entity is unobserved,
+followed by the (m, C) validity flags. Departure from the paper (C.2, B.1): the paper's features
+are the B.1-filled positions, whose gap values use later frames; here validity is an explicit
+input, so a causal placeholder (:func:`~watchdog.episode.forward_fill`) never reads as an
+observation and a score never depends on a position at an invalid step.
 
 * ``ae-recon``: an MLP autoencoder ``D -> latent -> D``; score = mean squared reconstruction
   error over the valid entries of the window.
@@ -19,7 +23,7 @@ positions, standardised per dimension with the training mean and std (std floore
 
 Shapes::
 
-    windows  (B, m, C, 2) -> O (B, D), D = 2 m C
+    windows  (B, m, C, 2), valid (B, m, C) -> O (B, D), D = 3 m C
     score    (T,)
 """
 
@@ -99,7 +103,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 class WindowFeatures(nn.Module):
-    """(B, m, C, 2) windows -> (B, D) standardised flat features; (B, m, C) valid -> (B, D)."""
+    """(B, m, C, 2) windows and (B, m, C) validity -> (B, 3 m C) features.
+
+    The first 2 m C dimensions are the standardised positions (0 where invalid), the last m C
+    the validity flags.
+    """
 
     mean: torch.Tensor
     std: torch.Tensor
@@ -109,17 +117,30 @@ class WindowFeatures(nn.Module):
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("std", torch.ones(dim))
 
-    def fit(self, feats: torch.Tensor, floor: float) -> None:
-        f = feats.double()
-        self.mean.copy_(f.mean(0).float())
-        self.std.copy_(f.std(0, unbiased=False).clamp_min(floor).float())
+    def fit(self, x: torch.Tensor, xv: torch.Tensor, floor: float) -> None:
+        """Per-dimension mean and std over the valid entries of (B, m, C, 2) windows."""
+        f = x.reshape(x.shape[0], -1).double()
+        m = self.mask(xv).double()
+        n = m.sum(0).clamp_min(1.0)
+        mean = (f * m).sum(0) / n
+        var = (((f - mean) ** 2) * m).sum(0) / n
+        self.mean.copy_(mean.float())
+        self.std.copy_(var.sqrt().clamp_min(floor).float())
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x.reshape(x.shape[0], -1) - self.mean) / self.std
+    def forward(self, x: torch.Tensor, xv: torch.Tensor) -> torch.Tensor:
+        z = (x.reshape(x.shape[0], -1) - self.mean) / self.std
+        z = torch.where(self.mask(xv), z, 0.0)  # placeholders never reach the model
+        return torch.cat([z, xv.reshape(xv.shape[0], -1).to(z.dtype)], dim=-1)
 
     @staticmethod
     def mask(xv: torch.Tensor) -> torch.Tensor:
+        """(B, m, C) -> (B, 2 m C) bool: which position dimensions are observed."""
         return xv[..., None].expand(*xv.shape, 2).reshape(xv.shape[0], -1)
+
+
+def feature_dim(window: int, C: int) -> int:
+    """D = 3 m C: positions (2 m C) and validity (m C)."""
+    return 3 * window * C
 
 
 class AENet(nn.Module):
@@ -127,7 +148,7 @@ class AENet(nn.Module):
 
     def __init__(self, cfg: Any, dim: int) -> None:
         super().__init__()
-        self.features = WindowFeatures(dim)
+        self.features = WindowFeatures(dim // 3 * 2)
         hid = [cfg.hidden] * cfg.depth
         self.encoder = mlp([dim, *hid, cfg.latent])
         self.decoder = mlp([cfg.latent, *hid, dim])
@@ -141,7 +162,7 @@ class VelocityNet(nn.Module):
 
     def __init__(self, cfg: Any, dim: int) -> None:
         super().__init__()
-        self.features = WindowFeatures(dim)
+        self.features = WindowFeatures(dim // 3 * 2)
         self.time_dim = cfg.time_dim
         self.net = mlp([dim + cfg.time_dim, *[cfg.hidden] * cfg.depth, dim], act=nn.SiLU)
 
@@ -185,11 +206,10 @@ class WindowDetector(TorchDetector):
         raise NotImplementedError
 
     def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> nn.Module:
-        dim = 2 * cfg.window * C
-        model: Any = self._net(cfg, dim)
+        model: Any = self._net(cfg, feature_dim(cfg.window, C))
         if train is not None:
-            x = train.batch(torch.arange(train.n))["x"]
-            model.features.fit(x.reshape(train.n, -1).cpu(), cfg.std_floor)
+            b = train.batch(torch.arange(train.n))
+            model.features.fit(b["x"].cpu(), b["xv"].cpu(), cfg.std_floor)
         return model
 
     def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
@@ -222,9 +242,10 @@ class AERecon(WindowDetector):
 
     @staticmethod
     def _errors(model: Any, x: torch.Tensor, xv: torch.Tensor) -> torch.Tensor:
-        f = model.features(x)
-        m = WindowFeatures.mask(xv).to(f.dtype)
-        return (((model(f) - f) ** 2) * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+        f = model.features(x, xv)
+        m = WindowFeatures.mask(xv).to(f.dtype)  # error over the observed positions only
+        d = m.shape[-1]
+        return (((model(f)[:, :d] - f[:, :d]) ** 2) * m).sum(-1) / m.sum(-1).clamp_min(1.0)
 
     def _loss(
         self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
@@ -245,7 +266,7 @@ class _FlowMatching(WindowDetector):
     def _loss(
         self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
     ) -> torch.Tensor:
-        f = model.features(batch["x"])
+        f = model.features(batch["x"], batch["xv"])
         if gen is None:  # evaluation: a fixed draw, so the held-out loss is deterministic
             gen = torch.Generator().manual_seed(0)
         z = torch.randn(f.shape, generator=gen).to(f.device)
@@ -262,7 +283,7 @@ class LogpZO(_FlowMatching):
     def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
         model = self.model_
         with torch.inference_mode():
-            f = model.features(x)
+            f = model.features(x, xv)
             z = f + model(f, torch.zeros(f.shape[0]))
             return (z.double() ** 2).sum(-1).numpy()
 
@@ -274,7 +295,7 @@ class LopO(_FlowMatching):
 
     def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> nn.Module:
         model = super()._build_model(cfg, C, train)
-        dim = 2 * cfg.window * C
+        dim = feature_dim(cfg.window, C)
         gen = torch.Generator().manual_seed(self.seed + 1)
         probes = torch.randint(0, 2, (cfg.ode_steps, cfg.n_probes, dim), generator=gen) * 2 - 1
         model.register_buffer("probes", probes.to(torch.float32))  # saved with the weights
@@ -284,7 +305,7 @@ class LopO(_FlowMatching):
         model = self.model_
         steps, n_probes, D = model.probes.shape
         with torch.no_grad():
-            xk = model.features(x)
+            xk = model.features(x, xv)
         div = torch.zeros(xk.shape[0], dtype=torch.float64)
         with torch.enable_grad():
             for k in range(steps):  # Euler: x_{k+1} = x_k + v(x_k, τ_k) / steps

@@ -1,7 +1,9 @@
 """The online monitor: a detector's stream plus the conformal threshold, one step at a time.
 
 On the same steps, ``OnlineMonitor.update`` returns exactly the batch ``detector.score`` values
-(tests check this for every detector), and its alarm is the sequential rule 1(S_t > η) of B.4.3.
+(tests check this for every detector, on episodes with leading, interior and total gaps), and
+its alarm is the sequential rule 1(S_t > η) of B.4.3. Observations are filled with the same
+causal rule as every offline loader (:func:`~watchdog.episode.forward_fill`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 
 from .calibration import ConformalCalibrator
 from .detector import BaseDetector, StreamScorer
-from .episode import Episode
+from .episode import CausalFill, Episode
 from .errors import EpisodeError, NotFittedError
 
 
@@ -64,7 +66,7 @@ class OnlineMonitor:
         self._stream = self.detector.stream(template)
         self._C = template.C
         self._names = template.entity_names
-        self._last = np.zeros((self._C, 2))
+        self._fill = CausalFill(self._C)
         self.log = MonitorLog()
 
     def update(
@@ -92,13 +94,10 @@ class OnlineMonitor:
             raise EpisodeError(
                 f"observation at step {t}: non-finite coordinate for entity {self._names[int(np.argmax(bad))]!r}"
             )
-        # Online tracks arrive causally: an invalid entity holds its last valid centroid (B.1's
-        # forward fill); the offline interpolation on reappearance would need the future.
-        fill = ~valid & ~np.isfinite(pos).all(-1)
-        if fill.any():
-            pos = pos.copy()
-            pos[fill] = self._last[fill]
-        self._last = np.where(valid[:, None], pos, self._last)
+        # The one causal fill rule (episode.forward_fill, B.1 without its look-ahead): an invalid
+        # entity holds its last valid centroid, zeros before its first; whatever the caller put
+        # at an invalid entry is ignored, as the offline episode's loaders ignore it.
+        pos = self._fill.update(pos, valid)
         t0 = time.perf_counter()
         score = float(self._stream.update(pos, valid))
         self.log.latency_ms.append(1e3 * (time.perf_counter() - t0))

@@ -658,9 +658,7 @@ class _Source:
             tracks_source = tr.source
         if own_meta is None:
             meta["tracks_source"] = tracks_source
-        if not np.isfinite(pos).all():  # unobserved entries -> last observed centroid (B.1)
-            filled = forward_fill(np.where(valid[..., None], pos, np.nan), valid)
-            pos = np.where(np.isfinite(pos), pos, filled)
+        pos = forward_fill(pos, valid)  # the one causal rule: invalid entries are re-derived
         world = None
         if WORLD in frames:
             w = np.asarray(frames[WORLD], dtype=np.float64)

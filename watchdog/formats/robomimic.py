@@ -289,10 +289,7 @@ def _build(fields: dict[str, Any], where: str) -> Episode:
         classes = fields.get("entity_classes")
         classes = classes if classes is not None else tr.entity_classes
         meta["tracks_source"] = tr.source
-    if not np.isfinite(pos).all():
-        pos = np.where(
-            np.isfinite(pos), pos, forward_fill(np.where(valid[..., None], pos, np.nan), valid)
-        )
+    pos = forward_fill(pos, valid)  # the one causal rule: invalid entries are re-derived
     world = fields.get("world_positions")
     try:
         return Episode(

@@ -9,9 +9,10 @@ architecture and training hyperparameters live in a frozen dataclass (a subclass
 
 Training (paper Table 6: AdamW, lr 1e-3, weight decay 1e-4, batch 256) runs inside
 ``torch.random.fork_rng`` with ``torch.manual_seed(seed)`` and an explicit ``torch.Generator``
-for shuffling and noise, so two fits with the same seed agree (bit for bit on the CPU, where
-deterministic algorithms are switched on for the duration) and the caller's global RNG state
-is untouched. Early stopping watches the loss on a seeded, episode-level held-out part of
+for shuffling and noise, with deterministic algorithms switched on for the duration on every
+device (:func:`seeded`), so two fits with the same seed agree bit for bit on the CPU, and the
+caller's global RNG and determinism state is untouched. On CUDA the same seed is best-effort
+only (see :func:`seeded` for why); the guarantee is CPU-only. Early stopping watches the loss on a seeded, episode-level held-out part of
 the nominal data. The device is cuda when present (``device=None``); the fitted model is moved
 to the CPU in float32, where ``score`` and ``stream`` run.
 
@@ -29,6 +30,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -43,7 +45,7 @@ from ..episode import Episode
 from ..errors import ConfigError, DatasetError, EntityMismatchError, WatchdogError
 from ..windows import WindowSet, build_windows, split_episodes
 
-PAYLOAD_VERSION = 1
+PAYLOAD_VERSION = 2  # 2: validity is a network input (models of version 1 do not load)
 NORMALISATION = {"positions": "pixels / (W, H) of the episode's image_size, so [0, 1] in-image"}
 
 
@@ -114,26 +116,50 @@ def pick_device(device: str | None) -> torch.device:
         raise ConfigError(f"unknown device {device!r} ({exc})") from None
 
 
+#: cuBLAS workspace setting that makes its matmuls reproducible on CUDA >= 10.2 (PyTorch notes,
+#: "Reproducibility"). cuBLAS reads it once, when the process first creates a handle.
+CUBLAS_WORKSPACE = ":4096:8"
+
+
 @contextlib.contextmanager
 def seeded(seed: int, deterministic: bool = True) -> Iterator[None]:
-    """Fork the global torch RNGs, seed them, and (``deterministic``) turn on deterministic
-    algorithms; restore everything on exit, so nothing leaks to the caller.
+    """Fork the global torch RNGs, seed them, and (``deterministic``) ask for deterministic
+    algorithms; restore everything on exit, so no global state is left changed.
 
-    Training on the CPU is bit-reproducible. On CUDA it is seeded but not forced deterministic:
-    PyG's scatter aggregation has no deterministic CUDA kernel, and cuBLAS would need
-    ``CUBLAS_WORKSPACE_CONFIG`` set, so forcing it would only flood warnings.
+    With ``deterministic``: ``torch.use_deterministic_algorithms(True, warn_only=True)`` (an op
+    without a deterministic kernel warns instead of failing), ``cudnn.deterministic = True``
+    and ``cudnn.benchmark = False``, and ``CUBLAS_WORKSPACE_CONFIG`` set to
+    :data:`CUBLAS_WORKSPACE` when unset. All are restored on exit.
+
+    Same-seed guarantee: bit for bit on the CPU (tested). On CUDA it is documented as
+    best-effort, not guaranteed, and untested here (no GPU on the development machines):
+    cuBLAS reads ``CUBLAS_WORKSPACE_CONFIG`` only when the process first touches it, so the
+    variable set here helps only if this is the first CUDA work (export it beforehand to be
+    sure); and torch-geometric's GATv2 message aggregation scatters with atomic adds, which
+    have no deterministic CUDA kernel for every reduction, so two CUDA fits may differ in the
+    last bits and drift apart over training. For a reproducible model, train on the CPU
+    (``device="cpu"``).
     """
     devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
     was = torch.are_deterministic_algorithms_enabled()
     was_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    cudnn = torch.backends.cudnn
+    was_cudnn = (cudnn.deterministic, cudnn.benchmark)
+    env = os.environ.get("CUBLAS_WORKSPACE_CONFIG")
     with torch.random.fork_rng(devices=devices):
         torch.manual_seed(seed)
         if deterministic:
             torch.use_deterministic_algorithms(True, warn_only=True)
+            cudnn.deterministic, cudnn.benchmark = True, False
+            if env is None:
+                os.environ["CUBLAS_WORKSPACE_CONFIG"] = CUBLAS_WORKSPACE
         try:
             yield
         finally:
             torch.use_deterministic_algorithms(was, warn_only=was_warn)
+            cudnn.deterministic, cudnn.benchmark = was_cudnn
+            if env is None:
+                os.environ.pop("CUBLAS_WORKSPACE_CONFIG", None)
 
 
 def sinusoid(positions: torch.Tensor, dim: int) -> torch.Tensor:
@@ -336,7 +362,7 @@ class TorchDetector(BaseDetector):
         device = pick_device(self.device)
         from tqdm.auto import tqdm
 
-        with seeded(self.seed, deterministic=device.type == "cpu"):
+        with seeded(self.seed):  # deterministic algorithms on every device (see seeded)
             train = WindowTensors(train_ws, device)
             val = WindowTensors(val_ws, device) if len(val_ws) else None
             model = self._build_model(cfg, len(classes), train).to(device)

@@ -2,7 +2,7 @@
 
 Pipeline per window of m graphs over C entities::
 
-    v0 = [(x + ε) ‖ e_class]                    node input, (B, m, C, 2 + 16)        B.2
+    v0 = [(x + ε)·v ‖ v ‖ e_class]              node input, (B, m, C, 3 + 16)        B.2*
     spatial: 2 × ELU(GATv2(edge_dim=5))          per frame, (B, m, C, d_h)           Eq. 1
              | "linear": W [x ‖ e] + b           Transformer-only / trajectory ablations
              | "raw": x                          plain-MLP ablation
@@ -12,6 +12,10 @@ Pipeline per window of m graphs over C entities::
               | "scene-mlp": MLP over the whole flattened window                     A.3
     head: last step's C tokens -> 2-layer ReLU MLP -> L future positions            B.2
           (+ a zuko normalizing flow over the mean last-step token, A.4)
+
+(*) Departure from B.2: validity v is an explicit input and the position of an unobserved
+entity is zeroed, so the causal placeholder (:func:`~watchdog.episode.forward_fill`) of an
+entity not yet seen, or held over a gap, never reaches the network as if it were observed.
 
 The spatial stage is per frame, so a scorer computes it once per frame and gathers windows
 (:meth:`GnnTNet.spatial` then :meth:`GnnTNet.temporal`), and the incremental stream caches it.
@@ -85,7 +89,7 @@ class GnnTNet(nn.Module):
             ei = torch.as_tensor(full_edge_index(C))
         self.register_buffer("edge_index", ei)
         self.class_emb = nn.Embedding(n_classes, cfg.class_dim) if cfg.spatial != "raw" else None
-        in_dim = 2 + cfg.class_dim
+        in_dim = 3 + cfg.class_dim  # [x·v ‖ v ‖ e]
         self.convs = nn.ModuleList()
         self.proj: nn.Linear | None = None
         if cfg.spatial == "gat":
@@ -105,7 +109,7 @@ class GnnTNet(nn.Module):
                 )
         elif cfg.spatial == "linear":
             self.proj = nn.Linear(in_dim, d)
-        token_dim = 2 if cfg.spatial == "raw" else d
+        token_dim = 3 if cfg.spatial == "raw" else d
         self.register_buffer("pe_time", sinusoid(torch.arange(cfg.window), d), persistent=False)
         self.entity_pe = nn.Embedding(C, d) if "entity" in cfg.pos_enc else None
         self.encoder: nn.TransformerEncoder | None = None
@@ -137,14 +141,16 @@ class GnnTNet(nn.Module):
 
     # ------------------------------------------------------------ stages
     def spatial(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Per-frame encoder: (G, C, 2), (G, C) -> (G, C, d_h) (or (G, C, 2) for "raw")."""
+        """Per-frame encoder: (G, C, 2), (G, C) -> (G, C, d_h) (or (G, C, 3) for "raw")."""
         cfg = self.cfg
+        v = valid[..., None].to(pos.dtype)  # (G, C, 1)
+        xv = torch.cat([torch.where(valid[..., None], pos, 0.0), v], dim=-1)  # [x·v ‖ v]
         if cfg.spatial == "raw":
-            return pos
+            return xv
         G, C = pos.shape[:2]
         assert self.class_emb is not None
         emb = self.class_emb(self.classes)  # (C, 16)
-        x = torch.cat([pos, emb.expand(G, C, -1)], dim=-1)  # v0 = [x ‖ e] (B.2)
+        x = torch.cat([xv, emb.expand(G, C, -1)], dim=-1)  # v0 = [x·v ‖ v ‖ e] (B.2*)
         if self.proj is not None:
             return self.proj(x)
         src, dst = self.edge_index

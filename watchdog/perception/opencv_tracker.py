@@ -19,7 +19,7 @@ tracked box, which estimates the same quantity as the simulator's mask centroids
 the support is the colour-model pixels inside the MIL box).
 
 A mask with fewer than ``max(min_pixels, min_fraction * reference_pixels)`` pixels is degenerate:
-the entity is invalid at that frame and the shared B.1 rule fills it
+the entity is invalid at that frame and the shared causal fill rule fills it
 (:func:`~watchdog.perception.tracks.finalize`). While lost, the search window grows each frame
 until the entity is found again.
 """

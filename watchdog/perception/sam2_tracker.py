@@ -127,7 +127,8 @@ class SAM2Tracker:
         image_size: Model input size override (default: the config's, 1024).
         min_pixels: Smaller masks are degenerate.
         mask_threshold: Logit above which a pixel is in the mask.
-        interpolate: B.1 interpolation over gaps.
+        interpolate: Offline, non-causal B.1 interpolation over gaps, for plots only (default
+            False: the causal fill rule of :func:`~watchdog.episode.forward_fill`).
         random_weights: Allow ``checkpoint=None``.
         predictor: An already-built predictor (overrides the other build arguments).
     """
@@ -143,7 +144,7 @@ class SAM2Tracker:
         image_size: int | None = None,
         min_pixels: int = 4,
         mask_threshold: float = 0.0,
-        interpolate: bool = True,
+        interpolate: bool = False,
         random_weights: bool = False,
         predictor: Any = None,
     ) -> None:

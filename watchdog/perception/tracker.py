@@ -7,8 +7,10 @@ Backends (see :func:`make_tracker`):
 * ``sam2``: the sam2 package's video predictor (:mod:`watchdog.perception.sam2_tracker`).
 
 Every backend hands its per-frame measurements to :func:`~watchdog.perception.tracks.finalize`,
-so a degenerate mask is treated the same way everywhere (last valid centroid carried forward,
-validity 0, linear interpolation once the entity reappears).
+so a degenerate mask is treated the same way everywhere: the one causal fill rule of
+:func:`~watchdog.episode.forward_fill` (last valid centroid carried forward with validity 0,
+zeros before the first valid frame; no interpolation across a gap, which would need the frame of
+the reappearance).
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ class OracleTracker:
         entity_images: (T, H, W) int entity index per pixel (-1: no entity).
         n_entities: C (default: the boxes' count at ``track`` time).
         min_pixels: Smaller masks are degenerate (the rollout's ``min_mask_pixels``).
-        interpolate: B.1 interpolation over gaps (False: forward fill only, like
-            ``sim_tasks.rollout``'s positions).
+        interpolate: Offline, non-causal B.1 interpolation over gaps, for plots only (default
+            False: the causal fill rule, as ``sim_tasks.rollout``'s positions).
     """
 
     name = "oracle"
@@ -63,7 +65,7 @@ class OracleTracker:
         entity_images: np.ndarray,
         *,
         min_pixels: int = 4,
-        interpolate: bool = True,
+        interpolate: bool = False,
     ) -> None:
         e = np.asarray(entity_images)
         if e.ndim != 3 or not np.issubdtype(e.dtype, np.integer):

@@ -8,10 +8,15 @@ Conventions (all backends)::
     positions  (T, C, 2)    float64 filled centroids (never NaN)
     valid      (T, C)       bool, False where the mask degenerated
 
-B.1 rule, in :func:`fill_tracks`: when an entity's mask degenerates (empty support) its last
-valid centroid is carried forward with validity 0; when it reappears the gap is replaced by the
-straight line from the last valid centroid to the new one (validity stays 0 over the gap). A gap
-at the start takes the first valid centroid; an entity never seen is all zeros.
+Fill rule, in :func:`fill_tracks`: the project's one causal rule
+(:func:`watchdog.episode.forward_fill`). When an entity's mask degenerates (empty support) its
+last valid centroid is carried forward with validity 0; before its first valid step (and
+throughout for an entity never seen) it is zeros with validity 0.
+
+Departure from the paper (B.1): B.1 replaces a gap by the straight line to the re-appearance
+centroid and back-fills a leading gap, which uses frames after t. That survives only as
+:func:`interpolate_gaps`, an explicitly offline, non-causal tool for plots; no tracker output
+and no scoring path uses it.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ..episode import forward_fill
 from ..errors import ConfigError
 
 
@@ -30,7 +36,7 @@ class Tracks:
     """Per-entity tracks of one video.
 
     Attributes:
-        positions: (T, C, 2) filled centroids in pixels (see :func:`fill_tracks`).
+        positions: (T, C, 2) causally filled centroids in pixels (see :func:`fill_tracks`).
         valid: (T, C) bool, False where the entity's mask degenerated.
         raw: (T, C, 2) measured centroids, NaN where invalid.
         boxes: (T, C, 4) tracked boxes (x1, y1, x2, y2), NaN where invalid; None if the
@@ -57,26 +63,36 @@ class Tracks:
         return int(self.positions.shape[1])
 
 
-def fill_tracks(raw: np.ndarray, valid: np.ndarray, *, interpolate: bool = True) -> np.ndarray:
-    """Apply the B.1 degenerate-mask rule.
+def fill_tracks(raw: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The causal fill rule (:func:`watchdog.episode.forward_fill`) with input checks.
 
     Args:
-        raw: (T, C, 2) centroids; entries where ``valid`` is False are ignored (may be NaN).
+        raw: (T, C, 2) centroids; entries where ``valid`` is False (or non-finite) are ignored.
         valid: (T, C) bool.
-        interpolate: Replace interior gaps by linear interpolation between the last valid
-            centroid before and the first after (offline, B.1). False keeps pure forward fill
-            (what a causal, online consumer would see before the reappearance).
+
+    Returns:
+        (T, C, 2) float64, finite everywhere: last valid centroid held over a gap, zeros before
+        the first valid step.
+    """
+    raw, ok = _check_raw(raw, valid, "fill_tracks")
+    return forward_fill(raw, ok)
+
+
+def interpolate_gaps(raw: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Offline, NON-CAUSAL B.1 fill, for plots only: never feed it to a detector.
+
+    Interior gaps become the straight line between the last valid centroid before and the
+    first after (which a live monitor cannot know yet), a leading gap takes the first valid
+    centroid, a trailing gap holds the last, and an entity never seen is zeros.
+
+    Args:
+        raw: (T, C, 2) centroids; entries where ``valid`` is False (or non-finite) are ignored.
+        valid: (T, C) bool.
 
     Returns:
         (T, C, 2) float64, finite everywhere.
     """
-    raw = np.asarray(raw, dtype=np.float64)
-    valid = np.asarray(valid, dtype=bool)
-    if raw.ndim != 3 or raw.shape[2] != 2 or valid.shape != raw.shape[:2]:
-        raise ConfigError(
-            f"fill_tracks: raw must be (T, C, 2) and valid (T, C), got {raw.shape} and {valid.shape}"
-        )
-    ok = valid & np.isfinite(raw).all(-1)
+    raw, ok = _check_raw(raw, valid, "interpolate_gaps")
     T, C = ok.shape
     out = np.zeros((T, C, 2), dtype=np.float64)
     t_all = np.arange(T, dtype=np.float64)
@@ -84,18 +100,19 @@ def fill_tracks(raw: np.ndarray, valid: np.ndarray, *, interpolate: bool = True)
         idx = np.flatnonzero(ok[:, c])
         if idx.size == 0:
             continue
-        pts = raw[idx, c]
-        last = np.maximum.accumulate(np.where(ok[:, c], np.arange(T), -1))
-        # forward fill (and backward fill of a leading gap)
-        src = np.where(last < 0, idx[0], last)
-        out[:, c] = raw[src, c]
-        if interpolate and idx.size > 1:
-            # interior gaps only: steps after the first and before the last valid step
-            inner = (t_all > idx[0]) & (t_all < idx[-1]) & ~ok[:, c]
-            if inner.any():
-                for k in range(2):
-                    out[inner, c, k] = np.interp(t_all[inner], idx.astype(np.float64), pts[:, k])
+        for k in range(2):  # np.interp holds the end values outside [idx[0], idx[-1]]
+            out[:, c, k] = np.interp(t_all, idx.astype(np.float64), raw[idx, c, k])
     return out
+
+
+def _check_raw(raw: np.ndarray, valid: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    raw = np.asarray(raw, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    if raw.ndim != 3 or raw.shape[2] != 2 or valid.shape != raw.shape[:2]:
+        raise ConfigError(
+            f"{what}: raw must be (T, C, 2) and valid (T, C), got {raw.shape} and {valid.shape}"
+        )
+    return raw, valid & np.isfinite(raw).all(-1)
 
 
 def mask_centroids(
@@ -138,17 +155,22 @@ def finalize(
     backend: str,
     seconds_per_frame: float,
     boxes: np.ndarray | None = None,
-    interpolate: bool = True,
+    interpolate: bool = False,
     info: dict[str, Any] | None = None,
 ) -> Tracks:
-    """Build :class:`Tracks` from measured centroids, applying :func:`fill_tracks`."""
+    """Build :class:`Tracks` from measured centroids, applying :func:`fill_tracks`.
+
+    ``interpolate=True`` applies the offline, non-causal :func:`interpolate_gaps` instead, for
+    plots only; such positions must not be scored (detectors ignore positions at invalid steps,
+    so they would not change a score, but the episode would no longer follow the one rule).
+    """
     raw = np.asarray(raw, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool) & np.isfinite(raw).all(-1)
     raw = np.where(valid[..., None], raw, np.nan)
     if boxes is not None:
         boxes = np.where(valid[..., None], np.asarray(boxes, dtype=np.float64), np.nan)
     return Tracks(
-        positions=fill_tracks(raw, valid, interpolate=interpolate),
+        positions=(interpolate_gaps if interpolate else fill_tracks)(raw, valid),
         valid=valid,
         raw=raw,
         boxes=boxes,
