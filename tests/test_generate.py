@@ -101,9 +101,9 @@ def test_resampling_is_reported(tmp_path) -> None:
     assert s["resampled"] == per["resampled"] and s["resample_rate"] > 0
     man = json.loads((tmp_path / "r" / "manifest.json").read_text())
     assert man["resampling"]["per_mode"]["misplacement"]["resampled"] == per["resampled"]
-    for e in load_split(tmp_path / "r" / "test.h5"):  # the kept ones are real failures
-        if e.failure == "misplacement":
-            assert not e.meta["outcome"]["task_success"]
+    kept = [e for e in load_split(tmp_path / "r" / "test.h5") if e.failure == "misplacement"]
+    assert len(kept) == 3  # every requested failure episode was kept ...
+    assert not any(e.meta["outcome"]["task_success"] for e in kept)  # ... and really fails
 
 
 # ------------------------------------------------------------------ errors

@@ -113,6 +113,8 @@ def test_identical_before_onset_and_different_at_it(made, task, mode) -> None:
     if k < twin.T:
         differs = [f for f in FIELDS if not np.array_equal(getattr(ep, f)[k], getattr(twin, f)[k])]
         assert differs, "nothing differs at the onset frame"
+    else:  # the twin ended first: the departure is the injected episode going on
+        assert k == twin.T < ep.T
     # and the episodes really diverge afterwards (the final states differ)
     assert ep.T != twin.T or not np.array_equal(ep.world_positions[-1], twin.world_positions[-1])
 
@@ -175,6 +177,8 @@ def test_success_check(made, task, mode) -> None:
     elif mode == "order_violation":
         assert out["picked"] == p["order"] != list(m.twin.meta["outcome"]["picked"])
         assert out["order_ok"] is False
+    else:
+        pytest.fail(f"no outcome check for failure mode {mode!r}")
 
 
 def test_order_violation_fails_only_the_order(made) -> None:
