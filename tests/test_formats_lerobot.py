@@ -522,12 +522,13 @@ def test_v3_copies_episode_videos(tmp_path, splits):
 # Why the real loader cannot run on this project's stack (conftest.CI_ALLOWED_SKIPS accepts it):
 # lerobot-dataset 0.4.4 (the standalone LeRobotDataset; import name ``ledataset``) imports
 # torchvision at module level, whose PyPI wheels are CUDA builds that fail next to CPU torch
-# ("operator torchvision::nms does not exist"), and pins huggingface-hub<0.36 where
-# transformers 5 needs >=2.4 (pip: ResolutionImpossible); 0.5.0 needs Python >= 3.12, numpy < 2.3
-# and torchvision < 0.26; the full ``lerobot`` 0.5 needs Python >= 3.12 too.
+# ("operator torchvision::nms does not exist"), and pins huggingface-hub<0.36, which no
+# transformers 5 release accepts (pip: ResolutionImpossible, so it cannot go in an extra);
+# 0.5.0 needs Python >= 3.12, numpy < 2.3 and torchvision < 0.26 (a CUDA torch < 2.11); the full
+# ``lerobot`` 0.5 needs Python >= 3.12 too.
 LEROBOT_UNAVAILABLE = (
     "lerobot-dataset unavailable: LeRobotDataset needs torchvision (no CPU wheel on PyPI) and "
-    "huggingface-hub<0.36 (transformers 5 needs >=2.4)"
+    "huggingface-hub<0.36 (no transformers 5 accepts it)"
 )
 
 
