@@ -1,6 +1,7 @@
 """The CLI contract: names, flags, JSON fields, one-line errors (run in-process through main)."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -96,13 +97,182 @@ def test_fit_calibrate_evaluate(capsys, toy_dir, tmp_path):
         ),
         (["info", "{t}"], "no train/calib/test .h5"),
         (["evaluate", "--model", "{t}", "--data", "{d}"], "not a saved model"),
-        (["calibrate", "--model", "{t}/m2", "--data", "{d}", "--alpha", "2"], "not a saved model"),
+        (["calibrate", "--model", "{t}/m2", "--data", "{d}"], "not a saved model"),
+        (["fit", "--detector", "tpc", "--data", "{d}", "--out", "{d}"], "not a saved model dir"),
+        (
+            ["fit", "--detector", "tpc", "--data", "{d}", "--out", "{d}/train.h5"],
+            "not replacing it",
+        ),
     ],
 )
 def test_one_line_errors(capsys, toy_dir, tmp_path, argv, needle):
     code, _, err = _run(capsys, *[a.format(d=toy_dir, t=tmp_path) for a in argv])
     assert code == 1
     assert needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def _usage_error(argv):
+    """Exit status and stderr of a command line argparse refuses (SystemExit, as argparse)."""
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in argv])
+    return e.value.code
+
+
+@pytest.fixture(scope="module")
+def model_dir(toy_dir, tmp_path_factory):
+    """A fitted and calibrated tpc model directory (copy it before corrupting it)."""
+    m = tmp_path_factory.mktemp("model") / "tpc"
+    assert main(["fit", "--detector", "tpc", "--data", str(toy_dir), "--out", str(m)]) == 0
+    assert main(["calibrate", "--model", str(m), "--data", str(toy_dir), "--alpha", "0.1"]) == 0
+    return m
+
+
+def test_alpha_out_of_range_with_a_saved_model(capsys, toy_dir, model_dir):
+    """--alpha is refused for itself, on a real model, before any episode is scored."""
+    before = (model_dir / "calibration.json").read_text()
+    for alpha in ("2", "0", "1", "-0.5", "nan", "x"):
+        argv = ["calibrate", "--model", model_dir, "--data", toy_dir, "--alpha", alpha]
+        assert _usage_error(argv) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "argument --alpha" in line and "(0, 1)" in line and repr(alpha) in line
+    assert (model_dir / "calibration.json").read_text() == before  # nothing was written
+
+
+@pytest.mark.parametrize(
+    "params, needle",
+    [
+        ("{bad", "argument --params: not valid JSON"),
+        ("[1]", "argument --params: expected a JSON object {...}, got a list"),
+        ('"tpc"', "argument --params: expected a JSON object {...}, got a string"),
+    ],
+)
+def test_params_not_a_json_object(capsys, toy_dir, tmp_path, params, needle):
+    argv = ["fit", "--detector", "tpc", "--data", toy_dir, "--out", tmp_path / "m"]
+    assert _usage_error([*argv, "--params", params]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("watchdog fit: error: ") and needle in line
+    assert not (tmp_path / "m").exists()
+
+
+@pytest.mark.parametrize(
+    "detector, params, needle",
+    [
+        ("tpc", '{"nope": 1}', "unknown parameter 'nope'; known: corr_reg, corr_weight, decay"),
+        ("tpc", '{"decay": "0.9"}', "parameter 'decay' must be a finite number, got \"0.9\""),
+        ("tpc", '{"decay": true}', "parameter 'decay' must be a finite number, got true"),
+        ("tpc", '{"decay": NaN}', "parameter 'decay' must be a finite number, got NaN"),
+        ("tpc", '{"frame": null}', "parameter 'frame' must be a string, got null"),
+        ("tpc", '{"decay": 5}', "decay must be in [0, 1)"),  # the range: the detector's check
+        ("ap-rms", '{"n_resample": 2.5}', "parameter 'n_resample' must be an integer, got 2.5"),
+        ("gnnt", '{"epochs": false}', "parameter 'epochs' must be an integer or null"),
+        ("gnnt", '{"config": {"lr": "x"}}', "config key 'lr' must be a finite number"),
+        ("gnnt", '{"config": {"zz": 1}}', "unknown config key 'zz'; known: batch_size"),
+        ("gnnt", '{"config": {"pos_enc": [1]}}', "'pos_enc' must be a list of strings"),
+        ("gnnt", '{"preset": "nope"}', "unknown preset 'nope'"),
+    ],
+)
+def test_params_checked_against_the_detector(capsys, toy_dir, tmp_path, detector, params, needle):
+    argv = ["fit", "--detector", detector, "--data", toy_dir, "--out", tmp_path / "m"]
+    code, _, err = _run(capsys, *argv, "--params", params)
+    assert code == 1 and needle in _one_line(err)
+    assert not (tmp_path / "m").exists()
+
+
+def test_params_int_for_float_is_accepted(capsys, toy_dir, tmp_path):
+    argv = ["fit", "--detector", "tpc", "--data", toy_dir, "--out", tmp_path / "m"]
+    assert _run(capsys, *argv, "--params", '{"decay": 0, "static_eps": 0.02}')[0] == 0
+    params = json.loads((tmp_path / "m" / "detector.json").read_text())["params"]
+    assert params["decay"] == 0 and params["static_eps"] == 0.02
+
+
+def _edit(file, **fields):
+    def f(m):
+        obj = json.loads((m / file).read_text())
+        (m / file).write_text(json.dumps(obj | fields))
+
+    return f
+
+
+def _write(file, data: bytes):
+    return lambda m: (m / file).write_bytes(data)
+
+
+@pytest.mark.parametrize(
+    "corrupt, needle",
+    [
+        (_edit("calibration.json", threshold="high"), "calibration.json: field 'threshold' must"),
+        (_edit("calibration.json", alpha=[0.1]), "calibration.json: field 'alpha' must be a"),
+        (_edit("calibration.json", n="25"), "calibration.json: field 'n' must be an integer"),
+        (_edit("calibration.json", rank=None), "calibration.json: field 'rank' must be an"),
+        (_edit("calibration.json", calibration_maxima=[1, "a"]), "'calibration_maxima' must"),
+        (_write("calibration.json", b"{oops"), "calibration.json: invalid JSON"),
+        (_write("calibration.json", b"[1, 2]"), "calibration.json: expected a JSON object"),
+        (_write("calibration.json", b"\xff\xfe"), "calibration.json: not a JSON text file"),
+        (_edit("detector.json", entity_names="ab"), "'entity_names' must be a list of strings"),
+        (_edit("detector.json", image_size=[480]), "'image_size' must be a list of 2 integers"),
+        (_edit("detector.json", task=None), "detector.json: field 'task' must be a string"),
+        (_edit("detector.json", format_version="1"), "'format_version' must be an integer"),
+        (_edit("detector.json", name="zzz"), "detector.json: unknown detector 'zzz'"),
+        (_edit("detector.json", params=[]), "detector.json: field 'params' must be an object"),
+        (_edit("detector.json", params={"decay": "x"}), "params: parameter 'decay' must be"),
+        (_edit("detector.json", params={"zz": 1}), "params: unknown parameter 'zz'"),
+        (_write("detector.json", b"[]"), "detector.json: expected a JSON object of fields"),
+        (lambda m: (m / "arrays.npz").unlink(), "arrays.npz: cannot read fitted arrays"),
+        (_write("arrays.npz", b""), "corrupt tpc model (EOFError"),
+        (_write("arrays.npz", b"PK\x03\x04junk"), "corrupt tpc model (BadZipFile"),
+    ],
+)
+def test_corrupt_model_dir_one_line(capsys, toy_dir, model_dir, tmp_path, corrupt, needle):
+    m = tmp_path / "m"
+    shutil.copytree(model_dir, m)
+    corrupt(m)
+    code, _, err = _run(capsys, "evaluate", "--model", m, "--data", toy_dir)
+    line = _one_line(err)
+    assert code == 1 and line.startswith("watchdog: error: ") and needle in line
+    assert str(m) in line  # names the input
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        ([], "the following arguments are required: COMMAND"),
+        (["nope"], "argument COMMAND: invalid choice: 'nope'"),
+        (["fit", "--detector", "tpc"], "the following arguments are required: --data, --out"),
+        (["info"], "the following arguments are required: path"),
+        (["generate", "--task", "t", "--out", "o", "--train", "-1"], "argument --train: expected"),
+        (["generate", "--task", "t", "--out", "o", "--workers", "0"], "argument --workers"),
+        (["generate", "--task", "t", "--out", "o", "--seed", "x"], "argument --seed: expected"),
+        (
+            [
+                "benchmark",
+                "--task",
+                "t",
+                "--detectors",
+                "tpc",
+                "--out",
+                "o",
+                "--train-sizes",
+                "5,x",
+            ],
+            "argument --train-sizes: expected comma-separated integers",
+        ),
+        (
+            ["benchmark", "--task", "t", "--detectors", "tpc", "--out", "o", "--min-aupr", "inf"],
+            "argument --min-aupr: expected a finite number",
+        ),
+        (["convert", "--to", "hdf9", "a", "b"], "argument --to: invalid choice: 'hdf9'"),
+    ],
+)
+def test_bad_command_lines_one_line(capsys, argv, needle):
+    assert _usage_error(argv) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert needle in line and "(see 'watchdog" in line
 
 
 def test_help_for_every_command(capsys):

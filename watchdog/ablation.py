@@ -29,6 +29,7 @@ import numpy as np
 
 from .dataset import atomic_write_bytes, atomic_write_json, read_json
 from .errors import ConfigError, DatasetError
+from .params import ArgumentParser
 
 __all__ = ["METRICS", "TABLE3_ROWS", "ablation_markdown", "aggregate", "load_runs", "main"]
 
@@ -209,7 +210,7 @@ def ablation_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
 
 
 def main(a: argparse.Namespace) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="watchdog ablation",
         description="Pool benchmark runs (one per seed and task) into the paper's Table 3.",
     )

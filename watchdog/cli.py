@@ -1,8 +1,11 @@
 """The ``watchdog`` command line.
 
-Every command has ``--help``; bad input exits non-zero with one ``watchdog: error: ...`` line,
-never a traceback. Subcommands whose capability is not in this build answer "not available yet"
-with exit code 2 and print nothing else.
+Every command has ``--help``. Bad input exits non-zero with one line and never a traceback:
+a bad argument (unknown flag, missing or ill-typed value) prints
+``watchdog CMD: error: ... (see 'watchdog CMD --help')`` and exits 2; bad data, parameters or
+model files print ``watchdog: error: ...`` naming the input and exit 1. Subcommands whose
+capability is not in this build answer "not available yet" with exit code 2. Only a bug (an
+exception that is not a :class:`~watchdog.errors.WatchdogError` or an OS error) tracebacks.
 """
 
 from __future__ import annotations
@@ -17,6 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError, WatchdogError
+from .params import (
+    ArgumentParser,
+    count,
+    finite_float,
+    int_list,
+    json_object,
+    positive_int,
+    probability,
+)
 
 EXIT_ERROR = 1
 EXIT_NOT_AVAILABLE = 2
@@ -111,10 +123,10 @@ def _print_manifest(manifest: dict[str, Any], as_json: bool) -> int:
 
 def cmd_fit(a: argparse.Namespace) -> int:
     from .dataset import load_episodes
-    from .registry import make_detector
+    from .registry import build_detector
 
-    params = json.loads(a.params) if a.params else {}
-    det = make_detector(a.detector, preset=a.preset, **params)
+    det = build_detector(a.detector, a.params, preset=a.preset, where=f"--params for {a.detector}")
+    _check_model_out(Path(a.out))
     train = load_episodes(a.data, "train")
     bad = [ep.episode_id for ep in train if ep.is_failure]
     if bad:
@@ -123,6 +135,17 @@ def cmd_fit(a: argparse.Namespace) -> int:
     det.save(a.out)
     print(f"fitted {a.detector} on {len(train)} episodes -> {a.out}")
     return 0
+
+
+def _check_model_out(out: Path) -> None:
+    """Refuse an ``--out`` that a saved model would replace but is not one (a dataset, ...)."""
+    if out.exists() and not (
+        (out / "detector.json").is_file() or (out.is_dir() and not any(out.iterdir()))
+    ):
+        raise ConfigError(
+            f"{out}: exists and is not a saved model directory; not replacing it "
+            "(choose another --out)"
+        )
 
 
 def cmd_calibrate(a: argparse.Namespace) -> int:
@@ -187,7 +210,7 @@ DELEGATED: dict[str, tuple[str, str]] = {
 
 # ----------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(  # its subparsers share the class: one-line argument errors
         prog="watchdog", description="Object-centric failure detection for robot manipulation."
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -195,12 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="generate a simulated nominal + failure dataset")
     g.add_argument("--task", required=True, help="table_setting or conveyor_sorting")
     g.add_argument("--out", required=True, help="output dataset directory")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--train", type=int, default=100, help="nominal training episodes")
-    g.add_argument("--calib", type=int, default=30, help="nominal calibration episodes")
+    g.add_argument("--seed", type=count, default=0)
+    g.add_argument("--train", type=count, default=100, help="nominal training episodes")
+    g.add_argument("--calib", type=count, default=30, help="nominal calibration episodes")
     g.add_argument(
         "--test-per-mode",
-        type=int,
+        type=count,
         default=10,
         help="test episodes per mode (nominal, each benign, each failure)",
     )
@@ -224,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="positions from camera projection or mask centroids (default: mask with --video)",
     )
-    g.add_argument("--workers", type=int, default=1)
+    g.add_argument("--workers", type=positive_int, default=1)
     g.add_argument("--executor", choices=("process", "ray"), default="process")
     g.add_argument(
         "--resume", action="store_true", help="keep completed episodes of an interrupted run"
@@ -244,13 +267,19 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--data", required=True, help="dataset directory (uses train.h5) or a file")
     f.add_argument("--out", required=True, help="model directory to write")
     f.add_argument("--preset", default=None)
-    f.add_argument("--params", default=None, help="JSON object of hyperparameters")
+    f.add_argument(
+        "--params",
+        type=json_object,
+        default=None,
+        help="JSON object of hyperparameters, e.g. '{\"decay\": 0.9}' (checked against the "
+        "detector's constructor)",
+    )
     f.set_defaults(func=cmd_fit)
 
     c = sub.add_parser("calibrate", help="conformal threshold from nominal calibration episodes")
     c.add_argument("--model", required=True)
     c.add_argument("--data", required=True, help="dataset directory (uses calib.h5) or a file")
-    c.add_argument("--alpha", type=float, default=0.05)
+    c.add_argument("--alpha", type=probability, default=0.05)
     c.set_defaults(func=cmd_calibrate)
 
     e = sub.add_parser("evaluate", help="score test episodes and report step/episode metrics")
@@ -265,27 +294,30 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--data", default=None)
     b.add_argument("--detectors", required=True)
     b.add_argument("--out", required=True)
-    b.add_argument("--alpha", type=float, default=0.05)
-    b.add_argument("--seed", type=int, default=0, help="dataset seed (when it is generated)")
+    b.add_argument("--alpha", type=probability, default=0.05)
+    b.add_argument("--seed", type=count, default=0, help="dataset seed (when it is generated)")
     b.add_argument(
         "--model-seed",
-        type=int,
+        type=count,
         default=None,
         help="seed of the learned detectors (their default when omitted); one run per seed "
         "feeds 'watchdog ablation'",
     )
-    b.add_argument("--min-aupr", type=float, default=None)
-    b.add_argument("--min-mcc", type=float, default=None)
+    b.add_argument("--min-aupr", type=finite_float, default=None)
+    b.add_argument("--min-mcc", type=finite_float, default=None)
     b.add_argument(
-        "--train-sizes", default=None, help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)"
+        "--train-sizes",
+        type=int_list,
+        default=None,
+        help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)",
     )
     b.add_argument(
-        "--train", type=int, default=100, help="sizes used when the dataset is generated"
+        "--train", type=count, default=100, help="sizes used when the dataset is generated"
     )
-    b.add_argument("--calib", type=int, default=30)
-    b.add_argument("--test-per-mode", type=int, default=10)
+    b.add_argument("--calib", type=count, default=30)
+    b.add_argument("--test-per-mode", type=count, default=10)
     b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
-    b.add_argument("--workers", type=int, default=1)
+    b.add_argument("--workers", type=positive_int, default=1)
     b.set_defaults(func=_delegate("watchdog.benchmark", "watchdog benchmark"))
 
     for name, (module, helptext) in DELEGATED.items():
@@ -295,16 +327,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    argv = list(sys.argv[1:] if argv is None else argv)
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """The namespace of ``argv``; delegated subcommands get theirs untouched in ``args``.
+
+    A bad command line prints one line and raises SystemExit(2), as argparse does.
+    """
+    argv = list(argv)
     if argv and argv[0] in DELEGATED:
         module, _ = DELEGATED[argv[0]]
-        a = argparse.Namespace(
+        return argparse.Namespace(
             command=argv[0], args=argv[1:], func=_delegate(module, f"watchdog {argv[0]}")
         )
-    else:
-        a = parser.parse_args(argv)
+    return build_parser().parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; return its exit status (errors print one line on stderr)."""
+    a = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         return int(a.func(a))
     except _NotAvailable as exc:

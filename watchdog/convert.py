@@ -18,13 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
+from .params import ArgumentParser
 
 
 def build_parser() -> argparse.ArgumentParser:
     from .formats import FORMATS
 
     names = list(FORMATS)
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="watchdog convert",
         description="Convert a dataset between formats: "
         + "; ".join(f"{f.name}: {f.description}" for f in FORMATS.values()),

@@ -43,6 +43,8 @@ _OPTIONAL = ("world_positions", "actions", "proprio")
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory, expected a file path to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -65,6 +67,8 @@ def read_json(path: Path) -> Any:
         return json.loads(Path(path).read_text())
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: not a JSON text file (not UTF-8)") from None
 
 
 def write_split(
@@ -159,7 +163,7 @@ class EpisodeFile:
             self.meta: dict[str, Any] = json.loads(a["meta"])
             n = int(a["n_episodes"])
             self._keys = sorted(self._f["episodes"].keys())
-        except (KeyError, json.JSONDecodeError) as exc:
+        except (KeyError, ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
             self._f.close()
             raise DatasetError(f"{self.path}: missing or invalid root field ({exc})") from None
         if len(self._keys) != n:
@@ -178,7 +182,9 @@ class EpisodeFile:
         try:
             g = self._f["episodes"][key]
             return self._read_episode(g, key)
-        except (KeyError, OSError) as exc:
+        except DatasetError:
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as exc:  # a field of the wrong type
             raise DatasetError(f"{self.path}: episode {key}: unreadable ({exc})") from None
 
     def _read_episode(self, g: h5py.Group, key: str) -> Episode:

@@ -44,7 +44,3 @@ class CheckError(WatchdogError, AssertionError):
 
 class NotAvailableError(WatchdogError, RuntimeError):
     """A capability needs an optional dependency or a later feature that is not present."""
-
-
-class UsageError(WatchdogError, ValueError):
-    """Bad command-line arguments: an unknown flag, a missing or ill-typed value."""

@@ -22,6 +22,7 @@ from .dataset import atomic_write_json
 from .episode import Episode
 from .errors import ConfigError, EntityMismatchError
 from .online import OnlineMonitor
+from .params import ArgumentParser
 from .pipeline import jsonable, load_model
 
 
@@ -152,7 +153,7 @@ def run_monitor(
 
 
 def main(a: argparse.Namespace) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="watchdog monitor", description="Live sim rollout with online alarms and safe-stop."
     )
     p.add_argument("--task", required=True)

@@ -29,7 +29,7 @@ from typing import Any, Literal, NoReturn, TypedDict, Union
 
 import numpy as np
 
-from .errors import ConfigError, UsageError, WatchdogError
+from .errors import ConfigError, WatchdogError
 
 _SHOW = 60  # characters of an offending value quoted in a message
 
@@ -72,7 +72,7 @@ def schema_fields(schema: Any) -> tuple[dict[str, Any], set[str], bool]:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         }
         return {f.name: hints.get(f.name, Any) for f in fs}, required, False
-    init = schema.__init__ if isinstance(schema, type) else schema
+    init: Any = schema.__init__ if isinstance(schema, type) else schema  # type: ignore[misc]
     sig = inspect.signature(init)
     hints = _hints(init)
     named = {
@@ -263,10 +263,44 @@ def json_object(text: str) -> dict[str, Any]:
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse whose errors are one :class:`UsageError` line, not usage text and SystemExit.
+    """argparse whose errors are one line, ``PROG: error: MESSAGE (see 'PROG --help')``.
 
-    ``watchdog.cli.main`` prints the line and exits 2; ``--help`` still prints and exits 0.
+    argparse prints the usage text before the message; this parser prints the message alone
+    and exits 2 as argparse does, so ``parse_args`` keeps its contract (SystemExit on error).
     """
 
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{self.prog}: error: {message} (see '{self.prog} --help')")
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _checked(kind: type, test: Any, expect: str, name: str) -> Any:
+    """An argparse ``type=`` converter: ``kind(text)`` that must pass ``test``."""
+
+    def convert(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expect}, got {text!r}") from None
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"expected {expect}, got {text!r}")
+        return value
+
+    convert.__name__ = name
+    return convert
+
+
+#: ``type=`` converters of the command line: each refuses a bad value in one argparse line.
+count = _checked(int, lambda v: v >= 0, "an integer >= 0", "count")
+positive_int = _checked(int, lambda v: v >= 1, "an integer >= 1", "positive_int")
+finite_float = _checked(float, math.isfinite, "a finite number", "finite_float")
+probability = _checked(float, lambda v: 0.0 < v < 1.0, "a number in (0, 1)", "probability")
+
+
+def int_list(text: str) -> str:
+    """A comma-separated list of integers >= 1 (``--train-sizes 5,10,25``), returned as given."""
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items or not all(x.isascii() and x.isdigit() and int(x) >= 1 for x in items):
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers >= 1 such as 5,10,25, got {text!r}"
+        )
+    return text

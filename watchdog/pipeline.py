@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -13,11 +12,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .calibration import ConformalCalibrator
-from .dataset import atomic_write_bytes, atomic_write_json
+from .dataset import atomic_write_bytes, atomic_write_json, read_json
 from .detector import BaseDetector
 from .episode import Episode
-from .errors import DatasetError
+from .errors import DatasetError, WatchdogError
 from .metrics import evaluate_scores
+from .params import CalibrationRecord, validate
 from .registry import load_detector
 
 CALIBRATION_FILE = "calibration.json"
@@ -55,10 +55,23 @@ def load_model(
     f = Path(model_dir) / CALIBRATION_FILE
     if not f.is_file():
         return det, None
+    return det, read_calibration(f)
+
+
+def read_calibration(path: str | os.PathLike[str]) -> ConformalCalibrator:
+    """The calibrator saved in ``path``; any malformed file raises one DatasetError line.
+
+    Field types are checked against :class:`~watchdog.params.CalibrationRecord` (fields a newer
+    writer adds are kept for ``from_dict``), values by ``ConformalCalibrator.from_dict``.
+    """
+    f = Path(path)
+    d = validate(
+        CalibrationRecord, read_json(f), str(f), what="field", allow_extra=True, error=DatasetError
+    )
     try:
-        return det, ConformalCalibrator.from_dict(json.loads(f.read_text()))
-    except (json.JSONDecodeError, KeyError) as exc:
-        raise DatasetError(f"{f}: invalid calibration file ({exc})") from None
+        return ConformalCalibrator.from_dict(d)
+    except (WatchdogError, TypeError, ValueError, KeyError, IndexError) as exc:
+        raise DatasetError(f"{f}: invalid calibration ({exc})") from None
 
 
 def evaluate(

@@ -57,10 +57,22 @@ def detector_class(name: str) -> type[BaseDetector]:
     raise NotAvailableError(f"detector {name!r} is not implemented in {DETECTOR_MODULES[name]}")
 
 
-def make_detector(
-    name: str, preset: str | None = None, *, where: str | None = None, **params: Any
-) -> BaseDetector:
+def make_detector(name: str, /, preset: str | None = None, **params: Any) -> BaseDetector:
     """An unfitted detector; ``preset`` selects a named hyperparameter set where one exists.
+
+    ``params`` are checked as :func:`build_detector` checks them.
+    """
+    return build_detector(name, params, preset=preset)
+
+
+def build_detector(
+    name: str,
+    params: Mapping[str, Any] | None = None,
+    *,
+    preset: str | None = None,
+    where: str | None = None,
+) -> BaseDetector:
+    """An unfitted detector from a parameter mapping (``watchdog fit --params``).
 
     ``params`` are checked against the class's ``__init__`` signature and annotations
     (:func:`watchdog.params.validate`), and a torch detector's ``config`` against its config
@@ -68,41 +80,51 @@ def make_detector(
 
     Args:
         name: A registered detector name.
+        params: Constructor arguments (any mapping; a non-mapping is refused in one line).
         preset: A name of ``cls.PRESETS`` (or of a torch detector's presets).
         where: Names the parameters' origin in error messages (default: the detector).
-        **params: Constructor arguments.
 
     Raises:
         UnknownNameError: Unknown detector or preset.
-        ConfigError: Unknown parameter, or a value of the wrong type or range.
+        ConfigError: Not a mapping, an unknown parameter, or a value of the wrong type or range.
     """
     cls = detector_class(name)
     where = where or f"detector {name!r}"
-    params = validate(cls, params, where)
-    _validate_config(cls, params.get("config"), where)
+    checked = validate(cls, {} if params is None else params, where)
+    _validate_config(cls, checked.get("config"), where)
     if preset is not None:
-        if "preset" in params:
+        if "preset" in checked:
             raise ConfigError(f"{where}: give the preset once (preset={preset!r} and in params)")
-        det = cls.from_preset(preset, **params)
+        det = cls.from_preset(preset, **checked)
     else:
-        det = cls(**params)
+        det = cls(**checked)
     resolve = getattr(det, "resolved_config", None)
     if callable(resolve):  # torch detectors: preset names and config ranges, checked now
         resolve()
     return det
 
 
-def _validate_config(cls: type, config: Any, where: str) -> None:
+def _validate_config(
+    cls: type, config: Any, where: str, error: type[WatchdogError] = ConfigError
+) -> None:
     """Type-check the overrides of a detector whose ``config`` fills a dataclass."""
     config_cls = getattr(cls, "config_cls", None)
     if isinstance(config, Mapping) and dataclasses.is_dataclass(config_cls):
-        validate(config_cls, config, where, what="config key")
+        validate(config_cls, config, where, what="config key", error=error)
 
 
 # Reading a corrupt payload fails in the detector's own loader with whatever numpy, zipfile,
 # safetensors or a missing key raises; a model directory is user input, so each becomes one
 # line naming the directory.
-_CORRUPT = (KeyError, IndexError, TypeError, ValueError, AttributeError, zipfile.BadZipFile)
+_CORRUPT = (
+    KeyError,
+    IndexError,
+    TypeError,
+    ValueError,
+    AttributeError,
+    EOFError,
+    zipfile.BadZipFile,
+)
 
 
 def load_detector(path: str | os.PathLike[str]) -> BaseDetector:
@@ -113,7 +135,12 @@ def load_detector(path: str | os.PathLike[str]) -> BaseDetector:
             missing, of the wrong type or unreadable (one line naming the file).
     """
     header = read_header(Path(path))
-    cls = detector_class(header["name"])
+    try:
+        cls = detector_class(header["name"])
+    except UnknownNameError as exc:
+        raise DatasetError(f"{Path(path) / 'detector.json'}: {exc}") from None
+    where = f"{Path(path) / 'detector.json'} params"
+    _validate_config(cls, header["params"].get("config"), where, DatasetError)
     try:
         return cls.load(path)
     except WatchdogError:

@@ -17,6 +17,7 @@ from typing import Any
 
 from .dataset import atomic_write_bytes, read_json
 from .errors import DatasetError
+from .params import ArgumentParser
 from .tables import COLUMNS
 
 _CSS = """
@@ -167,7 +168,7 @@ def build_report(results_dir: Path) -> Path:
 
 
 def main(a: argparse.Namespace) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="watchdog report", description="Build a static HTML report of a benchmark."
     )
     p.add_argument("--results", required=True, help="benchmark output directory")

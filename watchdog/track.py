@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, DatasetError
+from .params import ArgumentParser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="watchdog track",
         description="Track task entities in a video (paper B.1) or compare a tracker on a dataset.",
     )

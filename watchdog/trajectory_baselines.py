@@ -64,6 +64,8 @@ def _sqnorm(d: np.ndarray) -> np.ndarray:
 
 def _stat_queries(n_experts: int, max_queries: int) -> np.ndarray:
     """Deterministic, evenly spaced subset of expert indices used as leave-one-out queries."""
+    if max_queries < 1:
+        raise ConfigError(f"max_stat_experts must be >= 1, got {max_queries}")
     if n_experts <= max_queries:
         return np.arange(n_experts)
     return np.unique(np.linspace(0, n_experts - 1, max_queries).round().astype(np.int64))
