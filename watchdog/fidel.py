@@ -45,7 +45,8 @@ Heatmap: :meth:`FIDeL.heatmap` gives, for the frame behind ``score[t]``, each pa
 cost ``P · Σ_j π_ij M_ij`` (its share of the EMD, in cost units), minimised per patch over all
 the candidates; :func:`heatmap_overlay` / :func:`write_heatmap` draw it over the frame.
 
-Online form: the detector ignores positions. ``stream(template)`` returns a
+Online form: the detector ignores positions and validity (so the causal fill rule of
+:func:`~watchdog.episode.forward_fill` cannot affect it; gap episodes score like their video). ``stream(template)`` returns a
 :class:`FidelStream` whose ``update(positions, valid)`` at step t reads frame t from the
 *template episode's video* (the recorded camera stream), and whose ``push_frame(rgb)`` takes a
 live camera frame instead; both return what ``score`` gives at that step. (A live sim rollout,

@@ -54,8 +54,12 @@ Where this departs from the paper, and why
   the same progress, not their full-episode matrices, since early prefixes have not seen the
   later motions yet. The variance floor ``corr_reg`` defines ρ → 0 for a static entity (zero
   variance), which keeps every score finite.
-* Invalid steps (``valid == False``, forward-filled positions) are never kept (no projection
-  term, no decay) and are left out of the pairwise correlation sums.
+* Invalid steps (``valid == False``: the causal fill of :func:`~watchdog.episode.forward_fill`,
+  the last valid position held or a zero placeholder before the first) are never kept (no
+  projection term, no decay), are left out of the pairwise correlation sums and do not set the
+  scene origin, so no score reads a position at an invalid step (``check_detector`` scrambles
+  them). The paper (B.1) fills gaps by interpolation and uses them as observed; that needs the
+  frame of the reappearance, which an online score at t does not have.
 * ``frame="scene"`` is not in the paper. Absolute projections cannot tell a misplaced object
   from a benign shift of the whole workspace (Fig. 3: "absolute kinematics cannot detect this
   relational error"); the paper leaves relations to the correlation term, which is translation

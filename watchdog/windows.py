@@ -53,7 +53,9 @@ class WindowSet:
 
     Attributes:
         positions: (F, C, 2) float32 image-normalised positions of all frames, episodes concatenated.
-        valid: (F, C) bool validity of all frames.
+        valid: (F, C) bool validity of all frames. Where it is False, ``positions`` hold the
+            causal fill (:func:`~watchdog.episode.forward_fill`: the last valid value, zeros
+            before the first); every consumer masks them with ``valid``.
         frame_index: (N, m) rows of ``positions`` that form each window.
         target_index: (N, L) rows of the L future frames (L = 0: no target).
         step: (N,) last step of each window within its episode.

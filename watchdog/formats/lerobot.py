@@ -658,7 +658,9 @@ class _Source:
             tracks_source = tr.source
         if own_meta is None:
             meta["tracks_source"] = tracks_source
-        pos = forward_fill(pos, valid)  # the one causal rule: invalid entries are re-derived
+        # Missing (non-finite) entries get the one causal fill rule; stored finite values are kept
+        # (lossless round trip), and no detector reads a position at an invalid step anyway.
+        pos = np.where(np.isfinite(pos), pos, forward_fill(pos, valid))
         world = None
         if WORLD in frames:
             w = np.asarray(frames[WORLD], dtype=np.float64)

@@ -289,7 +289,9 @@ def _build(fields: dict[str, Any], where: str) -> Episode:
         classes = fields.get("entity_classes")
         classes = classes if classes is not None else tr.entity_classes
         meta["tracks_source"] = tr.source
-    pos = forward_fill(pos, valid)  # the one causal rule: invalid entries are re-derived
+    # Missing (non-finite) entries get the one causal fill rule; stored finite values are kept
+    # (lossless round trip), and no detector reads a position at an invalid step anyway.
+    pos = np.where(np.isfinite(pos), pos, forward_fill(pos, valid))
     world = fields.get("world_positions")
     try:
         return Episode(
