@@ -36,6 +36,7 @@ DETECTOR_MODULES: dict[str, str] = {
     "logpzo": "watchdog.learned_baselines",
     "lopo": "watchdog.learned_baselines",
     "fidel": "watchdog.fidel",
+    "fuse": "watchdog.fusion",
 }
 
 
