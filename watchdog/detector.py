@@ -50,7 +50,11 @@ class StreamScorer(Protocol):
     """Online scorer for one episode: fed one step at a time, returns that step's score."""
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
-        """Consume step t: positions (C, 2) pixels, valid (C,) bool. Returns score[t]."""
+        """Consume step t: positions (C, 2) pixels, valid (C,) bool. Returns score[t].
+
+        Positions where ``valid`` is False are placeholders (the monitor passes the causal fill
+        of :func:`~watchdog.episode.forward_fill`); the score must not depend on them.
+        """
         ...
 
 
