@@ -435,3 +435,22 @@ def test_false_alarm_rate_on_sim_scores(cfg, sim_scores):
     sd = np.std(rates) / math.sqrt(n_rep)
     assert np.mean(rates) <= alpha + 4 * sd
     assert abs(np.mean(rates) - expected) < 4 * sd + 1e-9, (np.mean(rates), expected)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[1:], ids=lambda c: "-".join(f"{v}" for v in c.values()))
+def test_online_monitor_alarms_with_the_calibrator_stream(cfg, toy_data):
+    from watchdog.fusion import out_of_fold_scores
+    from watchdog.online import OnlineMonitor
+    from watchdog.registry import make_detector
+
+    nom, fail = toy_data
+    det = make_detector("tpc").fit(nom[:6])
+    ref = out_of_fold_scores(det, nom[:6], n_folds=3)
+    cal = ConformalCalibrator(0.2, **cfg).fit([det.score(ep) for ep in nom[6:]], ref, nom[0].fps)
+    mon = OnlineMonitor(det, cal)
+    for ep in fail[:3]:
+        log = mon.run(ep)
+        batch = det.score(ep)
+        np.testing.assert_array_equal(log.statistics, cal.statistic(batch, ep.fps))
+        assert log.alarms == cal.decide(batch, ep.fps).tolist()
+        assert log.first_alarm == cal.first_alarm(batch, ep.fps)

@@ -134,8 +134,9 @@ def test_monitor_fill_is_the_one_rule():
             self.echo = Echo()
             return self.echo
 
-    class Cal:
-        threshold_ = 1.0
+    from watchdog.calibration import ConformalCalibrator
+
+    cal = ConformalCalibrator(0.5).fit([np.array([1.0])])  # η = 1; the monitor uses its stream
 
     from watchdog.synthetic import toy_dataset
 
@@ -147,7 +148,7 @@ def test_monitor_fill_is_the_one_rule():
         valid=np.ones((tpl.T, 4), bool),
     )
     det = EchoDetector()
-    mon = OnlineMonitor(det, Cal())  # type: ignore[arg-type]
+    mon = OnlineMonitor(det, cal)  # type: ignore[arg-type]
     mon.reset(tpl)
     junk = np.where(valid[..., None], raw, 1e6)  # finite junk at invalid steps is ignored too
     for t in range(T):

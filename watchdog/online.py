@@ -2,7 +2,9 @@
 
 On the same steps, ``OnlineMonitor.update`` returns exactly the batch ``detector.score`` values
 (tests check this for every detector, on episodes with leading, interior and total gaps), and
-its alarm is the sequential rule 1(S_t > η) of B.4.3. Observations are filled with the same
+its alarm is the calibrator's causal stream (``ConformalCalibrator.stream``): the sequential
+rule 1(S_t > η) of B.4.3 for ``band="max"``, or a band / persistence statistic W_t > η, equal
+to ``calibrator.decide`` on the batch scores. Observations are filled with the same
 causal rule as every offline loader (:func:`~watchdog.episode.forward_fill`).
 """
 
@@ -32,6 +34,7 @@ class Observation:
 class MonitorLog:
     scores: list[float] = field(default_factory=list)
     alarms: list[bool] = field(default_factory=list)
+    statistics: list[float] = field(default_factory=list)  # the calibrator's W_t (band, persist)
     latency_ms: list[float] = field(default_factory=list)
     first_alarm: int | None = None
 
@@ -67,6 +70,7 @@ class OnlineMonitor:
         self._C = template.C
         self._names = template.entity_names
         self._fill = CausalFill(self._C)
+        self._decide = self.calibrator.stream(fps=template.fps)  # band + persistence, causal
         self.log = MonitorLog()
 
     def update(
@@ -101,7 +105,8 @@ class OnlineMonitor:
         t0 = time.perf_counter()
         score = float(self._stream.update(pos, valid))
         self.log.latency_ms.append(1e3 * (time.perf_counter() - t0))
-        alarm = bool(score > self.calibrator.threshold_)
+        statistic, alarm = self._decide.update(score)  # 1(W_t > η); W = S for band="max", k=1
+        self.log.statistics.append(statistic)
         self.log.scores.append(score)
         self.log.alarms.append(alarm)
         if alarm and self.log.first_alarm is None:
