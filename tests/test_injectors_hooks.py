@@ -28,14 +28,16 @@ class Recorder:
 def test_on_record_sees_the_episode_values(name) -> None:
     scene = fi.get_scene(name)
     rec = Recorder()
-    # a camera shift puts the gripper's home outside the image: invalid frames get filled
-    v = sim_tasks.SceneVariation(camera_shift=(0.0, 0.25, -0.1))
+    # a lowered camera loses entities at the image border, from the first frame on in both
+    # scenes (and again mid-episode on the table): invalid frames get filled
+    v = sim_tasks.SceneVariation(camera_shift=(0.0, 0.0, -0.3))
     ep = sim_tasks.rollout(scene, 4, on_record=rec, variation=v)
     assert rec.frames == list(range(ep.T))
     pos, valid = np.stack(rec.pos), np.stack(rec.valid)
     np.testing.assert_array_equal(valid, ep.valid)
-    seen = np.maximum.accumulate(valid, axis=0)  # an entity has been valid at or before t
-    np.testing.assert_array_equal(pos[seen], ep.positions[seen])  # exact, incl. forward fill
+    assert not valid[0].all()  # a leading gap: the case a back-fill would get wrong
+    # exact everywhere: the Episode's fill is the live one (no back-fill of leading gaps)
+    np.testing.assert_array_equal(pos, ep.positions)
     assert ep.meta["stopped_at_frame"] is None
     # the same episode as without the hook
     assert ep.digest() == sim_tasks.rollout(scene, 4, variation=v).digest()

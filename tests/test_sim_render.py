@@ -7,6 +7,7 @@ import pytest
 
 import sim_tasks
 from sim_tasks import Distractor, PinholeCamera, SceneVariation
+from watchdog.episode import PLACEHOLDER
 
 SCENE_NAMES = sorted(sim_tasks.SCENES)
 
@@ -125,9 +126,12 @@ def test_occluded_entities_are_invalid_and_filled(rendered) -> None:
     plate = ep.valid[:, 0]
     assert plate[-1] and not plate[0]  # the plate shows up once placed
     first = int(np.argmax(plate))
-    np.testing.assert_array_equal(
-        ep.positions[:first, 0], np.repeat(ep.positions[first : first + 1, 0], first, 0)
-    )
+    # the causal fill: the placeholder before the first sighting (no back-fill from the
+    # future), the last valid centroid held through later gaps
+    np.testing.assert_array_equal(ep.positions[:first, 0], PLACEHOLDER)
+    for t in range(first + 1, ep.T):
+        if not ep.valid[t, 0]:
+            np.testing.assert_array_equal(ep.positions[t, 0], ep.positions[t - 1, 0])
     # physics is unaffected by a non-colliding distractor
     ref = sim_tasks.rollout(scene, 0, max_frames=120)
     np.testing.assert_array_equal(ep.world_positions, ref.world_positions)
