@@ -108,12 +108,35 @@ def test_nominal_rollout_raises_no_alarm(capsys, tmp_path, model):
     assert s["inject"] is None and s["stopped_at_step"] is None and not s["stopped_early"]
     assert s["steps"] == nominal.T
     assert stderr.startswith(f"no alarm (onset None, {nominal.T} steps")
+    # --fps reaches the rollout: half the scene's 30 fps, about half the steps
+    slow, _, _ = _monitor(
+        capsys, model, tmp_path / "s.json", "--seed", "0", "--quiet", "--fps", "15"
+    )
+    assert slow["steps"] == fi.make_episode(TASK, 0, image_size=SIZE, fps=15).T < nominal.T
+
+
+def test_render_monitors_mask_centroids(capsys, tmp_path, model, injected):
+    s, _, _ = _monitor(
+        capsys,
+        model,
+        tmp_path / "r.json",
+        "--inject",
+        "misplacement",
+        "--seed",
+        str(SEED),
+        "--render",
+        "--quiet",
+    )
+    assert s["onset_step"] == injected.onset_step <= s["alarm_step"] < injected.T - 1
+    assert s["stopped_at_step"] == s["alarm_step"] and s["steps"] == s["alarm_step"] + 1
 
 
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
         (["--seed", "-1"], "--seed -1: must be >= 0"),
+        (["--fps", "0"], "--fps 0.0: must be a positive number"),
+        (["--fps", "nan"], "--fps nan: must be a positive number"),
         (["--inject", "order_violation"], "order_violation"),
         (["--benign", "nope"], "unknown benign variation 'nope'"),
     ],

@@ -12,6 +12,7 @@ scene's unless ``--fps`` gives the training data's (models do not store it).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -82,6 +83,8 @@ def run_monitor(
 
     if seed < 0:
         raise ConfigError(f"--seed {seed}: must be >= 0")
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise ConfigError(f"--fps {fps}: must be a positive number of frames per second")
     det, cal = load_model(model)
     if cal is None:
         raise ConfigError(
