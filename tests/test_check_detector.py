@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 from conftest import StepwiseNearestDetector
 
-from watchdog.detector import check_detector, gap_variants, read_header
+from watchdog.detector import CheckReport, check_detector, gap_variants, read_header
 from watchdog.episode import forward_fill
 from watchdog.errors import CheckError, DatasetError, EntityMismatchError, NotFittedError
+from watchdog.registry import detector_names, make_detector
 
 
 class Masked(StepwiseNearestDetector):
@@ -149,3 +150,18 @@ def test_base_errors(toy_data, tmp_path):
         StepwiseNearestDetector.load(tmp_path / "m")
     with pytest.raises(DatasetError, match="not a saved model"):
         StepwiseNearestDetector.load(tmp_path / "nothing")
+
+
+TORCH = ("gnnt", "ae-recon", "logpzo", "lopo")
+
+
+@pytest.mark.parametrize("name", [n for n in detector_names() if n != "fidel"])
+def test_every_registered_track_detector_passes(name, toy_data):
+    """Any detector added to the registry is checked on gap episodes too (FIDeL, which needs
+    rendered videos, runs check_detector in tests/test_fidel.py)."""
+    nom, fail = toy_data
+    kw = dict(preset="tiny", progress=False) if name.startswith(TORCH) else {}
+    report = check_detector(
+        make_detector(name, **kw), nom[:5], test_episodes=fail, max_episodes=1, rtol=1e-5, atol=1e-6
+    )
+    assert report == CheckReport(episodes=1, gap_variants=3)
