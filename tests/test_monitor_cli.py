@@ -5,22 +5,24 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import failure_injectors as fi
+from watchdog.calibration import ConformalCalibrator
 from watchdog.cli import main
 from watchdog.generate import generate_dataset
-from watchdog.pipeline import load_model
+from watchdog.pipeline import load_model, save_calibration
 
 TASK = "conveyor_sorting"  # the shorter episodes
 # Not the camera's default 256x256: the live rollout must use the model's image size, or every
 # pixel track is out of distribution and the monitor alarms at step 0.
 SIZE = (96, 128)
 SEED = 2  # a misplacement whose onset comes early in the episode
-STEP = re.compile(r"^step +(\d+) +score +(\S+) +threshold +(\S+)( +ALARM)?$")
+STEP = re.compile(r"^step +(\d+) +score +(\S+) +statistic +(\S+) +threshold +(\S+)( +ALARM)?$")
 
 
 @pytest.fixture(scope="module")
@@ -69,11 +71,14 @@ def test_safe_stop_at_the_alarm_after_an_injected_misplacement(capsys, tmp_path,
     # one streamed line per monitored step; only the last one alarms
     rows = [STEP.match(line) for line in stdout.splitlines()]
     assert all(rows) and [int(r[1]) for r in rows] == list(range(alarm + 1))
-    assert [bool(r[4]) for r in rows] == [False] * alarm + [True]
-    # the live scores are the offline causal scores of the full episode, up to the alarm
+    assert [bool(r[5]) for r in rows] == [False] * alarm + [True]
+    assert all(r[4] == f"{cal.threshold_:.4f}" for r in rows)
+    # the live scores are the offline causal scores of the full episode, up to the alarm, and
+    # the statistic is the calibrator's offline decision rule on them (the score itself here)
     offline = det.score(injected)
     np.testing.assert_allclose([float(r[2]) for r in rows], offline[: alarm + 1], atol=1e-4)
-    assert int(np.argmax(offline > cal.threshold_)) == alarm
+    assert cal.band == "max" and cal.persist == 1 and all(r[2] == r[3] for r in rows)
+    assert cal.first_alarm(offline, fps=injected.fps) == alarm
     assert stderr.strip() == (
         f"alarm at step {alarm} (onset {onset}, {alarm + 1} steps, "
         f"p99 {s['latency_ms_p99']:.3f} ms/step)"
@@ -113,6 +118,16 @@ def test_nominal_rollout_raises_no_alarm(capsys, tmp_path, model):
         capsys, model, tmp_path / "s.json", "--seed", "0", "--quiet", "--fps", "15"
     )
     assert slow["steps"] == fi.make_episode(TASK, 0, image_size=SIZE, fps=15).T < nominal.T
+
+
+def test_rate_defaults_to_the_calibration_fps(capsys, tmp_path, model):
+    """A calibration fitted with a frame rate sets the live recording rate."""
+    m = tmp_path / "m15"
+    shutil.copytree(model, m)
+    traces = [np.linspace(0.0, 1.0, 40) + k for k in range(4)]
+    save_calibration(m, ConformalCalibrator(0.2).fit(traces, fps=15.0))
+    s, _, _ = _monitor(capsys, m, tmp_path / "f.json", "--seed", "0", "--quiet", "--no-stop")
+    assert s["steps"] == fi.make_episode(TASK, 0, image_size=SIZE, fps=15).T
 
 
 def test_render_monitors_mask_centroids(capsys, tmp_path, model, injected):

@@ -5,8 +5,11 @@ streamed to stdout and the rollout stops at the first alarm (the paper's safe-st
 ``--inject MODE`` the rollout carries that failure (same injectors as ``watchdog generate``).
 
 The live camera uses the detector's training image size (``image_size_``): pixel tracks at
-another size would be out of distribution from the first step. The recording rate is the
-scene's unless ``--fps`` gives the training data's (models do not store it).
+another size would be out of distribution from the first step. The recording rate is ``--fps``,
+else the calibration's (``fps_``, when it was calibrated with one), else the scene's; detectors
+do not store a rate. Each streamed line shows the detector score and the calibrator's
+statistic W_t, the value compared with the threshold (equal to the score for the paper's rule,
+``band="max"`` with ``persist=1``).
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ def run_monitor(
         benign: Benign variations.
         seed: Scene seed (>= 0), as in ``watchdog generate``.
         render: Track mask centroids of rendered frames instead of camera projections.
-        fps: Recording rate (None: the scene's); should be the training data's.
+        fps: Recording rate (None: the calibration's ``fps_``, else the scene's); should be
+            the training data's.
         stop_at_alarm: Safe-stop: end the rollout at the first alarm.
         echo: Print one line per step (step, score, threshold, alarm).
 
@@ -99,7 +103,9 @@ def run_monitor(
             f"{model}: detector was fitted on {det.task_!r} {list(det.entity_names_)}, not {task!r} "
             f"{list(scene_cls.entity_names)}"
         )
-    rate = float(scene_cls.default_fps if fps is None else fps)
+    if fps is None:
+        fps = cal.fps_ if cal.fps_ is not None else scene_cls.default_fps
+    rate = float(fps)
     mon = OnlineMonitor(det, cal)
     mon.reset(
         _template(
@@ -111,8 +117,10 @@ def run_monitor(
         score, alarm = mon.update((positions, valid))
         if echo:
             flag = "  ALARM" if alarm else ""
+            stat = mon.log.statistics[-1]
             print(
-                f"step {frame:5d}  score {score:10.4f}  threshold {cal.threshold_:.4f}{flag}",
+                f"step {frame:5d}  score {score:10.4f}  statistic {stat:10.4f}  "
+                f"threshold {cal.threshold_:.4f}{flag}",
                 flush=True,
             )
         return bool(alarm and stop_at_alarm)
