@@ -272,6 +272,8 @@ def _accumulate(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Mask errors (…, C) / (…, P) by the validity (…, C) of the step the prediction came from.
 
+    Returns the masked node errors and their counts, then the masked pair errors and counts.
+
     A prediction of entity i made while i was unobserved rests on no observation of i (its
     input there is the causal placeholder, masked), so it is not counted.
     """
@@ -311,12 +313,12 @@ def prediction_scores(
     for k in range(1, min(L, T - 1) + 1):  # predictions of step t made at t - k
         es = edge_scale[k - 1 : k] if use_edge else None
         e, pe = _errors_at(yhat[: T - k, k - 1], pos[k:], scale[k - 1], es)
-        a, c, b, d = _accumulate(e, pe, valid[: T - k])
-        node[k:] += a
-        n[k:] += c
-        if edge is not None and ne is not None and b is not None and d is not None:
-            edge[k:] += b
-            ne[k:] += d
+        e_m, e_n, pe_m, pe_n = _accumulate(e, pe, valid[: T - k])
+        node[k:] += e_m
+        n[k:] += e_n
+        if edge is not None and ne is not None and pe_m is not None and pe_n is not None:
+            edge[k:] += pe_m
+            ne[k:] += pe_n
     return _reduce(node, edge, n, ne, valid, cfg)
 
 
@@ -372,10 +374,10 @@ class _GnnTStream:
         diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
         es = det.edge_scale_[:n, None] if use_edge else None
         e, pe = _errors_at(diag, p, det.scale_[:n], es)
-        a, c, b, d = _accumulate(e, pe, np.stack(self.src_valid))
-        edge = b.sum(0) if b is not None else None
-        ne = d.sum(0) if d is not None else None
-        return float(_reduce(a.sum(0), edge, c.sum(0), ne, v, cfg))
+        e_m, e_n, pe_m, pe_n = _accumulate(e, pe, np.stack(self.src_valid))
+        edge = pe_m.sum(0) if pe_m is not None else None
+        ne = pe_n.sum(0) if pe_n is not None else None
+        return float(_reduce(e_m.sum(0), edge, e_n.sum(0), ne, v, cfg))
 
 
 class GnnT(TorchDetector):
