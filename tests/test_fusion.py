@@ -134,6 +134,8 @@ def test_save_load_members_in_subdirectories(data, tmp_path):
     assert isinstance(loaded, FusionDetector) and loaded.members_[0].frame == "scene"
     for ep in test[:3]:
         np.testing.assert_array_equal(loaded.score(ep), fuse.score(ep))
+    for a, b in zip(reference_scores(loaded, train), fuse.oof_scores_, strict=True):
+        np.testing.assert_array_equal(a, b)  # the band's reference survives the round trip
     # a member directory that holds another detector is refused in one line
     make_detector("tpc").fit(train).save(tmp_path / "m" / "member_1")
     with pytest.raises(

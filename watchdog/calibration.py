@@ -27,8 +27,9 @@ The transform has two parts:
     ``t / T`` is not, since T is only known at the end. Beyond the reference horizon the band
     holds its last value. ``σ`` is floored at a fraction of the pooled spread, so a stretch
     where every reference score is equal (warm-up zeros) cannot divide by ~0. Only an upper
-    band is used: FAIL-Detect's time-varying CP band also builds a lower one, and a sign slip
-    there turns it into a second upper bound; low scores are never anomalous here.
+    band is used (FAIL-Detect's time-varying CP band, the anchor of this one, also builds a
+    lower bound, and a sign error there is the pitfall issue 16 warns of): a score below
+    nominal is never anomalous here, so there is no lower bound to get wrong.
 
 * the **persistence** rule (``persist=k``, ``persist_window=n``, default n = k): ``W_t`` is
   the k-th largest of ``Z`` over the last n steps ``t−n+1..t``, so ``W_t > η`` exactly when at
@@ -179,7 +180,7 @@ class ConformalCalibrator:
         }
 
     @property
-    def window_(self) -> int:
+    def effective_window(self) -> int:
         """n, the persistence window actually used."""
         return int(self.persist if self.persist_window is None else self.persist_window)
 
@@ -338,7 +339,9 @@ class ConformalCalibrator:
     def _statistic(self, s: np.ndarray, fps: float | None) -> np.ndarray:
         if s.ndim != 1:
             raise ConfigError(f"score must be a 1-D array, got shape {s.shape}")
-        return kth_largest_windows(self._standardise(s, fps), int(self.persist), self.window_)
+        return kth_largest_windows(
+            self._standardise(s, fps), int(self.persist), self.effective_window
+        )
 
     def decide(self, score: np.ndarray, fps: float | None = None) -> np.ndarray:
         """(T,) scores -> (T,) bool per-step decisions 1(W_t > η)."""
@@ -446,7 +449,7 @@ class CalibratorStream:
         self.cal = calibrator
         self.fps = fps
         self.t = 0
-        self.k, self.n = int(calibrator.persist), calibrator.window_
+        self.k, self.n = int(calibrator.persist), calibrator.effective_window
         self._ring = np.full(self.n, -np.inf)  # the last n banded scores, oldest first
 
     def update(self, score: float) -> tuple[float, bool]:

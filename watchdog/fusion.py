@@ -32,7 +32,9 @@ preset, ``fuse:tpc:scene+gnnt:cpu+logpzo`` (members joined by ``+``, each ``name
 to :meth:`FusionDetector.from_preset` unchanged.
 
 Saved models hold each member in ``MODEL/member_<i>/`` (its own detector.json and arrays), and
-the fusion's ``μ``, ``σ`` in ``MODEL/arrays.npz``; no pickle.
+the fusion's ``μ``, ``σ`` and out-of-fold fused training traces (the reference of
+``band="progress"``, so ``watchdog calibrate`` needs no refit) in ``MODEL/arrays.npz``; no
+pickle.
 """
 
 from __future__ import annotations
@@ -187,8 +189,8 @@ class FusionDetector(BaseDetector):
         members_: The fitted member detectors (on all training episodes).
         location_: (M,) μ_m.
         scale_: (M,) σ_m.
-        oof_scores_: (T_i,) fused out-of-fold score of each training episode (after ``fit``
-            only; not saved): nominal reference traces for ``band="progress"``.
+        oof_scores_: (T_i,) fused out-of-fold score of each training episode (saved with the
+            model): nominal reference traces for ``band="progress"``.
     """
 
     name: ClassVar[str] = FUSION_NAME
@@ -306,7 +308,12 @@ class FusionDetector(BaseDetector):
 
     # ------------------------------------------------------------ persistence
     def _state(self) -> dict[str, np.ndarray]:
-        return {"location": self.location_, "scale": self.scale_}
+        return {
+            "location": self.location_,
+            "scale": self.scale_,
+            "oof_scores": np.concatenate(self.oof_scores_),  # ragged: flat + lengths
+            "oof_lengths": np.array([s.size for s in self.oof_scores_], dtype=np.int64),
+        }
 
     def _write_payload(self, directory: Path) -> None:
         super()._write_payload(directory)
@@ -338,3 +345,14 @@ class FusionDetector(BaseDetector):
             raise DatasetError("fuse: fitted array 'scale' must be positive")
         self.location_ = np.asarray(arrays["location"], dtype=np.float64)
         self.scale_ = np.asarray(arrays["scale"], dtype=np.float64)
+        flat, lengths = arrays.get("oof_scores"), arrays.get("oof_lengths")
+        if (
+            flat is None
+            or lengths is None
+            or flat.ndim != 1
+            or lengths.ndim != 1
+            or (lengths < 1).any()
+            or int(lengths.sum()) != flat.size
+        ):
+            raise DatasetError("fuse: fitted arrays 'oof_scores'/'oof_lengths' are inconsistent")
+        self.oof_scores_ = np.split(np.asarray(flat, dtype=np.float64), np.cumsum(lengths)[:-1])
