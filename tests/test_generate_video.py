@@ -117,6 +117,27 @@ def test_ground_truth_is_stored_per_episode(video_ds) -> None:
     assert "ground_truth" in man["ground_truth"]
 
 
+def test_resume_regenerates_an_episode_without_ground_truth(video_ds, tmp_path) -> None:
+    import h5py
+
+    out, _ = video_ds
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    with h5py.File(old / "test.h5", "r+") as f:
+        del f["episodes"]["000001"]["ground_truth"]  # as written before the group existed
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        summary = generate_dataset(
+            TASK, old, seed=2, n_train=1, n_calib=0, n_test_per_mode=1, failures=["drop"],
+            benign=[], video=True, image_size=SIZE, resume=True,
+        )  # fmt: skip
+    assert summary["generated"] == 1 and summary["reused"] == 2
+    want, got = read_ground_truth(out / "test.h5")[1], read_ground_truth(old / "test.h5")[1]
+    assert want is not None and got is not None
+    np.testing.assert_array_equal(got.centroids, want.centroids)
+    np.testing.assert_array_equal(got.boxes0, want.boxes0)
+
+
 def test_stored_truth_matches_an_independent_replay(distractor_ds) -> None:
     """OracleTracker / OracleInitialiser on the replayed segmentation reproduce the stored truth."""
     from watchdog.perception import OracleInitialiser, OracleTracker

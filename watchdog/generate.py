@@ -432,6 +432,18 @@ def _load_previous(out: Path, cfg: GenConfig) -> dict[str, Done]:
     return eps
 
 
+def _has_truth(out: Path, cfg: GenConfig) -> bool:
+    """Whether every episode of the dataset in ``out`` has the ground truth ``cfg`` asks for."""
+    if not cfg.render:
+        return True
+    try:
+        return all(
+            gt is not None for split in SPLITS for gt in read_ground_truth(out / f"{split}.h5")
+        )
+    except DatasetError:
+        return False
+
+
 def _accept(done: Done, job: Job, cfg: GenConfig, work: Path, out: Path) -> Done | None:
     """``done`` if it was generated for ``job`` under ``cfg`` (and its video and ground truth
     are there)."""
@@ -710,9 +722,12 @@ def generate_dataset(
         "manifest": str(out / "manifest.json"),
         "warnings": notes,
     }
-    if reuse is not None and [(r["split"], r["episode_id"]) for r in reuse["episodes"]] == [
-        (j.split, j.episode_id) for j in jobs
-    ]:  # resume of a complete dataset with the same jobs: nothing to do
+    if (
+        reuse is not None
+        and [(r["split"], r["episode_id"]) for r in reuse["episodes"]]
+        == [(j.split, j.episode_id) for j in jobs]
+        and _has_truth(out, cfg)
+    ):  # resume of a complete dataset with the same jobs: nothing to do
         stats = reuse["resampling"]
         return base | {
             "generated": 0,
