@@ -4,11 +4,15 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 from scipy.stats import binom
 
 from watchdog.calibration import (
     ConformalCalibrator,
     calibration_peaks,
+    kth_largest_windows,
     min_calibration_size,
     step_phases,
 )
@@ -454,3 +458,34 @@ def test_online_monitor_alarms_with_the_calibrator_stream(cfg, toy_data):
         np.testing.assert_array_equal(log.statistics, cal.statistic(batch, ep.fps))
         assert log.alarms == cal.decide(batch, ep.fps).tolist()
         assert log.first_alarm == cal.first_alarm(batch, ep.fps)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    z=hnp.arrays(np.float64, st.integers(1, 30), elements=st.floats(-1e6, 1e6)),
+    k=st.integers(1, 5),
+    extra=st.integers(0, 4),
+)
+def test_kth_largest_windows_matches_brute_force(z, k, extra):
+    n = k + extra
+    got = kth_largest_windows(z, k, n)
+    for t in range(z.size):
+        win = sorted(z[max(0, t - n + 1) : t + 1], reverse=True)
+        assert got[t] == (win[k - 1] if len(win) >= k else -np.inf)
+    # and the alarm rule it encodes: W_t > η iff at least k of the last n exceed η
+    eta = float(np.median(z))
+    for t in range(z.size):
+        above = int((z[max(0, t - n + 1) : t + 1] > eta).sum())
+        assert (got[t] > eta) == (above >= k)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**16), k=st.integers(1, 4), extra=st.integers(0, 3), prog=st.booleans())
+def test_stream_equals_batch_property(seed, k, extra, prog):
+    rng = np.random.default_rng(seed)
+    cal = ConformalCalibrator(
+        0.2, band="progress" if prog else "max", persist=k, persist_window=k + extra
+    ).fit(nominal_traces(rng, 10), reference_scores=nominal_traces(rng, 6), fps=15.0)
+    s = rng.normal(size=int(rng.integers(1, 130))) * 3
+    st_ = cal.stream(fps=30.0)
+    np.testing.assert_array_equal([st_.update(v)[0] for v in s], cal.statistic(s, fps=30.0))

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Self
+from typing import Any, ClassVar, Literal, Self, cast
 
 import numpy as np
 
@@ -51,6 +51,7 @@ from .episode import Episode
 from .errors import ConfigError, DatasetError, UnknownNameError
 
 COMBINES = ("max", "sum")
+Combine = Literal["max", "sum"]
 FUSION_NAME = "fuse"
 
 
@@ -74,7 +75,7 @@ def parse_member(spec: str) -> tuple[str, str | None]:
     return name, preset or None
 
 
-def parse_fusion_preset(text: str) -> tuple[list[str], str | None]:
+def parse_fusion_preset(text: str) -> tuple[list[str], Combine | None]:
     """``"tpc:scene+gnnt:cpu+logpzo[@sum]"`` -> (member specs, combine or None)."""
     body, at, combine = text.partition("@")
     if at and combine not in COMBINES:
@@ -84,7 +85,7 @@ def parse_fusion_preset(text: str) -> tuple[list[str], str | None]:
     members = [m.strip() for m in body.split("+")]
     for m in members:
         parse_member(m)
-    return members, (combine if at else None)
+    return members, (cast(Combine, combine) if at else None)
 
 
 def parse_detector_spec(spec: str) -> tuple[str, str | None]:
@@ -203,7 +204,7 @@ class FusionDetector(BaseDetector):
     def __init__(
         self,
         members: Sequence[str] = ("tpc:scene", "ap-rms"),
-        combine: Literal["max", "sum"] = "max",
+        combine: Combine = "max",
         n_folds: int = 3,
         member_params: dict[str, dict[str, Any]] | None = None,
         peak_quantile: float = 0.9,
