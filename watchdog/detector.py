@@ -7,6 +7,19 @@ placeholder, :func:`~watchdog.episode.forward_fill`, not an observation): the mo
 detectors online, and :func:`check_detector` enforces both, on the given episodes and on gap
 variants of them (gymnasium's ``check_env`` spirit).
 
+Attribution (issue #22): a detector whose score is built from per-entity terms also offers
+``entity_scores(episode) -> (T, C)``, each entity's share of ``score[t]``, under the same causal
+rules (steps ``0..t`` only, no placeholder read). Which detectors attribute, and how, is in each
+one's docstring; ``supports_entity_scores`` (class) / :meth:`BaseDetector.can_attribute`
+(instance) say whether one does, and :meth:`BaseDetector.entity_scores` raises
+:class:`~watchdog.errors.NotAvailableError` where it does not (nothing is faked). The values are
+finite everywhere: an entity not yet observed up to step t holds no evidence and gets 0 (the
+detectors' per-entity terms are >= 0, so a placeholder never outranks an observed entity with
+evidence); what an entity unobserved *at* t gets is its share of the score at t (TPC and the
+trajectory baselines hold its running term, the prediction and window models count only
+observed entries). Streams expose the last step's (C,) row as ``stream.entity_scores_``
+(:func:`stream_entity_scores`), equal to ``entity_scores(episode)[t]``; ``update`` is unchanged.
+
 Saved models are directories, loadable without pickle::
 
     MODEL/detector.json     name, format_version, task, entity_names, image_size, params
@@ -36,6 +49,7 @@ from .errors import (
     ConfigError,
     DatasetError,
     EntityMismatchError,
+    NotAvailableError,
     NotFittedError,
     UnknownNameError,
     WatchdogError,
@@ -76,8 +90,20 @@ class Detector(Protocol):
     def load(cls, path: str | os.PathLike[str]) -> Self: ...
 
 
+def stream_entity_scores(stream: StreamScorer) -> np.ndarray | None:
+    """The (C,) entity scores of the step ``stream`` consumed last, or None where it has none.
+
+    None before the first update and for streams of detectors that do not attribute.
+    """
+    row = getattr(stream, "entity_scores_", None)
+    return None if row is None else np.asarray(row, dtype=np.float64)
+
+
 class _PrefixRescoreStream:
-    """Fallback stream: rescores the growing prefix (exact, O(t) per step)."""
+    """Fallback stream: rescores the growing prefix (exact, O(t) per step).
+
+    ``entity_scores_`` rescores the prefix's attribution on demand (only when read).
+    """
 
     def __init__(self, detector: BaseDetector, template: Episode) -> None:
         self._det = detector
@@ -85,11 +111,9 @@ class _PrefixRescoreStream:
         self._pos: list[np.ndarray] = []
         self._valid: list[np.ndarray] = []
 
-    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
-        self._pos.append(np.asarray(positions, dtype=np.float64))
-        self._valid.append(np.asarray(valid, dtype=bool))
+    def _prefix(self) -> Episode:
         t = len(self._pos)
-        ep = self._tpl.replace(
+        return self._tpl.replace(
             positions=np.stack(self._pos),
             valid=np.stack(self._valid),
             labels=np.zeros(t, np.int8),
@@ -99,7 +123,17 @@ class _PrefixRescoreStream:
             actions=None,
             proprio=None,
         )
-        return float(self._det.score(ep)[-1])
+
+    def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
+        self._pos.append(np.asarray(positions, dtype=np.float64))
+        self._valid.append(np.asarray(valid, dtype=bool))
+        return float(self._det.score(self._prefix())[-1])
+
+    @property
+    def entity_scores_(self) -> np.ndarray | None:
+        if not self._pos or not self._det.can_attribute():
+            return None
+        return self._det.entity_scores(self._prefix())[-1]
 
 
 class BaseDetector:
@@ -112,6 +146,8 @@ class BaseDetector:
     """
 
     name: ClassVar[str] = "base"
+    #: Whether the class implements ``_entity_scores`` (module docstring, "Attribution").
+    supports_entity_scores: ClassVar[bool] = False
     #: Named hyperparameter sets for ``from_preset`` (``watchdog fit --preset``, ``name:preset``).
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
 
@@ -169,6 +205,32 @@ class BaseDetector:
         if out.shape != (episode.T,):
             raise WatchdogError(
                 f"{self.name}: score has shape {out.shape}, expected ({episode.T},)"
+            )
+        return out
+
+    def can_attribute(self) -> bool:
+        """Whether this detector offers :meth:`entity_scores` (per instance: a fusion
+        attributes only when its members do)."""
+        return type(self).supports_entity_scores
+
+    def entity_scores(self, episode: Episode) -> np.ndarray:
+        """(T, C) causal attribution: each entity's share of ``score`` (module docstring).
+
+        Raises:
+            NotAvailableError: The detector does not attribute its score to entities.
+            NotFittedError, EntityMismatchError: As :meth:`score`.
+        """
+        if not self.can_attribute():
+            raise NotAvailableError(
+                f"detector {self.name!r} does not attribute its score to entities "
+                "(no entity_scores; see its docstring)"
+            )
+        self._check_episode(episode)
+        out = np.asarray(self._entity_scores(episode), dtype=np.float64)
+        if out.shape != (episode.T, episode.C):
+            raise WatchdogError(
+                f"{self.name}: entity scores have shape {out.shape}, expected "
+                f"({episode.T}, {episode.C})"
             )
         return out
 
@@ -366,6 +428,11 @@ def check_detector(
     validity of steps >= t (the positions then re-filled by the one causal rule) leaves
     ``score[:t]`` unchanged; ``stream`` fed the random invalid positions reproduces ``score``;
     an episode of another task's entity list is refused; save/load round-trips the scores.
+    For a detector that attributes (:meth:`BaseDetector.can_attribute`), the same checks run on
+    ``entity_scores``: shape (T, C), finite, same-seed determinism, prefix invariance, no
+    placeholder read, causality under the same scrambles, ``stream.entity_scores_`` equal to
+    the batch rows at every step, and the save/load round trip; one that does not must raise
+    :class:`NotAvailableError`.
 
     Every test episode is checked, plus :func:`gap_variants` of them (a leading gap, an
     interior gap, an entity never seen).
@@ -421,6 +488,16 @@ def check_detector(
     else:
         raise CheckError(f"{name}: an episode of another task's entity list was not refused")
 
+    if not detector.can_attribute():
+        try:
+            detector.entity_scores(tests[0])
+        except NotAvailableError:
+            pass
+        else:
+            raise CheckError(
+                f"{name}: does not attribute but entity_scores did not raise NotAvailableError"
+            )
+
     with tempfile.TemporaryDirectory(dir=tmp_dir) as d:
         path = Path(d) / "model"
         detector.save(path)
@@ -428,6 +505,14 @@ def check_detector(
         for ep in tests:
             if not close(loaded.score(ep), detector.score(ep)):
                 raise CheckError(f"{name}: save/load changed the scores on {ep.episode_id!r}")
+            if loaded.can_attribute() != detector.can_attribute():
+                raise CheckError(f"{name}: save/load changed whether the detector attributes")
+            if detector.can_attribute() and not close(
+                loaded.entity_scores(ep), detector.entity_scores(ep)
+            ):
+                raise CheckError(
+                    f"{name}: save/load changed the entity scores on {ep.episode_id!r}"
+                )
     return CheckReport(episodes=len(given), gap_variants=len(variants))
 
 
@@ -440,8 +525,17 @@ def _check_episode(
     close: Callable[[np.ndarray, np.ndarray], bool],
     name: str,
 ) -> None:
-    """The per-episode checks of :func:`check_detector`."""
+    """The per-episode checks of :func:`check_detector`.
+
+    For a detector that attributes, every check on the scores runs on the (T, C) entity scores
+    too, on the same perturbed episodes (``ents`` below).
+    """
     eid = ep.episode_id
+    attributes = detector.can_attribute()
+
+    def ents(e: Episode, what: str) -> np.ndarray:
+        return _entity_trace(detector, e, name, what)
+
     s = detector.score(ep)
     if s.shape != (ep.T,):
         raise CheckError(f"{name}: score shape {s.shape} != ({ep.T},)")
@@ -449,6 +543,9 @@ def _check_episode(
         raise CheckError(f"{name}: non-finite scores on episode {eid!r}")
     if not close(twin.score(ep), s):
         raise CheckError(f"{name}: two fits with the same seed give different scores on {eid!r}")
+    E = ents(ep, eid) if attributes else None
+    if E is not None and not close(_entity_trace(twin, ep, name, eid), E):
+        raise CheckError(f"{name}: two fits with the same seed attribute {eid!r} differently")
     lengths = np.unique(np.r_[1, ep.T, rng.integers(1, ep.T + 1, size=max(0, n_prefix - 2))])
     for t in lengths:
         st = detector.score(ep.prefix(int(t)))
@@ -456,13 +553,21 @@ def _check_episode(
             raise CheckError(
                 f"{name}: prefix invariance broken on {eid!r} at t={t}: {st[-1]!r} != {s[t - 1]!r}"
             )
+        if E is not None and not close(ents(ep.prefix(int(t)), eid), E[:t]):
+            raise CheckError(f"{name}: entity scores not prefix invariant on {eid!r} at t={t}")
     # Placeholders: a position at an invalid step is a fill, not an observation.
     junk = _scramble_invalid(ep, ep.valid, rng)
-    if (~ep.valid).any() and not close(detector.score(ep.replace(positions=junk)), s):
-        raise CheckError(
-            f"{name}: scores on {eid!r} changed when only positions at invalid steps changed "
-            "(the detector reads fill placeholders; mask them with validity)"
-        )
+    if (~ep.valid).any():
+        if not close(detector.score(ep.replace(positions=junk)), s):
+            raise CheckError(
+                f"{name}: scores on {eid!r} changed when only positions at invalid steps changed "
+                "(the detector reads fill placeholders; mask them with validity)"
+            )
+        if E is not None and not close(ents(ep.replace(positions=junk), eid), E):
+            raise CheckError(
+                f"{name}: entity scores on {eid!r} changed when only positions at invalid steps "
+                "changed (they read fill placeholders)"
+            )
     # Causality: scramble positions and validity from t on; score[:t] must not move. A gap
     # variant is cut where its gap ends, so a back-filled leading gap would show.
     gap = ep.meta.get("gap")
@@ -473,16 +578,43 @@ def _check_episode(
     pos, valid = ep.positions.copy(), ep.valid.copy()
     pos[t:] = rng.uniform(0, [W, H], size=pos[t:].shape)
     valid[t:] = rng.random(valid[t:].shape) < 0.7
-    s2 = detector.score(ep.replace(positions=forward_fill(pos, valid), valid=valid))
+    scrambled = ep.replace(positions=forward_fill(pos, valid), valid=valid)
+    s2 = detector.score(scrambled)
     if not close(s2[:t], s[:t]):
         raise CheckError(
             f"{name}: score[:{t}] on {eid!r} changed when the positions or validity of steps "
             f">= {t} changed (not causal)"
         )
+    if E is not None and not close(ents(scrambled, eid)[:t], E[:t]):
+        raise CheckError(
+            f"{name}: entity scores [:{t}] on {eid!r} changed when the positions or validity of "
+            f"steps >= {t} changed (not causal)"
+        )
     stream = detector.stream(ep)
-    online = np.array([stream.update(junk[k], ep.valid[k]) for k in range(ep.T)])
+    online, rows = np.zeros(ep.T), []
+    for k in range(ep.T):
+        online[k] = stream.update(junk[k], ep.valid[k])
+        if E is not None:
+            rows.append(stream_entity_scores(stream))
     if not close(online, s):
         k = next(i for i in range(ep.T) if not close(online[i : i + 1], s[i : i + 1]))
         raise CheckError(
             f"{name}: stream differs from score on {eid!r} at step {k}: {online[k]!r} != {s[k]!r}"
         )
+    if E is not None:
+        for k, row in enumerate(rows):
+            if row is None or row.shape != (ep.C,) or not close(row, E[k]):
+                raise CheckError(
+                    f"{name}: stream.entity_scores_ differs from entity_scores on {eid!r} at "
+                    f"step {k}: {row!r} != {E[k]!r}"
+                )
+
+
+def _entity_trace(detector: BaseDetector, ep: Episode, name: str, what: str) -> np.ndarray:
+    """``detector.entity_scores(ep)``, checked for shape (T, C) and finiteness."""
+    E = detector.entity_scores(ep)
+    if E.shape != (ep.T, ep.C):
+        raise CheckError(f"{name}: entity scores shape {E.shape} != ({ep.T}, {ep.C}) on {what!r}")
+    if not np.isfinite(E).all():
+        raise CheckError(f"{name}: non-finite entity scores on {what!r}")
+    return E

@@ -38,6 +38,7 @@ __all__ = [
     "StaticFilter",
     "arc_length_resample",
     "correlation_l1",
+    "correlation_l1_entities",
     "discrete_frechet",
     "discrete_frechet_matrix",
     "frechet_row",
@@ -635,3 +636,11 @@ def correlation_l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     C = a.shape[-1]
     iu, ju = np.triu_indices(C, k=1)
     return np.abs(a[..., iu, ju] - b[..., iu, ju]).sum(axis=-1)
+
+
+def correlation_l1_entities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Each entity's half share of :func:`correlation_l1`: ``½ Σ_{j≠c} |a_cj - b_cj|`` over the
+    upper triangle (pair i<j gives half its term to i and half to j), so the shares sum to
+    ``correlation_l1(a, b)``. (..., C, C) -> (..., C)."""
+    d = np.triu(np.abs(a - b), k=1)
+    return 0.5 * (d.sum(axis=-1) + d.sum(axis=-2))

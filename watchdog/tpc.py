@@ -35,6 +35,14 @@ entity c and step t:
    C^exp_ij(t)|``.
 6. ``S(t) = S_proj(t) + corr_weight · S_corr(t)`` (Eq. 10; ``corr_weight = 1`` is the paper's sum).
 
+Attribution (issue #22; not in the paper): ``entity_scores()[t, c] = S_c(t) + corr_weight · ½
+Σ_{j≠c} |C^inf_cj(t) − C^exp_cj(t)|``, the entity's own projection term plus half of each
+correlation pair it belongs to (a pair's deviation cannot be pinned on either of its two
+entities, so it is split evenly). The rows sum to ``S(t)`` exactly. An entity unobserved at t
+keeps its last ``S_c`` (as the score does) and is left out of the correlation pairs at t's
+prefix sums as above; it is 0 before its first kept step, so a never-seen entity's placeholder
+ranks with no evidence. The stream exposes the same row as ``entity_scores_``.
+
 Where this departs from the paper, and why
 ------------------------------------------
 * Eq. 7 weights with an unknown final T. Here the weights are anchored at the current step and
@@ -91,6 +99,7 @@ from .kernels import (
     SceneFrame,
     StaticFilter,
     correlation_l1,
+    correlation_l1_entities,
     prefix_correlations,
     static_filter,
     to_frame,
@@ -242,11 +251,15 @@ class _TPCBase(BaseDetector):
         d = self._polyline_index().query(points, group)
         return np.abs(d - self.mu_[group]) / (self.sigma_[group] + self.eps)
 
-    def _score(self, episode: Episode) -> np.ndarray:
+    supports_entity_scores: ClassVar[bool] = True
+
+    def _terms(self, episode: Episode) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """S_c(t) (T, C) (zeros without projection) and the prefix and expert correlation
+        matrices (T, C, C) (None without correlation)."""
         X = episode.normalized_positions  # (T, C, 2)
         V = episode.valid  # (T, C)
         T, C = V.shape
-        total = np.zeros(T)
+        proj = np.zeros((T, C))
         if self.use_projection:
             F = to_frame(X, V, self.frame)  # (T, C, 2)
             keep = static_filter(F, V, self.static_eps)  # (T, C)
@@ -255,12 +268,26 @@ class _TPCBase(BaseDetector):
             dhat[tt, cc] = self._normalised_projection(F[tt, cc], cc)
             num, den = np.zeros(C), np.zeros(C)
             for t in range(T):
-                total[t] = _ewma_step(num, den, keep[t], dhat[t], self.decay).sum()
-        if self.use_correlation:
-            corr = prefix_correlations(X, V, self.corr_reg)  # (T, C, C)
-            ref = self.corr_ref_[np.minimum(np.arange(T), len(self.corr_ref_) - 1)]
+                proj[t] = _ewma_step(num, den, keep[t], dhat[t], self.decay)
+        if not self.use_correlation:
+            return proj, None, None
+        corr = prefix_correlations(X, V, self.corr_reg)  # (T, C, C)
+        ref = self.corr_ref_[np.minimum(np.arange(T), len(self.corr_ref_) - 1)]
+        return proj, corr, ref
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        proj, corr, ref = self._terms(episode)
+        total = proj.sum(axis=1)
+        if corr is not None and ref is not None:
             total = total + self.corr_weight * correlation_l1(corr, ref)
         return total
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        """(T, C): S_c(t) plus the entity's half share of every correlation pair (module doc)."""
+        proj, corr, ref = self._terms(episode)
+        if corr is None or ref is None:
+            return proj
+        return proj + self.corr_weight * correlation_l1_entities(corr, ref)
 
     def stream(self, template: Episode) -> _TPCStream:
         """Incremental scorer: O(C log S + C²) per step, equal to ``score`` on every prefix."""
@@ -277,6 +304,7 @@ class _TPCStream:
         H, W = template.image_size
         self.scale = np.array([W, H], dtype=np.float64)
         self.t = 0
+        self.entity_scores_: np.ndarray | None = None
         self.entities = np.arange(C)
         if det.use_projection:
             self.frame = SceneFrame(det.frame)
@@ -291,17 +319,21 @@ class _TPCStream:
         x = np.asarray(positions, dtype=np.float64) / self.scale  # (C, 2)
         v = np.asarray(valid, dtype=bool)  # (C,)
         total = 0.0
+        row = np.zeros(len(v))  # (C,) the step's attribution, as entity_scores()[t]
         if det.use_projection:
             f = self.frame.push(x, v)
             keep = self.filter.push(f, v)
             if keep.any():
                 self.dhat[keep] = det._normalised_projection(f[keep], self.entities[keep])
-            total = float(_ewma_step(self.num, self.den, keep, self.dhat, det.decay).sum())
+            row = _ewma_step(self.num, self.den, keep, self.dhat, det.decay)
+            total = float(row.sum())
         if det.use_correlation:
             c = self.corr.push(x, v)
             ref = det.corr_ref_[min(self.t, len(det.corr_ref_) - 1)]
             total = total + det.corr_weight * float(correlation_l1(c, ref))
+            row = row + det.corr_weight * correlation_l1_entities(c, ref)
         self.t += 1
+        self.entity_scores_ = row
         return total
 
 
