@@ -4,7 +4,13 @@ from conftest import StepwiseNearestDetector
 
 from watchdog.detector import CheckReport, check_detector, gap_variants, read_header
 from watchdog.episode import forward_fill
-from watchdog.errors import CheckError, DatasetError, EntityMismatchError, NotFittedError
+from watchdog.errors import (
+    CheckError,
+    DatasetError,
+    EntityMismatchError,
+    NotAvailableError,
+    NotFittedError,
+)
 from watchdog.registry import detector_names, make_detector
 
 
@@ -165,3 +171,83 @@ def test_every_registered_track_detector_passes(name, toy_data):
         make_detector(name, **kw), nom[:5], test_episodes=fail, max_episodes=1, rtol=1e-5, atol=1e-6
     )
     assert report == CheckReport(episodes=1, gap_variants=3)
+
+
+# ---------------------------------------------------------------- entity scores (issue #22)
+class MaskedEntities(Masked):
+    """Masked, attributing: entity c's share of the nearest expert's masked mean distance."""
+
+    name = "test-masked-entities"
+    supports_entity_scores = True
+
+    def _entity_scores(self, episode):
+        t = np.minimum(np.arange(episode.T), self.experts_.shape[1] - 1)
+        d = np.linalg.norm(self.experts_[:, t] - episode.normalized_positions[None], axis=-1)
+        v = episode.valid[None]
+        per = np.where(v, d, 0) / np.maximum(v.sum(-1, keepdims=True), 1)  # (K, T, C)
+        k = per.sum(-1).argmin(0)  # the nearest expert, as the score's min
+        return self.scale * per[k, np.arange(episode.T)]
+
+
+class EntityLeak(MaskedEntities):
+    name = "test-entity-leak"
+
+    def _entity_scores(self, episode):
+        e = super()._entity_scores(episode)
+        return e + e[-1:]  # the last step reaches every row: not causal
+
+
+class EntityPeek(MaskedEntities):
+    name = "test-entity-peek"
+
+    def _entity_scores(self, episode):  # reads the fill placeholders
+        return super()._entity_scores(episode) + 1e-3 * episode.positions[..., 0]
+
+
+class EntityNaN(MaskedEntities):
+    name = "test-entity-nan"
+
+    def _entity_scores(self, episode):
+        e = super()._entity_scores(episode)
+        e[:, 0] = np.nan  # a placeholder left as NaN: rankings would fail on it
+        return e
+
+
+def test_attributing_detector_passes(toy_data, tmp_path):
+    nom, fail = toy_data
+    det = MaskedEntities()
+    check_detector(det, nom[:6], test_episodes=fail[:2], tmp_dir=tmp_path)
+    e = det.entity_scores(fail[0])
+    np.testing.assert_allclose(e.sum(1), det.score(fail[0]), rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "cls, msg",
+    [
+        (EntityLeak, "entity scores.*(prefix|causal)"),
+        (EntityPeek, "entity scores.*invalid steps"),
+        (EntityNaN, "non-finite entity scores"),
+    ],
+)
+def test_broken_entity_scores_are_caught(toy_data, cls, msg):
+    nom, fail = toy_data
+    with pytest.raises(CheckError, match=msg):
+        check_detector(cls(), nom[:6], test_episodes=fail[:2])
+
+
+def test_non_attributing_detector_raises_not_available(toy_data):
+    nom, _ = toy_data
+    det = Masked().fit(nom[:4])
+    assert not det.can_attribute()
+    with pytest.raises(NotAvailableError, match="does not attribute"):
+        det.entity_scores(nom[0])
+
+
+#: Registered detectors without an attribution, each saying why in its docstring.
+NOT_ATTRIBUTING = {"gnnt-flow", "lopo", "fidel"}
+
+
+@pytest.mark.parametrize("name", detector_names())
+def test_which_registered_detectors_attribute(name):
+    kw = dict(preset="tiny") if name.startswith(TORCH) else {}
+    assert make_detector(name, **kw).can_attribute() == (name not in NOT_ATTRIBUTING)

@@ -207,3 +207,36 @@ def test_bad_params_fail_at_fit_in_one_line(params, err, match, data):
     with pytest.raises(err, match=match) as e:
         make_detector("fuse", **params).fit(train)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("combine", ["max", "sum"])
+def test_entity_scores_through_the_members(combine, data):
+    """Members' rows, standardised as the fused score: (a_m - μ_m / C) / σ_m, taken from the
+    member that sets the max (or summed); with summing members the rows sum to the score."""
+    train, test = data
+    fused = make_detector("fuse", members=["tpc", "ap-rms"], combine=combine).fit(train)
+    for ep in test[:3] + test[-2:]:
+        za = np.stack(
+            [
+                (m.entity_scores(ep) - mu / ep.C) / sd
+                for m, mu, sd in zip(fused.members_, fused.location_, fused.scale_, strict=True)
+            ]
+        )  # (M, T, C)
+        z = fused.member_scores(ep)
+        want = za.sum(0) if combine == "sum" else za[z.argmax(0), np.arange(ep.T)]
+        got = fused.entity_scores(ep)
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(got.sum(1), fused.score(ep), rtol=1e-9, atol=1e-9)
+
+
+def test_fusion_attributes_only_when_every_member_does(data):
+    from watchdog.errors import NotAvailableError
+
+    train, test = data
+    assert make_detector("fuse", members=["tpc", "ap-rms"]).can_attribute()
+    mixed = make_detector(
+        "fuse", members=["tpc", "lopo:tiny"], member_params={"lopo:tiny": {"progress": False}}
+    )
+    assert not mixed.can_attribute()
+    with pytest.raises(NotAvailableError):
+        mixed.fit(train).entity_scores(test[0])

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -293,3 +294,48 @@ def test_seeded_restores_determinism_state(monkeypatch):
 def test_import_watchdog_does_not_load_torch():
     code = "import sys, watchdog, watchdog.registry, watchdog.windows; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_entity_scores_definition():
+    """Node term e_i ("max": its max is the node part of the score; "mean": e_i / |usable|,
+    rows sum to the score) plus half of each counted pair's share of the relational mean."""
+    T, L, C = 6, 3, 3
+    rng = np.random.default_rng(0)
+    pos = rng.normal(size=(T, C, 2))
+    yhat = pos[None, :L].repeat(T, 0) + rng.normal(scale=0.1, size=(T, L, C, 2))
+    valid = np.ones((T, C), bool)
+    valid[4, 2] = False  # entity 2 unobserved at t=4: no node term, no pairs
+    scale, escale = np.ones((L, C)), np.ones(L)
+    for reduce, w in (("max", 0.0), ("max", 2.0), ("mean", 0.0), ("mean", 2.0)):
+        cfg = GnnTConfig(horizon=L, score_reduce=reduce, score_edge_weight=w)
+        s = prediction_scores(yhat, pos, valid, scale, escale, cfg)
+        a = prediction_scores(yhat, pos, valid, scale, escale, cfg, entities=True)
+        node = prediction_scores(yhat, pos, valid, scale, escale, replace(cfg, score_edge_weight=0))
+        node_a = prediction_scores(
+            yhat, pos, valid, scale, escale, replace(cfg, score_edge_weight=0), entities=True
+        )
+        assert a.shape == (T, C) and a[0].sum() == 0 and a[4, 2] == 0
+        rel = a - node_a  # each entity's share of the relational term
+        np.testing.assert_allclose(rel.sum(1), s - node, atol=1e-12)
+        if reduce == "max":
+            np.testing.assert_allclose(node_a.max(1), node, atol=1e-12)
+        else:
+            np.testing.assert_allclose(a.sum(1), s, atol=1e-12)
+        if w:  # pairs (0,1),(0,2),(1,2) at t=3: entity 0 holds half of its two pairs
+            i, j = np.triu_indices(C, 1)
+            pred = np.stack([yhat[3 - k, k - 1] for k in range(1, L + 1)])  # (L, C, 2)
+            dh = np.linalg.norm(pred[:, i] - pred[:, j], axis=-1)
+            do = np.linalg.norm(pos[3, i] - pos[3, j], axis=-1)
+            r = np.abs(dh - do).mean(0) / len(i)  # each pair's share of the mean
+            np.testing.assert_allclose(rel[3, 0], 0.5 * w * (r[0] + r[1]), atol=1e-12)
+
+
+def test_flow_head_does_not_attribute(data):
+    from watchdog.errors import NotAvailableError
+
+    train, tests = data
+    det = GnnTFlow(preset="tiny", progress=False)
+    assert not det.can_attribute()
+    with pytest.raises(NotAvailableError, match="does not attribute"):
+        det.fit(train).entity_scores(tests[0])
+    assert not GnnT(preset="tiny", config={"head": "flow"}).can_attribute()

@@ -8,6 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from watchdog.detector import check_detector  # noqa: E402
+from watchdog.episode import forward_fill  # noqa: E402
 from watchdog.errors import ConfigError  # noqa: E402
 from watchdog.learned_baselines import AERecon, LogpZO, LopO, WindowFeatures  # noqa: E402
 from watchdog.registry import make_detector  # noqa: E402
@@ -128,3 +129,30 @@ def test_baselines_flag_a_large_misplacement():
     nom_mean = np.mean(np.concatenate([det.score(ep) for ep in nom[8:]]))
     post = np.concatenate([det.score(ep)[ep.onset_step :] for ep in fail])
     assert post.mean() > 1.5 * nom_mean
+
+
+@pytest.mark.parametrize("cls", [AERecon, LogpZO], ids=lambda c: c.name)
+def test_entity_scores_split_the_window_score(cls, data):
+    """ae-recon / logpzo rows sum to the score; an entity unseen in the whole window gets no
+    reconstruction error (ae-recon)."""
+    train, tests = data
+    det = cls(preset="tiny", progress=False).fit(train)
+    ep = tests[0]
+    valid = ep.valid.copy()
+    valid[:, 1] = False
+    for e in (ep, ep.replace(valid=valid, positions=forward_fill(ep.positions, valid))):
+        a = det.entity_scores(e)
+        np.testing.assert_allclose(a.sum(1), det.score(e), rtol=1e-5, atol=1e-6)
+        if cls is AERecon:
+            assert (a >= 0).all()
+            if not e.valid[:, 1].any():
+                assert (a[:, 1] == 0).all()
+
+
+def test_lopo_does_not_attribute(data):
+    from watchdog.errors import NotAvailableError
+
+    train, tests = data
+    det = LopO(preset="tiny", progress=False).fit(train)
+    with pytest.raises(NotAvailableError, match="lopo"):
+        det.entity_scores(tests[0])

@@ -178,3 +178,54 @@ def test_tpc_beats_ap_rms_on_toy_misplacements():
     a_tpc, a_rms = aupr(TPC()), aupr(APRMS())
     assert a_tpc > a_rms + 0.02
     assert aupr(TPC(frame="scene")) > a_tpc + 0.1
+
+
+@pytest.mark.parametrize(
+    "det", [TPC(), TPCProjection(), TPCCorrelation(), TPC(frame="scene")], ids=repr
+)
+def test_entity_scores_sum_to_score_and_split_pairs(det, toy_data):
+    """Rows sum to S(t); the correlation part gives each entity half of its pairs (brute force)."""
+    nom, fail = toy_data
+    det.fit(nom[:6])
+    for ep in (fail[0], with_gaps(fail[1]), nom[7]):
+        e = det.entity_scores(ep)
+        assert e.shape == (ep.T, ep.C) and (e >= 0).all()
+        np.testing.assert_allclose(e.sum(1), det.score(ep), rtol=1e-12, atol=1e-12)
+    if not det.use_correlation:
+        return
+    ep = fail[0]
+    corr = K.prefix_correlations(ep.normalized_positions, ep.valid, det.corr_reg)
+    ref = det.corr_ref_[np.minimum(np.arange(ep.T), len(det.corr_ref_) - 1)]
+    want = np.zeros((ep.T, ep.C))
+    for i in range(ep.C):
+        for j in range(ep.C):
+            if i != j:
+                want[:, i] += 0.5 * np.abs(
+                    corr[:, min(i, j), max(i, j)] - ref[:, min(i, j), max(i, j)]
+                )
+    proj = TPCProjection(**{k: getattr(det, k) for k in ("static_eps", "decay", "eps", "frame")})
+    got = det.entity_scores(ep) - (proj.fit(nom[:6]).entity_scores(ep) if det.use_projection else 0)
+    np.testing.assert_allclose(got, det.corr_weight * want, rtol=1e-9, atol=1e-12)
+
+
+def test_entity_scores_point_at_the_misplaced_object(toy_data):
+    """On toy misplacements the offset object outranks the other one at the first step past
+    the nominal peak (the gripper, which carries both, is left out as in evaluate)."""
+    from watchdog.localisation import rank_entities
+    from watchdog.synthetic import toy_episode
+
+    nom, _ = toy_data
+    det = TPCProjection().fit(nom[:8])
+    peak = max(det.score(ep).max() for ep in nom[8:])
+    hits, n = 0, 0
+    for i in range(12):
+        obj = i % 2
+        ang = 0.55 * i
+        ep = toy_episode(777 + i, offset=(30 * np.cos(ang), 30 * np.sin(ang)), offset_object=obj)
+        s = det.score(ep)
+        if not (s > peak).any():
+            continue
+        t = int(np.argmax(s > peak))
+        top = rank_entities(det.entity_scores(ep)[t], ep.entity_names, exclude=("gripper",))[0][0]
+        hits, n = hits + (top == ep.entity_names[obj]), n + 1
+    assert n >= 9 and hits >= 0.8 * n  # chance is 0.5

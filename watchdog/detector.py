@@ -265,6 +265,10 @@ class BaseDetector:
     def _score(self, episode: Episode) -> np.ndarray:
         raise NotImplementedError
 
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        """(T, C) attribution; implemented where ``supports_entity_scores`` is True."""
+        raise NotImplementedError
+
     def _state(self) -> dict[str, np.ndarray]:
         return {}
 

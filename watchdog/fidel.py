@@ -52,6 +52,16 @@ Online form: the detector ignores positions and validity (so the causal fill rul
 live camera frame instead; both return what ``score`` gives at that step. (A live sim rollout,
 whose mp4 does not exist yet, must use ``push_frame``.)
 
+Attribution (issue #22): FIDeL does not offer ``entity_scores`` (``can_attribute()`` is
+False, ``entity_scores`` raises :class:`~watchdog.errors.NotAvailableError`). Mapping the patch
+heatmap to entities is neither cheap nor honest here: (1) the heatmap needs each patch's
+transport cost against *every* candidate (the exact per-patch minimum), while the score's
+exact minimum prunes to a few EMDs by the relaxed bound, so attribution would cost one EMD per
+candidate (~200 per scored frame, ~40× the score); (2) assigning patches to entities needs the
+entity masks or tracks, which this detector by design never reads (its point is a vision-only
+comparison), so the attribution would come from the tracker rather than from FIDeL. The
+heatmap (:meth:`FIDeL.heatmap`) stays available for inspection.
+
 VLM filter: out of scope here (no local VLM). :meth:`FIDeL.set_semantic_filter` is the hook: a
 callable ``(frame, heat, z, t) -> z'`` applied to scored frames whose z exceeds a level, e.g. a
 VLM from :mod:`watchdog.perception` asked whether the hot patches are task-relevant. It is not a

@@ -31,6 +31,16 @@ preset, ``fuse:tpc:scene+gnnt:cpu+logpzo`` (members joined by ``+``, each ``name
 (``--detector fuse --preset tpc:scene+logpzo``) and the benchmark (``name:preset`` specs) pass
 to :meth:`FusionDetector.from_preset` unchanged.
 
+Attribution (issue #22, ``entity_scores``): through the members, standardised as the fused
+score is. Member m's entity row ``a_m(t)`` (its own attribution, summing to ``s_m(t)`` or, for
+GnnT's max, setting it) maps to ``(a_m(t) − μ_m / C) / σ_m``, which sums to ``z_m(t)``; the
+fused row is the row of the member that sets ``max_m z_m(t)`` (``combine="max"``, first member
+on ties) or the sum of the members' rows (``"sum"``), so for sum-decomposable members the
+fused rows sum to the fused score. The fusion attributes only when *every* member does
+(:meth:`FusionDetector.can_attribute`): an attribution that skipped the member driving the
+alarm would be faked. The fused stream exposes the row as ``entity_scores_``. Values can be
+negative (the location offset), equally for every entity, so rankings are unchanged by it.
+
 Saved models hold each member in ``MODEL/member_<i>/`` (its own detector.json and arrays), and
 the fusion's ``μ``, ``σ`` and out-of-fold fused training traces (the reference of
 ``band="progress"``, so ``watchdog calibrate`` needs no refit) in ``MODEL/arrays.npz``; no
@@ -46,9 +56,9 @@ from typing import Any, ClassVar, Literal, Self, cast
 
 import numpy as np
 
-from .detector import BaseDetector, StreamScorer
+from .detector import BaseDetector, StreamScorer, stream_entity_scores
 from .episode import Episode
-from .errors import ConfigError, DatasetError, UnknownNameError
+from .errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 
 COMBINES = ("max", "sum")
 Combine = Literal["max", "sum"]
@@ -167,10 +177,23 @@ class _FusionStream:
     def __init__(self, det: FusionDetector, template: Episode) -> None:
         self.det = det
         self.streams: list[StreamScorer] = [m.stream(template) for m in det.members_]
+        self._last: np.ndarray | None = None
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         s = np.array([st.update(positions, valid) for st in self.streams], dtype=np.float64)
+        self._last = s
         return float(self.det._combine(s[:, None])[0])
+
+    @property
+    def entity_scores_(self) -> np.ndarray | None:
+        """(C,) fused attribution of the last step (members' rows, read when asked)."""
+        if self._last is None or not self.det.can_attribute():
+            return None
+        rows = [stream_entity_scores(st) for st in self.streams]
+        if any(r is None for r in rows):
+            return None
+        a = np.stack([r for r in rows if r is not None])[:, None]  # (M, 1, C)
+        return self.det._combine_entities(self._last[:, None], a)[0]
 
 
 class FusionDetector(BaseDetector):
@@ -292,6 +315,34 @@ class FusionDetector(BaseDetector):
         """(M, T) member scores -> (T,) fused score."""
         z = (s - self.location_[:, None]) / self.scale_[:, None]
         return z.max(0) if self.combine == "max" else z.sum(0)
+
+    def _combine_entities(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """(M, T) member scores and (M, T, C) member rows -> (T, C) fused rows (module doc)."""
+        C = a.shape[-1]
+        loc, scale = self.location_[:, None, None], self.scale_[:, None, None]
+        za = (a - loc / C) / scale  # (M, T, C), each member's row summing to its z_m
+        if self.combine == "sum":
+            return za.sum(0)
+        z = (s - self.location_[:, None]) / self.scale_[:, None]  # (M, T)
+        top = z.argmax(0)  # the member that sets max_m z_m (first on ties)
+        return za[top, np.arange(za.shape[1])]
+
+    supports_entity_scores: ClassVar[bool] = True
+
+    def can_attribute(self) -> bool:
+        """True when every member attributes (fitted members, else the members' classes)."""
+        members = getattr(self, "members_", None)
+        if members is not None:
+            return all(m.can_attribute() for m in members)
+        try:
+            return all(self._new_member(spec).can_attribute() for spec in self._member_specs())
+        except WatchdogError:  # an invalid spec fails in fit with its own message
+            return False
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        s = np.stack([m.score(episode) for m in self.members_])
+        a = np.stack([m.entity_scores(episode) for m in self.members_])
+        return self._combine_entities(s, a)
 
     def member_scores(self, episode: Episode) -> np.ndarray:
         """(M, T) standardised member scores z_m (which member drives an alarm)."""

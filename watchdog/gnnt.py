@@ -50,6 +50,17 @@ step s as well as at t (pairs: both entities at both steps). Departure from the 
 B.2): the paper interpolates gaps offline and feeds the filled positions as if observed, which
 uses steps after t; here a score never depends on a position at an invalid step.
 ``gnnt-flow`` instead scores step t by the NLL of the latent of the window ending at t.
+
+Attribution (issue #22, ``entity_scores``): entity i at step t gets its own node term plus its
+share of the relational term,
+``a_i(t) = n_i(t) + w_e · ½ Σ_{j: pair (i,j) counted} r_ij(t) / |pairs counted at t|``, with
+``n_i(t) = e_i(t)`` for ``score_reduce="max"`` (the quantity the max is taken over, so the top
+entity is the one that sets the node term: ``max_i n_i + Σ_i (a_i − n_i) = score``) and
+``e_i(t) / |usable at t|`` for ``"mean"`` (rows then sum to the score). An entity that is not
+usable at t (invalid at t, or no prediction of it from a step where it was valid) gets 0 node
+term and no pair share, like the score. ``gnnt-flow`` (and any config with ``head="flow"``)
+cannot attribute: the NLL of the joint window latent does not split by entity, so it raises
+:class:`~watchdog.errors.NotAvailableError`.
 Global progress ``t / T_max`` uses the fitted T_max (the longest training episode), clipped to
 1, so a score never depends on the scored episode's length: prefix-invariant.
 """
@@ -267,6 +278,38 @@ def _reduce(
     return np.asarray(s, dtype=np.float64)
 
 
+def _entity_reduce(
+    node: np.ndarray,
+    edge: np.ndarray | None,
+    n: np.ndarray,
+    ne: np.ndarray | None,
+    valid: np.ndarray,
+    cfg: Any,
+) -> np.ndarray:
+    """Per-entity attribution (…, C) of :func:`_reduce`'s score (module docstring).
+
+    The node term is e_i (``"max"``) or e_i / |usable| (``"mean"``); each counted pair gives
+    half its share of the mean relational term to each of its two entities.
+    """
+    e = node / np.maximum(n, 1)
+    use = valid & (n > 0)
+    out = np.where(use, e, 0.0)
+    if cfg.score_reduce != "max":
+        out = out / np.maximum(use.sum(-1, keepdims=True), 1)
+    if edge is not None and ne is not None and cfg.score_edge_weight > 0:
+        i, j = _pair_index(valid.shape[-1])
+        pv = valid[..., i] & valid[..., j] & (ne > 0)
+        share = np.where(pv, edge / np.maximum(ne, 1), 0.0) / np.maximum(
+            pv.sum(-1, keepdims=True), 1
+        )
+        half = 0.5 * cfg.score_edge_weight * share  # (…, P)
+        C = valid.shape[-1]
+        onehot_i = np.eye(C)[i]  # (P, C)
+        onehot_j = np.eye(C)[j]
+        out = out + half @ onehot_i + half @ onehot_j
+    return np.asarray(out, dtype=np.float64)
+
+
 def _accumulate(
     e: np.ndarray, pe: np.ndarray | None, src_valid: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -292,6 +335,8 @@ def prediction_scores(
     scale: np.ndarray,
     edge_scale: np.ndarray,
     cfg: Any,
+    *,
+    entities: bool = False,
 ) -> np.ndarray:
     """Causal prediction-error score of every step (module docstring).
 
@@ -302,7 +347,7 @@ def prediction_scores(
         valid       (T, C)
         scale       (L, C)        σ_{k,i}
         edge_scale  (L,)          σ^e_k
-        return      (T,)
+        return      (T,), or (T, C) the attribution when ``entities``
     """
     T, C = valid.shape
     L = yhat.shape[1]
@@ -319,6 +364,8 @@ def prediction_scores(
         if edge is not None and ne is not None and pe_m is not None and pe_n is not None:
             edge[k:] += pe_m
             ne[k:] += pe_n
+    if entities:
+        return _entity_reduce(node, edge, n, ne, valid, cfg)
     return _reduce(node, edge, n, ne, valid, cfg)
 
 
@@ -338,6 +385,10 @@ class _GnnTStream:
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
         self.src_valid: list[np.ndarray] = []  # validity (C,) of step t - k
         self.t = 0
+        C = template.C
+        self.attributes = det.can_attribute()
+        self.entity_scores_: np.ndarray | None = None
+        self._C = C
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         cfg, model = self.cfg, self.model
@@ -369,6 +420,8 @@ class _GnnTStream:
         C, n = p.shape[0], len(self.preds)
         use_edge = cfg.score_edge_weight > 0 and C > 1
         if n == 0:  # nothing predicts the first step
+            if self.attributes:
+                self.entity_scores_ = np.zeros(C)
             return 0.0
         k = np.arange(n)
         diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
@@ -377,6 +430,8 @@ class _GnnTStream:
         e_m, e_n, pe_m, pe_n = _accumulate(e, pe, np.stack(self.src_valid))
         edge = pe_m.sum(0) if pe_m is not None else None
         ne = pe_n.sum(0) if pe_n is not None else None
+        if self.attributes:
+            self.entity_scores_ = _entity_reduce(e_m.sum(0), edge, e_n.sum(0), ne, v, cfg)
         return float(_reduce(e_m.sum(0), edge, e_n.sum(0), ne, v, cfg))
 
 
@@ -466,12 +521,21 @@ class GnnT(TorchDetector):
         self.edge_scale_ = tensors["edge_scale"].double().numpy()
 
     # ------------------------------------------------------------ scoring
-    def _score(self, episode: Episode) -> np.ndarray:
+    supports_entity_scores: ClassVar[bool] = True
+
+    def can_attribute(self) -> bool:
+        """False for the flow head (its NLL does not split by entity; module docstring)."""
+        model = getattr(self, "model_", None)
+        if model is not None:
+            return model.flow is None
+        return self.resolved_config().head != "flow"
+
+    def _outputs(self, episode: Episode) -> np.ndarray:
+        """(T,) NLL for the flow head, else (S, L, C, 2) predictions of every window."""
         model = self.model_
         cfg = model.cfg
         T = episode.T
-        pos64 = episode.normalized_positions
-        pos = torch.as_tensor(pos64, dtype=torch.float32)
+        pos = torch.as_tensor(episode.normalized_positions, dtype=torch.float32)
         idx = torch.as_tensor(window_frame_index(T, cfg.window))
         prog = torch.as_tensor(progress(np.arange(T), self.t_max_), dtype=torch.float32)
         flow = model.flow is not None
@@ -486,9 +550,31 @@ class GnnT(TorchDetector):
                     out[sl] = model.nll(tokens).double().numpy()
                 else:
                     out[sl] = model.predict(tokens, pos[sl]).double().numpy()
-        if flow:
+        return out
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        out = self._outputs(episode)
+        if self.model_.flow is not None:
             return out
-        return prediction_scores(out, pos64, episode.valid, self.scale_, self.edge_scale_, cfg)
+        return prediction_scores(
+            out,
+            episode.normalized_positions,
+            episode.valid,
+            self.scale_,
+            self.edge_scale_,
+            self.model_.cfg,
+        )
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        return prediction_scores(
+            self._outputs(episode),
+            episode.normalized_positions,
+            episode.valid,
+            self.scale_,
+            self.edge_scale_,
+            self.model_.cfg,
+            entities=True,
+        )
 
     def stream(self, template: Episode) -> _GnnTStream:
         """Incremental scorer equal to ``score`` (to float32 batching reassociation)."""

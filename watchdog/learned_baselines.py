@@ -21,10 +21,24 @@ observation and a score never depends on a position at an invalid step.
   Rademacher probe vectors are drawn once from the seed at fit time and saved with the
   weights, so scoring is deterministic.
 
+Attribution (issue #22, ``entity_scores``): both scores below that are sums over feature
+dimensions split by the entity each dimension belongs to (the window's features are laid out
+(m, C, 2) then (m, C)):
+
+* ``ae-recon``: entity c's masked squared reconstruction error summed over its observed window
+  positions, divided by the window's total count of observed entries, so the rows sum to the
+  score; an entity unobserved over the whole window gets 0;
+* ``logpzo``: entity c's part of ``‖O + v(O, 0)‖²``, over its position and validity dimensions
+  (rows sum to the score). The velocity field couples the dimensions, as the autoencoder does;
+  the split says where the one-step noise estimate is far from N(0, I);
+* ``lopo`` does not attribute: −log p(O) is a joint density whose divergence integral (a
+  Hutchinson trace estimate along the ODE path) has no per-entity decomposition, so
+  ``entity_scores`` raises :class:`~watchdog.errors.NotAvailableError` instead of faking one.
+
 Shapes::
 
     windows  (B, m, C, 2), valid (B, m, C) -> O (B, D), D = 3 m C
-    score    (T,)
+    score    (T,); entity_scores (T, C)
 """
 
 from __future__ import annotations
@@ -181,6 +195,7 @@ class _WindowStream:
         self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(
             det.resolved_config().window
         )
+        self._last: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         p = torch.as_tensor(np.asarray(positions, dtype=np.float64) / self.wh, dtype=torch.float32)
@@ -189,7 +204,15 @@ class _WindowStream:
         win = self.ring.window()
         x = torch.stack([f[0] for f in win])[None]
         xv = torch.stack([f[1] for f in win])[None]
+        self._last = (x, xv)
         return float(self.det._window_scores(x, xv)[0])
+
+    @property
+    def entity_scores_(self) -> np.ndarray | None:
+        """(C,) attribution of the last window (computed when read, so ``update`` costs no more)."""
+        if self._last is None or not self.det.can_attribute():
+            return None
+        return self.det._window_entity_scores(*self._last)[0]
 
 
 class WindowDetector(TorchDetector):
@@ -216,15 +239,26 @@ class WindowDetector(TorchDetector):
         """(B, m, C, 2), (B, m, C) -> (B,) float64 scores of the windows."""
         raise NotImplementedError
 
-    def _score(self, episode: Episode) -> np.ndarray:
+    def _window_entity_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        """(B, m, C, 2), (B, m, C) -> (B, C) float64 attribution of the windows."""
+        raise NotImplementedError
+
+    def _windows(self, episode: Episode, fn: Any, shape: tuple[int, ...]) -> np.ndarray:
+        """``fn`` over every step's window, all windows stacked in chunks."""
         cfg = self.resolved_config()
         pos = torch.as_tensor(episode.normalized_positions, dtype=torch.float32)
         valid = torch.tensor(episode.valid)
         idx = torch.as_tensor(window_frame_index(episode.T, cfg.window))
-        out = np.zeros(episode.T)
-        for sl in chunks(episode.T, 256):  # all windows stacked, in chunks
-            out[sl] = self._window_scores(pos[idx[sl]], valid[idx[sl]])
+        out = np.zeros(shape)
+        for sl in chunks(episode.T, 256):
+            out[sl] = fn(pos[idx[sl]], valid[idx[sl]])
         return out
+
+    def _score(self, episode: Episode) -> np.ndarray:
+        return self._windows(episode, self._window_scores, (episode.T,))
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        return self._windows(episode, self._window_entity_scores, (episode.T, episode.C))
 
     def stream(self, template: Episode) -> _WindowStream:
         """Incremental scorer equal to ``score`` (to float32 batching reassociation)."""
@@ -236,9 +270,21 @@ class AERecon(WindowDetector):
     """AE-Recon [41]: window autoencoder, score = masked reconstruction MSE."""
 
     name: ClassVar[str] = "ae-recon"
+    supports_entity_scores: ClassVar[bool] = True  # per-entity reconstruction error
 
     def _net(self, cfg: Any, dim: int) -> nn.Module:
         return AENet(cfg, dim)
+
+    def _window_entity_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        """Entity c's share of the masked MSE: its squared errors over all observed entries."""
+        model = self.model_
+        with torch.inference_mode():
+            f = model.features(x, xv)
+            m = WindowFeatures.mask(xv).to(f.dtype)
+            d = m.shape[-1]
+            err = ((model(f)[:, :d] - f[:, :d]) ** 2) * m  # (B, 2 m C), layout (m, C, 2)
+            per = err.reshape(x.shape).sum((1, 3))  # (B, C)
+            return (per / m.sum(-1, keepdim=True).clamp_min(1.0)).double().numpy()
 
     @staticmethod
     def _errors(model: Any, x: torch.Tensor, xv: torch.Tensor) -> torch.Tensor:
@@ -279,6 +325,7 @@ class LogpZO(_FlowMatching):
     """logpZO (FAIL-Detect [10]): score = ‖O + v(O, 0)‖², the one-step noise estimate's norm."""
 
     name: ClassVar[str] = "logpzo"
+    supports_entity_scores: ClassVar[bool] = True  # per-entity part of ‖Z_O‖²
 
     def _window_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
         model = self.model_
@@ -286,6 +333,17 @@ class LogpZO(_FlowMatching):
             f = model.features(x, xv)
             z = f + model(f, torch.zeros(f.shape[0]))
             return (z.double() ** 2).sum(-1).numpy()
+
+    def _window_entity_scores(self, x: torch.Tensor, xv: torch.Tensor) -> np.ndarray:
+        """Entity c's part of ‖O + v(O, 0)‖²: its position then validity dimensions."""
+        model = self.model_
+        with torch.inference_mode():
+            f = model.features(x, xv)
+            z2 = (f + model(f, torch.zeros(f.shape[0]))).double() ** 2  # (B, 3 m C)
+            d = 2 * xv[0].numel()
+            pos = z2[:, :d].reshape(*x.shape).sum((1, 3))  # (B, C)
+            val = z2[:, d:].reshape(*xv.shape).sum(1)
+            return (pos + val).numpy()
 
 
 class LopO(_FlowMatching):

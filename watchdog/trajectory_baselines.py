@@ -24,9 +24,15 @@ Shared preprocessing for AP-RMS and AP-Fréchet (C.2.1 step 1, made causal):
 (:class:`~watchdog.kernels.SceneFrame`), as TPC's option of the same name; it lets the
 benchmark compare TPC and the baselines in the same frame.
 
+Attribution (issue #22): the score is a sum over entities, so ``entity_scores()[t, c]`` is
+entity c's term of that sum (AP-RMS: its running mean over time; AP-Fréchet and Soft-DTW: its
+current value); rows sum to the score. An entity holds its last value while unobserved (it
+emits no point) and is 0 before its first point. The streams expose the row as
+``entity_scores_``.
+
 Shapes::
 
-    positions (T, C, 2) normalised; score (T,)
+    positions (T, C, 2) normalised; score (T,); entity_scores (T, C)
     experts_ (C, K, n, 2) resampled experts; has_ (C, K) whether expert k observed entity c
 """
 
@@ -75,6 +81,7 @@ class _FramedDetector(BaseDetector):
     """Presets and the ``frame`` check shared by the three baselines."""
 
     name: ClassVar[str] = "framed-base"
+    supports_entity_scores: ClassVar[bool] = True  # per-entity terms of the sum (module doc)
     frame: str = "image"
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "scene": {"frame": "scene"}}
 
@@ -175,11 +182,14 @@ class _Stream:
         self.scale = np.array([W, H], dtype=np.float64)
         self.runner = runner
         self.reduce = reduce
+        self.entity_scores_: np.ndarray | None = None
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         x = np.asarray(positions, dtype=np.float64) / self.scale
         vals = self.runner.update_normalised(x, np.asarray(valid, dtype=bool))
-        return self.reduce.push(vals)
+        score = self.reduce.push(vals)
+        self.entity_scores_ = self.reduce.row  # (C,) the summed per-entity terms
+        return score
 
 
 class _Reducer:
@@ -188,14 +198,26 @@ class _Reducer:
     def __init__(self, mean_over_time: bool) -> None:
         self.mean_over_time = mean_over_time
         self.acc: np.ndarray | None = None
+        self.row: np.ndarray | None = None  # (C,) the terms summed by the last push
         self.t = 0
 
     def push(self, vals: np.ndarray) -> float:
         self.t += 1
         if not self.mean_over_time:
+            self.row = np.array(vals, dtype=np.float64)
             return float(vals.sum())
         self.acc = vals.copy() if self.acc is None else self.acc + vals
-        return float((self.acc / self.t).sum())
+        self.row = self.acc / self.t
+        return float(self.row.sum())
+
+    def rows(self, vals: np.ndarray) -> np.ndarray:
+        """(T, C) per-step values -> (T, C) the terms each step's score sums."""
+        out = np.zeros(vals.shape)
+        for t, v in enumerate(vals):
+            self.push(v)
+            assert self.row is not None
+            out[t] = self.row
+        return out
 
 
 # ----------------------------------------------------------------------------- AP-RMS
@@ -263,6 +285,9 @@ class APRMS(_ArcLengthBaseline):
         vals = self._entity_values(episode)  # (T, C)
         red = _Reducer(mean_over_time=True)
         return np.array([red.push(v) for v in vals])
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        return _Reducer(mean_over_time=True).rows(self._entity_values(episode))
 
     def stream(self, template: Episode) -> _Stream:
         """Incremental scorer: O(K) per emitted point."""
@@ -376,6 +401,9 @@ class APFrechet(_ArcLengthBaseline):
         vals = self._entity_values(episode)
         red = _Reducer(mean_over_time=False)
         return np.array([red.push(v) for v in vals])
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        return _Reducer(mean_over_time=False).rows(self._entity_values(episode))
 
     def stream(self, template: Episode) -> _Stream:
         """Incremental scorer: one Fréchet DP row (K, n) per emitted point."""
@@ -558,6 +586,14 @@ class SoftDTW(_FramedDetector):
         X, V = episode.normalized_positions, episode.valid
         run = self._runner()
         return np.array([run.update_normalised(X[t], V[t]).sum() for t in range(len(X))])
+
+    def _entity_scores(self, episode: Episode) -> np.ndarray:
+        X, V = episode.normalized_positions, episode.valid
+        run = self._runner()
+        out = np.zeros(V.shape)
+        for t in range(len(X)):
+            out[t] = run.update_normalised(X[t], V[t])
+        return out
 
     def stream(self, template: Episode) -> _Stream:
         """Incremental scorer: one soft-DTW DP row (K, M) per sampled step and valid entity."""
