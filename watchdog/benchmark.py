@@ -24,7 +24,7 @@ from .episode import Episode
 from .errors import ConfigError, DatasetError
 from .pipeline import calibrate, evaluate, jsonable, write_scores
 from .registry import make_detector
-from .tables import COLUMNS, legend, overall_table, per_mode_table
+from .tables import COLUMNS, Column, cell, legend, overall_table, per_mode_table
 
 EXIT_BELOW_FLOOR = 3
 
@@ -111,6 +111,10 @@ def _fit_eval(
 _CSV_EXTRA = ("miss_rate", "p90_delay_s", "n_failure", "n_nominal", "n_benign")
 
 
+def _csv_cell(block: dict[str, Any], group: str, key: str) -> Any:
+    return cell(block, Column("", group, key, ""))
+
+
 def _csv_rows(records: Sequence[dict[str, Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -121,7 +125,7 @@ def _csv_rows(records: Sequence[dict[str, Any]]) -> str:
         blocks += [("failure", m, b) for m, b in r["per_failure"].items()]
         blocks += [("benign", m, b) for m, b in r.get("per_benign", {}).items()]
         for group, mode, b in blocks:
-            w.writerow([r["detector"], group, mode, *(b[g].get(k) for g, k in keys)])
+            w.writerow([r["detector"], group, mode, *(_csv_cell(b, g, k) for g, k in keys)])
     return buf.getvalue()
 
 

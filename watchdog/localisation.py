@@ -352,3 +352,52 @@ def plot_confusion(
     out = Path(path)
     atomic_write_bytes(out, buf.getvalue())
     return out
+
+
+#: Entities whose name contains this are the robot's end effector: never ranked by
+#: :func:`evaluate_localisation` (the gripper moves in every episode and touches every object,
+#: so naming it localises nothing; no injection names it as affected).
+END_EFFECTOR = "gripper"
+
+
+def end_effectors(names: Sequence[str]) -> tuple[str, ...]:
+    """The entity names that are end effectors (contain :data:`END_EFFECTOR`)."""
+    return tuple(n for n in names if END_EFFECTOR in n)
+
+
+def evaluate_localisation(
+    detector: Any,
+    calibrator: Any,
+    episodes: Sequence[Episode],
+    scores: Sequence[np.ndarray],
+) -> dict[str, Any] | None:
+    """``evaluate``'s ``"localisation"`` block, or None when the detector does not attribute.
+
+    The first alarms are the calibrator's (``calibrator.first_alarm(score, fps)``, the same
+    decisions the online monitor makes); entity scores are computed only for the failure
+    episodes that are detected, and the end effectors (:func:`end_effectors`) are excluded
+    from the rankings.
+
+    Args:
+        detector: A fitted detector (``can_attribute``, ``entity_scores``).
+        calibrator: Its fitted :class:`~watchdog.calibration.ConformalCalibrator`.
+        episodes: The test episodes.
+        scores: Their (T_i,) scores.
+
+    Returns:
+        :func:`localisation_metrics`' dict plus ``"exclude"`` (the unranked entities), or None.
+    """
+    can = getattr(detector, "can_attribute", None)
+    if not callable(can) or not can():
+        return None
+    alarms = [
+        calibrator.first_alarm(np.asarray(s), fps=ep.fps)
+        for ep, s in zip(episodes, scores, strict=True)
+    ]
+    traces = [
+        detector.entity_scores(ep) if status(ep, a) == "scored" else None
+        for ep, a in zip(episodes, alarms, strict=True)
+    ]
+    names = sorted({n for ep in episodes for n in end_effectors(ep.entity_names)})
+    out = localisation_metrics(episodes, traces, alarms, exclude=names)
+    return {**out, "exclude": names}

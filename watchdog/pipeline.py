@@ -16,6 +16,7 @@ from .dataset import atomic_write_bytes, atomic_write_json, read_json
 from .detector import BaseDetector
 from .episode import Episode
 from .errors import DatasetError, WatchdogError
+from .localisation import evaluate_localisation
 from .metrics import evaluate_scores
 from .params import CalibrationRecord, validate
 from .registry import load_detector
@@ -87,6 +88,12 @@ def evaluate(
         "n_test": len(episodes),
         **evaluate_scores(episodes, scores, calibrator.threshold_),
     }
+    # Failure localisation (issue #22): top-1/top-2 at the calibrated first alarms, end
+    # effectors unranked; None for a detector that does not attribute.
+    loc = evaluate_localisation(detector, calibrator, episodes, scores)
+    record["localisation"] = loc
+    for mode, block in record["per_failure"].items():  # per-mode rows of the tables
+        block["localisation"] = None if loc is None else loc["per_failure"].get(mode)
     return record, scores
 
 

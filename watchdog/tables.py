@@ -59,6 +59,31 @@ COLUMNS: tuple[Column, ...] = (
         "benign-variation episodes with any alarm",
     ),
     Column("delay s", "episode", "median_delay_s", "median delay of the detected episodes"),
+    Column(
+        "loc. n",
+        "localisation",
+        "n",
+        "detected failure episodes with affected entities, ranked at their first alarm",
+    ),
+    Column(
+        "loc. top-1",
+        "localisation",
+        "top1",
+        "detected failure episodes whose top entity at the first alarm is an affected one "
+        "(end effector unranked; watchdog/localisation.py)",
+    ),
+    Column(
+        "loc. top-2",
+        "localisation",
+        "top2",
+        "detected failure episodes whose top two entities hold min(2, |affected|) affected ones",
+    ),
+    Column(
+        "localised",
+        "localisation",
+        "localised",
+        "top-1 for one affected entity, top-2 for two (swap, order violation)",
+    ),
 )
 
 
@@ -70,8 +95,21 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def cell(block: dict[str, Any], column: Column) -> Any:
+    """The value of ``column`` in a record or per-mode block; None where it has none.
+
+    A group that is missing or null (a detector that does not attribute has no localisation)
+    gives None; a group that pools its values under ``"overall"`` (a record's localisation
+    block) is read there.
+    """
+    group = block.get(column.group) or {}
+    if column.key not in group and isinstance(group.get("overall"), dict):
+        group = group["overall"]
+    return group.get(column.key)
+
+
 def _row(label: str, block: dict[str, Any], columns: Sequence[Column]) -> str:
-    cells = (_fmt(block.get(c.group, {}).get(c.key)) for c in columns)
+    cells = (_fmt(cell(block, c)) for c in columns)
     return "| " + " | ".join([label, *cells]) + " |"
 
 
