@@ -60,9 +60,20 @@ def test_monitor_equals_batch(name, data):
         log = mon.run(ep)
         np.testing.assert_allclose(log.scores, batch, **tol)
         assert log.alarms == [bool(s > cal.threshold_) for s in log.scores]
+        if det.can_attribute():  # the per-step entity scores are the batch attribution
+            ent = det.entity_scores(ep)
+            np.testing.assert_allclose(np.stack(log.entity_scores), ent, **tol)
+            t = int(np.argmax(ent[:, :2].sum(1)))
+            assert [n for n, _ in mon.entity_ranking(t)] == sorted(
+                ("a", "b"), key=lambda n: (-ent[t, ep.entity_names.index(n)], n)
+            )  # the gripper is never ranked
+        else:
+            assert log.entity_scores == [] and mon.entity_ranking() is None
         for fill in (np.nan, rng.uniform(0, 128, size=ep.positions.shape)):
             live = _replay(mon, ep, _live(ep, fill))
             np.testing.assert_allclose(live.scores, batch, **tol)
+            if det.can_attribute():
+                np.testing.assert_allclose(np.stack(live.entity_scores), ent, **tol)
 
 
 @pytest.mark.parametrize("name", ["tpc", "ap-rms", "gnnt"])
@@ -85,6 +96,9 @@ def test_monitor_alarm_and_safe_stop(name, data):
     assert stopped.first_alarm == expect
     assert len(stopped.scores) == expect + 1 and stopped.alarms[-1]
     assert not any(stopped.alarms[:-1])
+    ent = det.entity_scores(ep)[expect]  # the ranking at the alarm, gripper left out
+    names = [e["entity"] for e in stopped.alarm_entities]
+    assert names == sorted(("a", "b"), key=lambda n: (-ent[ep.entity_names.index(n)], n))
     cal.threshold_ = float(batch.max())  # the maximum itself is not above η
     quiet = OnlineMonitor(det, cal).run(ep, stop_at_alarm=True)
     assert quiet.first_alarm is None and len(quiet.scores) == ep.T and not any(quiet.alarms)

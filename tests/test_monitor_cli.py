@@ -78,9 +78,19 @@ def test_safe_stop_at_the_alarm_after_an_injected_misplacement(capsys, tmp_path,
     offline = det.score(injected)
     np.testing.assert_allclose([float(r[2]) for r in rows], offline[: alarm + 1], atol=1e-4)
     assert cal.band == "max" and cal.persist == 1 and all(r[2] == r[3] for r in rows)
+    # the alarm's entity ranking: the offline attribution at the alarm step, gripper unranked
+    ents = s["alarm_entities"]
+    row = det.entity_scores(injected)[alarm]
+    names = [n for n in injected.entity_names if "gripper" not in n]
+    want = sorted(names, key=lambda n: -row[injected.entity_names.index(n)])
+    assert [e["entity"] for e in ents] == want
+    np.testing.assert_allclose(
+        [e["score"] for e in ents], [row[injected.entity_names.index(n)] for n in want], atol=1e-4
+    )
     assert cal.first_alarm(offline, fps=injected.fps) == alarm
+    top3 = ", ".join(f"{e['entity']} {e['score']:.3f}" for e in ents[:3])
     assert stderr.strip() == (
-        f"alarm at step {alarm} (onset {onset}, {alarm + 1} steps, "
+        f"alarm at step {alarm} [entities: {top3}] (onset {onset}, {alarm + 1} steps, "
         f"p99 {s['latency_ms_p99']:.3f} ms/step)"
     )
 
@@ -111,7 +121,7 @@ def test_nominal_rollout_raises_no_alarm(capsys, tmp_path, model):
     nominal = fi.make_episode(TASK, 0, image_size=SIZE)
     assert s["alarm_step"] is None and s["onset_step"] is None and s["delay_steps"] is None
     assert s["inject"] is None and s["stopped_at_step"] is None and not s["stopped_early"]
-    assert s["steps"] == nominal.T
+    assert s["steps"] == nominal.T and s["alarm_entities"] is None  # no alarm, no ranking
     assert stderr.startswith(f"no alarm (onset None, {nominal.T} steps")
     # --fps reaches the rollout: half the scene's 30 fps, about half the steps
     slow, _, _ = _monitor(

@@ -22,6 +22,7 @@ from . import plots
 from .dataset import atomic_write_bytes, atomic_write_json, load_episodes
 from .episode import Episode
 from .errors import ConfigError, DatasetError
+from .localisation import confusion_plots, localisation_table
 from .pipeline import calibrate, evaluate, jsonable, write_scores
 from .registry import make_detector
 from .tables import COLUMNS, Column, cell, legend, overall_table, per_mode_table
@@ -211,12 +212,17 @@ def run_benchmark(
         "",
         per_mode_table(results["results"]),
         "",
+        "## Failure localisation (top entity at the first alarm; end effector unranked)",
+        "",
+        localisation_table(results["results"]),
+        "",
         "Columns (episode rates are fractions; definitions in watchdog/metrics.py):",
         "",
         legend(),
         "",
     ]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
+    confusion_plots(out / "localisation", results["results"])
     _plots(out, results["results"], test, all_scores, alpha)
     _videos(out, results["results"], test, all_scores, fitted)
     if train_sizes:
@@ -305,7 +311,7 @@ def _videos(
         done.add(key)
         ent = (
             det.entity_scores(ep) / thr
-            if hasattr(det, "entity_scores") and np.isfinite(thr)
+            if det.can_attribute() and np.isfinite(thr)
             else None
         )
         frames = annotate(read_video(src), ep, all_scores[name][i], thr, ent)

@@ -401,3 +401,58 @@ def evaluate_localisation(
     names = sorted({n for ep in episodes for n in end_effectors(ep.entity_names)})
     out = localisation_metrics(episodes, traces, alarms, exclude=names)
     return {**out, "exclude": names}
+
+
+def confusion_plots(out: str | Path, records: Sequence[Mapping[str, Any]]) -> list[Path]:
+    """One confusion PNG per evaluate record with scored episodes: ``out/<detector>.png``.
+
+    Records whose localisation is None (the detector does not attribute) or that scored no
+    episode are skipped. Returns the written paths.
+    """
+    written = []
+    for r in records:
+        loc = r.get("localisation") or {}
+        conf = loc.get("confusion") or {}
+        if not conf:
+            continue
+        name = str(r["detector"])
+        path = Path(out) / f"{name.replace(':', '-')}.png"
+        n = (loc.get("overall") or {}).get("n")
+        written.append(
+            plot_confusion(conf, path, title=f"{name}: top entity at the first alarm (n={n})")
+        )
+    return written
+
+
+def localisation_table(records: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown: per failure mode and detector (then pooled), the scored episodes, top-1,
+    top-2 and localised accuracy (``–`` where nothing was scored or the detector does not
+    attribute)."""
+
+    def fmt(v: Any) -> str:
+        return (
+            "–"
+            if v is None or (isinstance(v, float) and math.isnan(v))
+            else (f"{v:.3f}" if isinstance(v, float) else str(v))
+        )
+
+    keys = ("n", "n_failure", "top1", "top2", "localised")
+    lines = [
+        "| mode / detector | affected | ranked | failures | top-1 | top-2 | localised |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    modes = sorted(
+        {m for r in records for m in ((r.get("localisation") or {}).get("per_failure") or {})}
+    )
+    for m in [*modes, "all"]:
+        for r in records:
+            loc = r.get("localisation") or {}
+            b = loc.get("overall") if m == "all" else (loc.get("per_failure") or {}).get(m)
+            if loc and b is None:
+                continue
+            b = b or {}
+            k = b.get("k")
+            cells = [f"{m} / {r['detector']}", "–" if k is None else str(k)]
+            cells += [fmt(b.get(key)) for key in keys]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

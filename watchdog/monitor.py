@@ -10,6 +10,11 @@ else the calibration's (``fps_``, when it was calibrated with one), else the sce
 do not store a rate. Each streamed line shows the detector score and the calibrator's
 statistic W_t, the value compared with the threshold (equal to the score for the paper's rule,
 ``band="max"`` with ``persist=1``).
+
+At the first alarm a detector that attributes (issue #22) also names the entities it blames:
+the closing stderr line lists the top three, and the summary's ``alarm_entities`` holds it, ``[{"entity",
+"score"}, ...]`` best first (end effectors left out, as in :mod:`watchdog.localisation`; None
+for a detector that does not attribute, or without an alarm).
 """
 
 from __future__ import annotations
@@ -79,7 +84,8 @@ def run_monitor(
         rollout stopped before it; None for nominal); ``delay_steps`` (alarm - onset, negative
         for an early alarm; None unless both exist); ``steps`` (steps monitored);
         ``stopped_at_step`` (the frame at which the rollout itself stopped, None if it ran to
-        the end) and ``stopped_early``; ``latency_ms_p50`` / ``latency_ms_p99`` per update.
+        the end) and ``stopped_early``; ``latency_ms_p50`` / ``latency_ms_p99`` per update;
+        ``alarm_entities`` (module docstring).
     """
     import sim_tasks
 
@@ -159,8 +165,13 @@ def run_monitor(
         "stopped_early": stopped is not None,
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "alarm_entities": mon.log.alarm_entities,
     }
     return summary
+
+
+def _ranking_text(ranking: list[dict[str, Any]], top: int = 3) -> str:
+    return ", ".join(f"{r['entity']} {r['score']:.3f}" for r in ranking[:top])
 
 
 def main(a: argparse.Namespace) -> int:
@@ -200,8 +211,10 @@ def main(a: argparse.Namespace) -> int:
         atomic_write_json(Path(args.json), jsonable(summary))
     alarm = summary["alarm_step"]
     p99 = summary["latency_ms_p99"]
+    ents = summary["alarm_entities"]
     print(
         f"alarm at step {alarm}" if alarm is not None else "no alarm",
+        *([f"[entities: {_ranking_text(ents)}]"] if ents else []),
         f"(onset {summary['onset_step']}, {summary['steps']} steps, "
         f"p99 {'-' if p99 is None else f'{p99:.3f}'} ms/step)",
         file=sys.stderr,

@@ -6,6 +6,12 @@ its alarm is the calibrator's causal stream (``ConformalCalibrator.stream``): th
 rule 1(S_t > η) of B.4.3 for ``band="max"``, or a band / persistence statistic W_t > η, equal
 to ``calibrator.decide`` on the batch scores. Observations are filled with the same
 causal rule as every offline loader (:func:`~watchdog.episode.forward_fill`).
+
+Where the detector attributes (``detector.can_attribute()``, issue #22), each step also records
+the stream's (C,) entity scores (equal to ``detector.entity_scores`` on the batch), and
+:meth:`OnlineMonitor.entity_ranking` ranks the entities at any step; the ranking at the first
+alarm is kept as ``log.alarm_entities``. End effectors (names containing ``"gripper"``) are
+left out of the rankings, as in the localisation metric (:mod:`watchdog.localisation`).
 """
 
 from __future__ import annotations
@@ -17,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from .calibration import ConformalCalibrator
-from .detector import BaseDetector, StreamScorer
+from .detector import BaseDetector, StreamScorer, stream_entity_scores
 from .episode import CausalFill, Episode
 from .errors import EpisodeError, NotFittedError
+from .localisation import end_effectors, rank_entities
 
 
 @dataclass
@@ -37,6 +44,10 @@ class MonitorLog:
     statistics: list[float] = field(default_factory=list)  # the calibrator's W_t (band, persist)
     latency_ms: list[float] = field(default_factory=list)
     first_alarm: int | None = None
+    #: (C,) entity scores per step (detectors that attribute only; empty otherwise).
+    entity_scores: list[np.ndarray] = field(default_factory=list)
+    #: The entity ranking at the first alarm: [{"entity", "score"}, ...], best first.
+    alarm_entities: list[dict[str, Any]] | None = None
 
 
 class OnlineMonitor:
@@ -71,6 +82,9 @@ class OnlineMonitor:
         self._names = template.entity_names
         self._fill = CausalFill(self._C)
         self._decide = self.calibrator.stream(fps=template.fps)  # band + persistence, causal
+        can = getattr(self.detector, "can_attribute", None)  # duck-typed detectors too
+        self._attributes = bool(can()) if callable(can) else False
+        self._exclude = end_effectors(self._names)
         self.log = MonitorLog()
 
     def update(
@@ -109,9 +123,24 @@ class OnlineMonitor:
         self.log.statistics.append(statistic)
         self.log.scores.append(score)
         self.log.alarms.append(alarm)
+        if self._attributes:
+            row = stream_entity_scores(self._stream)
+            if row is not None:
+                self.log.entity_scores.append(row)
         if alarm and self.log.first_alarm is None:
             self.log.first_alarm = t
+            ranking = self.entity_ranking(t)
+            if ranking is not None:
+                self.log.alarm_entities = [{"entity": n, "score": v} for n, v in ranking]
         return score, alarm
+
+    def entity_ranking(self, step: int | None = None) -> list[tuple[str, float]] | None:
+        """Entities by attribution at ``step`` (default: the last), best first, end effectors
+        left out; None where the detector does not attribute or nothing was scored yet."""
+        if not self.log.entity_scores:
+            return None
+        row = self.log.entity_scores[-1 if step is None else step]
+        return rank_entities(row, self._names, exclude=self._exclude)
 
     def run(self, episode: Episode, stop_at_alarm: bool = False) -> MonitorLog:
         """Feed a recorded episode step by step."""

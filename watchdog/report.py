@@ -150,6 +150,17 @@ def build_report(results_dir: Path) -> Path:
                 f"<figure><img src='{rel}' alt='{t.stem}'><figcaption>{html.escape(t.stem)}</figcaption></figure>"
             )
         parts.append("</div>")
+    confusions = sorted((d / "localisation").glob("*.png")) if (d / "localisation").is_dir() else []
+    if confusions:  # issue #22: predicted (top entity at the first alarm) vs affected entity
+        parts.append(
+            "<h2>Failure localisation: predicted vs affected entity</h2><div class='grid'>"
+        )
+        for c in confusions:
+            rel = c.relative_to(d).as_posix()
+            parts.append(
+                f"<figure><img src='{rel}' alt='{c.stem}'><figcaption>{html.escape(c.stem)}</figcaption></figure>"
+            )
+        parts.append("</div>")
     videos = sorted((d / "videos").glob("*.mp4")) if (d / "videos").is_dir() else []
     if videos:
         parts.append("<h2>Annotated episodes</h2><div class='grid'>")

@@ -89,7 +89,9 @@ def annotate(
         score: (T,) failure score.
         threshold: Conformal threshold η (inf: never alarms).
         entity_scores: Optional (T, C) per-entity anomaly in units of η (1 = at threshold); when
-            absent every entity takes the global score's colour.
+            absent every entity takes the global score's colour. With them, the entity that
+            ranks first at the alarm step (end effectors left out, as in
+            :mod:`watchdog.localisation`) is ringed and named from the alarm on.
 
     Returns:
         (T, H + 18, W, 3) uint8 frames with a score bar strip under each image.
@@ -106,6 +108,7 @@ def annotate(
     alarm_at = (
         int(np.argmax(score > threshold)) if finite and (score[:n] > threshold).any() else None
     )
+    blamed = _alarm_entity(episode, entity_scores, alarm_at)
     for t in range(n):
         img = np.ascontiguousarray(frames[t])
         for c in range(episode.C):
@@ -133,6 +136,32 @@ def annotate(
             cv2.putText(
                 img, "ALARM", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 40, 40), 1, cv2.LINE_AA
             )
+            if blamed is not None:  # the top entity at the alarm: a white ring and its name
+                x, y = (int(v) for v in episode.positions[t, blamed].round())
+                cv2.circle(img, (x, y), 8, (255, 255, 255), 1, cv2.LINE_AA)
+                cv2.putText(
+                    img,
+                    episode.entity_names[blamed],
+                    (min(max(0, x + 9), W - 8), max(10, y - 6)),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35,
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
         out[t, :H] = img
         out[t, H:] = bar
     return out
+
+
+def _alarm_entity(
+    episode: Episode, entity_scores: np.ndarray | None, alarm_at: int | None
+) -> int | None:
+    """Index of the entity ranked first at the alarm step (end effectors unranked), or None."""
+    from .localisation import end_effectors, rank_entities
+
+    if entity_scores is None or alarm_at is None:
+        return None
+    names = episode.entity_names
+    ranked = rank_entities(entity_scores[alarm_at], names, exclude=end_effectors(names))
+    return names.index(ranked[0][0]) if ranked else None
