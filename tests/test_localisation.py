@@ -362,3 +362,161 @@ def test_oracle_departure_localises_simulated_failures() -> None:
     assert set(out["confusion"]) == {"conveyor_sorting", "table_setting"}
     conf = out["confusion"]["conveyor_sorting"]
     assert conf["entities"] == ["plastic", "can"] and np.trace(conf["matrix"]) == 5
+
+
+# ------------------------------------------------------------------ wiring (evaluate, benchmark)
+@pytest.fixture(scope="module")
+def sim_dir(tmp_path_factory):
+    """A small generated conveyor dataset: 8 nominal train, 4 calib, 2 drops, 2 misplacements."""
+    pytest.importorskip("failure_injectors")
+    import warnings
+
+    from watchdog.generate import generate_dataset
+
+    d = tmp_path_factory.mktemp("loc") / "data"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # n_calib=4 is below the recommended size
+        generate_dataset(
+            "conveyor_sorting",
+            d,
+            seed=5,
+            n_train=8,
+            n_calib=4,
+            n_test_per_mode=2,
+            failures=["drop", "misplacement"],
+            benign=[],
+            image_size=(96, 128),
+        )
+    return d
+
+
+def _splits(d):
+    from watchdog.dataset import load_episodes
+
+    return [load_episodes(d, s) for s in ("train", "calib", "test")]
+
+
+def test_tpc_localises_simulated_drops_and_misplacements(sim_dir) -> None:
+    """TPC (scene frame) fitted on 8 generated nominal episodes names the dropped / misplaced
+    object at its first calibrated alarm in every detected episode; the gripper, which often
+    scores highest (it carries the object), is never ranked."""
+    from watchdog.pipeline import calibrate, evaluate
+    from watchdog.registry import make_detector
+
+    train, calib, test = _splits(sim_dir)
+    det = make_detector("tpc", preset="scene").fit(train)
+    cal = calibrate(det, calib, 0.2)
+    rec, scores = evaluate(det, cal, test)
+    loc = rec["localisation"]
+    assert loc["exclude"] == ["gripper"]
+    for mode in ("drop", "misplacement"):
+        block = loc["per_failure"][mode]
+        assert block["n"] == 2 and block["top1"] == 1.0 and block["localised"] == 1.0
+        assert rec["per_failure"][mode]["localisation"] == block  # mirrored for the tables
+    conf = loc["confusion"]["conveyor_sorting"]
+    assert conf["entities"] == ["plastic", "can"] and np.trace(conf["matrix"]) == 4
+    # the ranking is the one at the calibrator's first alarm (cross-check by hand)
+    for ep, s in zip(test, scores, strict=True):
+        a = cal.first_alarm(s, fps=ep.fps)
+        if ep.is_failure and a is not None and a >= ep.onset_step:
+            row = det.entity_scores(ep)[a]
+            assert ep.entity_names[int(np.argmax(row[:2]))] in ep.affected
+
+
+def test_evaluate_json_carries_localisation(sim_dir, tmp_path, capsys) -> None:
+    from watchdog.cli import main
+
+    m = tmp_path / "m"
+    assert (
+        main(
+            [
+                "fit",
+                "--detector",
+                "tpc",
+                "--preset",
+                "scene",
+                "--data",
+                str(sim_dir),
+                "--out",
+                str(m),
+            ]
+        )
+        == 0
+    )
+    assert main(["calibrate", "--model", str(m), "--data", str(sim_dir), "--alpha", "0.2"]) == 0
+    out = tmp_path / "r.json"
+    assert main(["evaluate", "--model", str(m), "--data", str(sim_dir), "--json", str(out)]) == 0
+    text = out.read_text()
+    assert "NaN" not in text  # strict JSON: an empty rate is null
+    loc = json.loads(text)["localisation"]
+    assert set(loc) >= {"overall", "per_failure", "confusion", "exclude"}
+    assert loc["overall"]["n"] == 4 and loc["overall"]["top1"] == 1.0
+    assert "loc. top-1" in capsys.readouterr().out  # the printed tables carry the columns
+
+
+def test_non_attributing_detector_has_no_localisation(sim_dir) -> None:
+    from conftest import StepwiseNearestDetector
+
+    from watchdog.pipeline import calibrate, evaluate
+    from watchdog.tables import overall_table, per_mode_table
+
+    train, calib, test = _splits(sim_dir)
+    det = StepwiseNearestDetector().fit(train)
+    rec, _ = evaluate(det, calibrate(det, calib, 0.2), test)
+    assert rec["localisation"] is None
+    assert all(b["localisation"] is None for b in rec["per_failure"].values())
+    row = overall_table([rec]).splitlines()[-1]
+    assert row.rstrip(" |").endswith("– | – | – | –")  # the four localisation columns
+    assert "drop / test-stepwise" in per_mode_table([rec])
+
+
+def test_benchmark_writes_localisation_table_and_confusion(sim_dir, tmp_path) -> None:
+    from watchdog.benchmark import run_benchmark
+    from watchdog.report import build_report
+
+    out = tmp_path / "bench"
+    res = run_benchmark(
+        "conveyor_sorting",
+        out,
+        ["tpc:scene"],
+        data=sim_dir,
+        alpha=0.2,
+        sizes={"train": 8, "calib": 4, "test_per_mode": 2},
+    )
+    rec = res["results"][0]
+    assert rec["localisation"]["overall"]["top1"] == 1.0
+    md = (out / "results.md").read_text()
+    assert "## Failure localisation" in md and "| drop / tpc:scene | 1 | 2 | 2 | 1.000 |" in md
+    png = out / "localisation" / "tpc-scene.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    csv = (out / "results.csv").read_text().splitlines()
+    header = csv[0].split(",")
+    overall = next(r.split(",") for r in csv if ",overall," in r)
+    assert overall[header.index("top1")] == "1.0"
+    html = build_report(out).read_text()
+    assert "localisation/tpc-scene.png" in html and "loc. top-1" in html
+
+
+def test_annotated_video_rings_the_top_entity_at_the_alarm() -> None:
+    from watchdog.video import annotate
+
+    ep = _ep(("a", "b", "gripper"), "drop", ("b",), eid="v")
+    pos = np.zeros((T, 3, 2))
+    pos[:, 0], pos[:, 1], pos[:, 2] = (8.0, 20.0), (40.0, 20.0), (24.0, 8.0)
+    ep = ep.replace(positions=pos, image_size=(48, 64))
+    frames = np.zeros((T, 48, 64, 3), np.uint8)
+    score = np.r_[np.zeros(ONSET + 1), np.full(T - ONSET - 1, 2.0)]  # alarm at ONSET + 1
+    ent = np.zeros((T, 3))
+    ent[:, 2] = 9.0  # the gripper scores highest, but is never blamed
+    ent[ONSET + 1 :, 1] = 2.0
+    out = annotate(frames, ep, score, 1.0, ent)
+
+    def ring(t, c, frames=out):  # whitish (anti-aliased) pixels of the ring around entity c
+        x, y = pos[t, c].astype(int)
+        return int((frames[t, y - 9 : y + 10, x - 9 : x + 10] > 150).all(-1).sum())
+
+    assert ring(ONSET, 1) == 0 and ring(ONSET + 1, 1) > 10 and ring(T - 1, 1) > 10
+    assert ring(ONSET + 1, 0) == 0  # nothing marks the other object
+    assert not frames.any()  # the input frames are not drawn on
+    plain = annotate(frames, ep, score, 1.0, None)  # no attribution: no ring
+    assert ring(T - 1, 1, plain) == 0

@@ -110,7 +110,7 @@ def annotate(
     )
     blamed = _alarm_entity(episode, entity_scores, alarm_at)
     for t in range(n):
-        img = np.ascontiguousarray(frames[t])
+        img = np.array(frames[t], copy=True)  # a copy: never draw on the caller's frames
         for c in range(episode.C):
             a = float(np.clip(ent[t, c], 0.0, 1.0))
             col = tuple(int(v) for v in (1 - a) * _PALETTE[0] + a * _PALETTE[1])
