@@ -30,7 +30,7 @@ done
 run_one() {  # task seed
   OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/watchdog benchmark --task "$1" \
     --data "$OUT/$1/data" --out "$OUT/$1/seed$2" --detectors "$DETECTORS" \
-    --model-seed "$2" --alpha 0.05 >"$OUT/$1/seed$2.log" 2>&1
+    --model-seed "$2" --alpha 0.05 --bands max --persist 1 >"$OUT/$1/seed$2.log" 2>&1
   echo "$1 seed $2: done ($OUT/$1/seed$2/results.md)"
 }
 export -f run_one

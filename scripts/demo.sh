@@ -2,10 +2,13 @@
 # The main job, end to end, on the embedded default (set-up included):
 #   generate a small table-setting dataset in MuJoCo (rendered, with injected failures and benign
 #   variations) -> fit TPC (image and scene frames), GnnT (cpu preset) and AP-RMS -> calibrate
-#   (conformal, alpha 0.05) -> evaluate -> write the report into runs/demo/ and print the
-#   results table. The full GnnT study (ablations, learned baselines, seeds, both tasks) is
-#   scripts/ablation.sh.
-# Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED.
+#   (conformal, alpha 0.1, on 30 nominal episodes so that the threshold is the 3rd largest
+#   calibration maximum, not the largest; README "Choosing alpha and the calibration size"),
+#   at every operating point band max|progress x persistence 1|3 -> evaluate -> write the report
+#   into runs/demo/ and print the results tables. The full GnnT study (ablations, learned
+#   baselines, seeds, both tasks) is scripts/ablation.sh.
+# Environment overrides: OUT, DETECTORS, TRAIN, CALIB, TEST_PER_MODE, WORKERS, SEED, ALPHA,
+# BANDS, PERSIST.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 t0=$(date +%s)
@@ -16,8 +19,9 @@ OUT=${OUT:-runs/demo}
 DETECTORS=${DETECTORS:-tpc,tpc:scene,gnnt:cpu,ap-rms}
 WORKERS=${WORKERS:-$(nproc)}
 .venv/bin/watchdog benchmark --task table_setting --out "$OUT" --detectors "$DETECTORS" \
-  --train "${TRAIN:-25}" --calib "${CALIB:-20}" --test-per-mode "${TEST_PER_MODE:-2}" \
-  --video --workers "$WORKERS" --seed "${SEED:-0}" --alpha 0.05
+  --train "${TRAIN:-25}" --calib "${CALIB:-30}" --test-per-mode "${TEST_PER_MODE:-2}" \
+  --video --workers "$WORKERS" --seed "${SEED:-0}" --alpha "${ALPHA:-0.1}" \
+  --bands "${BANDS:-max,progress}" --persist "${PERSIST:-1,3}"
 .venv/bin/watchdog report --results "$OUT"
 t2=$(date +%s)
 echo

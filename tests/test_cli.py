@@ -292,3 +292,92 @@ def test_help_for_every_command(capsys):
             main([cmd, "--help"])
         assert e.value.code == 0
     capsys.readouterr()
+
+
+# ----------------------------------------------------------------------------- bands (issue 16)
+def test_calibrate_band_persist_round_trip(capsys, toy_dir, model_dir, tmp_path):
+    """--band/--persist/--persist-window land in calibration.json; evaluate decides with them."""
+    from watchdog.calibration import ConformalCalibrator
+    from watchdog.dataset import load_episodes
+    from watchdog.fusion import out_of_fold_scores
+    from watchdog.metrics import episode_metrics
+    from watchdog.registry import load_detector
+
+    m = tmp_path / "tpc"
+    shutil.copytree(model_dir, m)
+    argv = ["calibrate", "--model", m, "--data", toy_dir, "--alpha", "0.2", "--band", "progress"]
+    code, out, err = _run(capsys, *argv, "--persist", "2", "--persist-window", "3")
+    assert code == 0, err
+    assert "band=progress persist=2 of 3" in out and "out-of-fold" in out
+    rec = json.loads((m / "calibration.json").read_text())
+    assert (rec["band"], rec["persist"], rec["persist_window"]) == ("progress", 2, 3)
+    train, calib, test = (load_episodes(toy_dir, s) for s in ("train", "calib", "test"))
+    assert rec["fps"] == calib[0].fps and rec["n"] == len(calib)
+    assert rec["n_reference"] == len(train) and "out-of-fold" in rec["reference"]
+    # the band is the training split's out-of-fold scores, refitted here independently
+    det = load_detector(m)
+    ref = out_of_fold_scores(det, train, 3)
+    expect = ConformalCalibrator(0.2, band="progress", persist=2, persist_window=3).fit(
+        [det.score(ep) for ep in calib], ref, calib[0].fps
+    )
+    assert rec["threshold"] == pytest.approx(expect.threshold_, rel=1e-12)
+    np.testing.assert_allclose(rec["band_location"], expect.band_location_, rtol=1e-12)
+
+    js, sc = tmp_path / "r.json", tmp_path / "s.npz"
+    code, out, err = _run(
+        capsys, "evaluate", "--model", m, "--data", toy_dir, "--json", js, "--scores", sc
+    )
+    assert code == 0, err
+    assert "| tpc [progress, 2/3] |" in out
+    ev = json.loads(js.read_text())
+    assert (ev["band"], ev["persist"], ev["persist_window"]) == ("progress", 2, 3)
+    scores = [det.score(ep) for ep in test]
+    first = [expect.first_alarm(s, ep.fps) for s, ep in zip(scores, test, strict=True)]
+    block = episode_metrics([ep.onset_step for ep in test], first, [ep.fps for ep in test])
+    for key in ("detection_rate", "early_alarm_rate", "nominal_false_alarm_rate"):
+        assert ev["episode"][key] == pytest.approx(block[key]), key
+    alarms = np.concatenate([expect.decide(s, ep.fps) for s, ep in zip(scores, test, strict=True)])
+    z = np.load(sc)
+    np.testing.assert_array_equal(z["alarm"], alarms)
+    # the rule differs from score > η somewhere, so the comparison above can fail
+    assert not np.array_equal(alarms, z["score"] > rec["threshold"])
+
+
+@pytest.mark.parametrize(
+    "extra, code, needle",
+    [
+        (["--band", "wide"], 2, "argument --band: invalid choice: 'wide'"),
+        (["--persist", "0"], 2, "argument --persist: expected an integer >= 1"),
+        (["--folds", "1"], 2, "argument --folds: expected an integer >= 2"),
+        (
+            ["--persist", "3", "--persist-window", "2"],
+            1,
+            "persist_window must be an integer >= persist (3)",
+        ),
+        (
+            ["--band", "progress", "--reference-data", "{d}/calib.h5"],
+            1,
+            "the reference episodes include calibration episodes",
+        ),
+    ],
+)
+def test_calibrate_bad_band_values_one_line(capsys, toy_dir, model_dir, extra, code, needle):
+    """A bad band, persistence or reference is refused in one line; calibration.json is kept."""
+    before = (model_dir / "calibration.json").read_text()
+    argv = [
+        "calibrate",
+        "--model",
+        model_dir,
+        "--data",
+        toy_dir,
+        *(a.format(d=toy_dir) for a in extra),
+    ]
+    if code == 2:
+        assert _usage_error(argv) == 2
+        line = _one_line(capsys.readouterr().err)
+    else:
+        got, _, err = _run(capsys, *argv)
+        assert got == 1
+        line = _one_line(err)
+    assert needle in line, line
+    assert (model_dir / "calibration.json").read_text() == before

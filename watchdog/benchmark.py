@@ -19,15 +19,50 @@ from typing import Any
 import numpy as np
 
 from . import plots
+from .calibration import calibration_peaks
 from .dataset import atomic_write_bytes, atomic_write_json, load_episodes
 from .episode import Episode
 from .errors import ConfigError, DatasetError
 from .localisation import confusion_plots, localisation_table
-from .pipeline import calibrate, evaluate, jsonable, write_scores
+from .pipeline import (
+    ALPHA_GRID,
+    DEFAULT_BANDS,
+    DEFAULT_PERSIST,
+    REFERENCE_FOLDS,
+    alarms,
+    alpha_sweep,
+    calibrate,
+    check_rule,
+    evaluate,
+    evaluate_at,
+    jsonable,
+    recommended_calibration_size,
+    reference_traces,
+    score_all,
+    write_scores,
+)
 from .registry import make_detector
-from .tables import COLUMNS, Column, cell, legend, overall_table, per_mode_table
+from .tables import (
+    COLUMNS,
+    Column,
+    cell,
+    legend,
+    operating_table,
+    overall_table,
+    per_mode_table,
+    point_label,
+)
 
 EXIT_BELOW_FLOOR = 3
+
+_BANDS_NOTE = (
+    "Bands: *max* is the paper's flat threshold on each episode's maximum score (B.4); "
+    "*progress* standardises each step by a nominal location and scale over time since start, "
+    "estimated on the training split's out-of-fold scores (never the calibration split), and "
+    "k > 1 alarms only after k consecutive steps above the band. Each rule is calibrated on "
+    "the per-episode maximum of its own statistic, so the nominal false-alarm bound α holds "
+    "for every row (watchdog/calibration.py)."
+)
 
 
 def parse_detector(spec: str) -> tuple[str, str | None]:
@@ -72,6 +107,10 @@ def _stem(detector: str) -> str:
     return detector.replace(":", "-")
 
 
+def _points(bands: Sequence[str], persist: Sequence[int]) -> list[tuple[str, int]]:
+    return [(b, int(k)) for b in bands for k in persist]
+
+
 def _fit_eval(
     spec: str,
     train: list[Episode],
@@ -80,7 +119,17 @@ def _fit_eval(
     alpha: float,
     models: Path | None,
     model_seed: int | None = None,
+    points: Sequence[tuple[str, int]] = (("max", 1),),
+    persist_window: int | None = None,
+    n_folds: int = REFERENCE_FOLDS,
 ):
+    """Fit ``spec`` once, score calib and test once, and evaluate every operating point.
+
+    Returns ``(detector, calibrators, records, test scores)``, one calibrator and record per
+    point; the first point's record carries the localisation block and is the row of the
+    per-detector tables. Reference traces for ``band="progress"`` are the training split's
+    out-of-fold scores (:func:`watchdog.pipeline.reference_traces`), computed once.
+    """
     name, preset = parse_detector(spec)
     det = make_detector(name, preset=preset)
     if model_seed is not None and "seed" in det.get_params():
@@ -88,24 +137,52 @@ def _fit_eval(
     t0 = time.perf_counter()
     det.fit(train)
     fit_s = time.perf_counter() - t0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # an inf threshold is reported in the JSON
-        cal = calibrate(det, calib, alpha)
+    s_cal = score_all(det, calib, "calibrate")
     t0 = time.perf_counter()
-    record, scores = evaluate(det, cal, test)
-    record["fit_seconds"] = fit_s
-    record["score_seconds"] = time.perf_counter() - t0
-    record["preset"] = preset
-    record["model_seed"] = det.get_params().get("seed")
-    if preset is not None:  # keep rows (and model/score files) of two presets apart
-        record["detector"] = f"{name}:{preset}"
+    s_test = score_all(det, test, f"evaluate {spec}")
+    score_s = time.perf_counter() - t0
+    reference, source, ref_s = None, None, 0.0
+    if any(band == "progress" for band, _ in points):
+        t0 = time.perf_counter()
+        reference, source = reference_traces(det, train, n_folds, calibration=calib)
+        ref_s = time.perf_counter() - t0
+    cals, records = [], []
+    for i, (band, k) in enumerate(points):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # an inf threshold is in the JSON
+            cal = calibrate(
+                det,
+                calib,
+                alpha,
+                band=band,
+                persist=k,
+                persist_window=persist_window,
+                reference=reference if band == "progress" else None,
+                scores=s_cal,
+            )
+        if i == 0:  # the primary point: the full evaluate record (localisation included)
+            record, _ = evaluate(det, cal, test, s_test)
+        else:
+            record = {"detector": det.name, "task": det.task_, **evaluate_at(cal, test, s_test)}
+        record["fit_seconds"] = fit_s
+        record["score_seconds"] = score_s
+        record["reference_seconds"] = ref_s if band == "progress" else None
+        record["reference"] = source if band == "progress" else None
+        record["preset"] = preset
+        record["model_seed"] = det.get_params().get("seed")
+        if preset is not None:  # keep rows (and model/score files) of two presets apart
+            record["detector"] = f"{name}:{preset}"
+        cals.append(cal)
+        records.append(record)
     if models is not None:
         from .pipeline import save_calibration
 
-        model_dir = models / _stem(record["detector"])
+        model_dir = models / _stem(records[0]["detector"])
         det.save(model_dir)
-        save_calibration(model_dir, cal)
-    return det, cal, record, scores
+        for i, (cal, rec) in enumerate(zip(cals, records, strict=True)):
+            file = "calibration.json" if i == 0 else f"calibration-{cal.band}-k{cal.persist}.json"
+            save_calibration(model_dir, cal, rec["reference"], name=file)
+    return det, cals, records, s_test
 
 
 #: Episode-block keys the CSV carries beyond the table columns.
@@ -136,7 +213,7 @@ def run_benchmark(
     detectors: Sequence[str],
     *,
     data: Path | None = None,
-    alpha: float = 0.05,
+    alpha: float = 0.1,
     seed: int = 0,
     sizes: dict[str, int] | None = None,
     train_sizes: Sequence[int] | None = None,
@@ -144,35 +221,85 @@ def run_benchmark(
     video: bool = False,
     workers: int = 1,
     model_seed: int | None = None,
+    bands: Sequence[str] = DEFAULT_BANDS,
+    persist: Sequence[int] = DEFAULT_PERSIST,
+    persist_window: int | None = None,
+    alphas: Sequence[float] = ALPHA_GRID,
+    n_folds: int = REFERENCE_FOLDS,
 ) -> dict[str, Any]:
     """Run the study and write its files into ``out``; returns the results.json content.
 
     ``seed`` seeds the generated dataset; ``model_seed`` (when given) replaces the ``seed``
     of every detector that has one, so runs that differ only in it are the repeated seeds of
     the paper's tables (``watchdog ablation`` pools them).
+
+    Each detector is fitted and scored once and evaluated at every operating point
+    ``band × persist`` (calibration is cheap, scores are not recomputed). The first point
+    (default: the paper's ``max``, k = 1) gives the per-detector rows of ``results`` (and the
+    traces, videos, localisation and floors); every point is a row of ``operating_points``,
+    with its α sweep (``alpha_sweep``) and where its calibration maxima came from
+    (``calibration_peaks``). A generated dataset's calibration split defaults to
+    :func:`~watchdog.pipeline.recommended_calibration_size` (at least 30) for ``alpha``.
     """
     if not detectors:
         raise ConfigError("--detectors is empty")
-    sizes = {"train": 100, "calib": 30, "test_per_mode": 10, **(sizes or {})}
+    points = _points(bands, persist)
+    if not points:
+        raise ConfigError("--bands and --persist must each name at least one value")
+    for band, k in points:  # one line for a bad rule, before any data is generated
+        check_rule(alpha, band, k, persist_window)
+    sizes = {
+        "train": 100,
+        "calib": max(30, recommended_calibration_size(alpha)),
+        "test_per_mode": 10,
+        **{k: v for k, v in (sizes or {}).items() if v is not None},
+    }
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data_dir = _ensure_data(task, data, out, seed, sizes, video, workers)
     train, calib, test = (load_episodes(data_dir, s) for s in ("train", "calib", "test"))
     if train[0].task != task:
         raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
-    records, all_scores, fitted = [], {}, {}
+    records, all_scores, fitted, op_records = [], {}, {}, []
+    statistics: dict[str, list[np.ndarray]] = {}  # the primary rule's W per test episode
+    sweeps: dict[str, dict[str, Any]] = {}
+    peaks: dict[str, dict[str, Any]] = {}
     for spec in detectors:
-        det, _, record, scores = _fit_eval(
-            spec, train, calib, test, alpha, out / "models", model_seed
+        det, cals, recs, scores = _fit_eval(
+            spec,
+            train,
+            calib,
+            test,
+            alpha,
+            out / "models",
+            model_seed,
+            points,
+            persist_window,
+            n_folds,
         )
+        record = recs[0]
         fitted[record["detector"]] = det
         records.append(record)
+        op_records += recs
         all_scores[record["detector"]] = scores
+        for cal, rec in zip(cals, recs, strict=True):
+            key = point_label(rec)
+            sweeps.setdefault(rec["detector"], {})[key] = alpha_sweep(cal, test, scores, alphas)
+            peaks.setdefault(rec["detector"], {})[key] = {
+                "threshold": rec["threshold"],
+                "band": cal.band,
+                "persist": int(cal.persist),
+                "episodes": calibration_peaks(cal, calib),
+            }
+        statistics[record["detector"]] = [
+            cals[0].statistic(sc, ep.fps) for ep, sc in zip(test, scores, strict=True)
+        ]
         write_scores(
             out / "scores" / f"{_stem(record['detector'])}.npz",
             test,
             scores,
             np.inf if record["threshold"] is None else record["threshold"],
+            alarms(cals[0], test, scores),
         )
 
     results: dict[str, Any] = {
@@ -191,6 +318,12 @@ def run_benchmark(
             },
         },
         "results": records,
+        "bands": list(bands),
+        "persist": [int(k) for k in persist],
+        "persist_window": persist_window,
+        "operating_points": op_records,
+        "alpha_sweep": sweeps,
+        "calibration_peaks": peaks,
     }
     if train_sizes:
         results["few_shot"] = _few_shot(
@@ -199,16 +332,20 @@ def run_benchmark(
     results = jsonable(results)
     atomic_write_json(out / "results.json", results)
     atomic_write_bytes(out / "results.csv", _csv_rows(results["results"]).encode())
+    k0 = int(persist[0])
+    primary = f"band {bands[0]}, k={k0}" + (
+        f" of the last {persist_window}" if persist_window not in (None, k0) else ""
+    )
     md = [
         f"# Benchmark: {task}",
         "",
         f"alpha={alpha}, seed={seed}, sizes={results['sizes']}",
         "",
-        "## Overall (step level at the threshold; episode outcomes, false alarms, delay)",
+        f"## Overall (step level at the threshold; episode outcomes, false alarms, delay; {primary})",
         "",
         overall_table(results["results"]),
         "",
-        "## Per failure mode and benign variation",
+        f"## Per failure mode and benign variation ({primary})",
         "",
         per_mode_table(results["results"]),
         "",
@@ -216,15 +353,24 @@ def run_benchmark(
         "",
         localisation_table(results["results"]),
         "",
+        "## Operating points (band, persistence k): episode detection per failure mode, "
+        "false alarms per benign variation",
+        "",
+        operating_table(results["operating_points"]),
+        "",
         "Columns (episode rates are fractions; definitions in watchdog/metrics.py):",
         "",
         legend(),
         "",
+        _BANDS_NOTE,
+        "",
     ]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
     confusion_plots(out / "localisation", results["results"])
-    _plots(out, results["results"], test, all_scores, alpha)
-    _videos(out, results["results"], test, all_scores, fitted)
+    _plots(out, results["results"], test, all_scores, alpha, statistics)
+    plots.calibration_maxima(out / "calibration_maxima.png", results["calibration_peaks"])
+    plots.alpha_sweep(out / "alpha_sweep.png", results["alpha_sweep"], alpha)
+    _videos(out, results["results"], test, statistics, fitted)
     if train_sizes:
         plots.few_shot_curve(
             out / "few_shot.png",
@@ -245,9 +391,9 @@ def _few_shot(
         for n in train_sizes:
             for _ in range(draws):
                 sub = [train[i] for i in sorted(rng.choice(len(train), size=n, replace=False))]
-                _, _, rec, _ = _fit_eval(spec, sub, calib, test, alpha, None, model_seed)
-                curve.setdefault(rec["detector"], {}).setdefault(n, []).append(
-                    rec["step"]["max_mcc"]
+                _, _, recs, _ = _fit_eval(spec, sub, calib, test, alpha, None, model_seed)
+                curve.setdefault(recs[0]["detector"], {}).setdefault(n, []).append(
+                    recs[0]["step"]["max_mcc"]
                 )
     return curve
 
@@ -258,7 +404,10 @@ def _plots(
     test: list[Episode],
     all_scores: dict[str, list[np.ndarray]],
     alpha: float,
+    statistics: dict[str, list[np.ndarray]] | None = None,
 ) -> None:
+    """PR curves, bars and outcomes from the scores; traces of the best detector show its
+    primary rule's statistic (the score itself for band max, k = 1) against η."""
     labels = np.concatenate([ep.labels for ep in test])
     curves = {r["detector"]: (labels, np.concatenate(all_scores[r["detector"]])) for r in records}
     aupr = {r["detector"]: r["step"]["aupr"] or 0.0 for r in records}
@@ -280,9 +429,10 @@ def _plots(
         plots.score_trace(
             traces / f"{key.replace(':', '_')}.png",
             ep,
-            all_scores[best["detector"]][i],
+            (statistics or all_scores)[best["detector"]][i],
             thr,
-            best["detector"],
+            point_label(best),
+            "failure score" if point_label(best) == best["detector"] else "statistic W",
         )
 
 
@@ -311,7 +461,9 @@ def _videos(
         done.add(key)
         ent = (
             det.entity_scores(ep) / thr
-            if det.can_attribute() and np.isfinite(thr)
+            if det.can_attribute()
+            and np.isfinite(thr)
+            and (best.get("band", "max"), best.get("persist", 1)) == ("max", 1)  # score scale
             else None
         )
         frames = annotate(read_video(src), ep, all_scores[name][i], thr, ent)
@@ -341,6 +493,9 @@ def main(a: argparse.Namespace) -> int:
         video=a.video,
         workers=a.workers,
         model_seed=a.model_seed,
+        bands=a.bands,
+        persist=a.persist,
+        persist_window=a.persist_window,
     )
     print((Path(a.out) / "results.md").read_text())
     below = []

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .calibration import BANDS
 from .errors import ConfigError, WatchdogError
 from .params import (
     ArgumentParser,
@@ -29,6 +30,7 @@ from .params import (
     positive_int,
     probability,
 )
+from .pipeline import DEFAULT_BANDS, DEFAULT_PERSIST
 
 EXIT_ERROR = 1
 EXIT_NOT_AVAILABLE = 2
@@ -36,6 +38,27 @@ EXIT_NOT_AVAILABLE = 2
 
 class _NotAvailable(WatchdogError):
     pass
+
+
+def _folds(text: str) -> int:
+    v = positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 2, got {text!r}")
+    return int(v)
+
+
+def _bands(text: str) -> list[str]:
+    items = _csv(text)
+    bad = [b for b in items if b not in BANDS]
+    if not items or bad:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated bands from {', '.join(BANDS)}, got {text!r}"
+        )
+    return list(dict.fromkeys(items))
+
+
+def _persist_list(text: str) -> list[int]:
+    return list(dict.fromkeys(int(x) for x in int_list(text).split(",") if x.strip()))
 
 
 def _csv(s: str) -> list[str]:
@@ -150,23 +173,50 @@ def _check_model_out(out: Path) -> None:
 
 def cmd_calibrate(a: argparse.Namespace) -> int:
     from .dataset import load_episodes
-    from .pipeline import calibrate, load_model, save_calibration
+    from .pipeline import calibrate, check_rule, load_model, reference_traces, save_calibration
 
+    check_rule(a.alpha, a.band, a.persist, a.persist_window)  # before any data is read
     det, _ = load_model(a.model)
+    calib = load_episodes(a.data, "calib")
+    reference, source = None, None
+    if a.band == "progress":
+        ref_eps = load_episodes(a.reference_data or a.data, "train")
+        reference, source = reference_traces(det, ref_eps, a.folds, calibration=calib)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        cal = calibrate(det, load_episodes(a.data, "calib"), a.alpha)
+        cal = calibrate(
+            det,
+            calib,
+            a.alpha,
+            band=a.band,
+            persist=a.persist,
+            persist_window=a.persist_window,
+            reference=reference,
+        )
     for w in caught:
         print(f"watchdog: warning: {w.message}", file=sys.stderr)
-    save_calibration(a.model, cal)
-    print(f"calibrated {det.name}: alpha={cal.alpha} n={cal.n_} threshold={cal.threshold_:.6g}")
+    if cal.rank_ == cal.n_:  # η is the largest maximum: one nominal spike sets it
+        from .pipeline import recommended_calibration_size
+
+        print(
+            f"watchdog: warning: with n={cal.n_} at alpha={cal.alpha} the threshold is the "
+            f"largest calibration maximum; {recommended_calibration_size(cal.alpha)} or more "
+            "calibration episodes leave 2 maxima above it (README: choosing alpha)",
+            file=sys.stderr,
+        )
+    save_calibration(a.model, cal, reference=source)
+    rule = f"band={cal.band} persist={cal.persist} of {cal.effective_window}"
+    print(
+        f"calibrated {det.name}: alpha={cal.alpha} {rule} n={cal.n_} threshold={cal.threshold_:.6g}"
+        + (f" (reference: {source})" if source else "")
+    )
     return 0
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .dataset import atomic_write_json, load_episodes
-    from .pipeline import evaluate, jsonable, load_model, write_scores
-    from .tables import overall_table, per_mode_table
+    from .pipeline import alarms, evaluate, jsonable, load_model, write_scores
+    from .tables import overall_table, per_mode_table, point_label
 
     det, cal = load_model(a.model)
     if cal is None:
@@ -178,10 +228,10 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     if a.json:
         atomic_write_json(Path(a.json), jsonable(record))
     if a.scores:
-        write_scores(a.scores, test, scores, cal.threshold_)
-    print(overall_table([record]))
+        write_scores(a.scores, test, scores, cal.threshold_, alarms(cal, test, scores))
+    print(overall_table([record], label=point_label))
     print()
-    print(per_mode_table([record]))
+    print(per_mode_table([record], label=point_label))
     return 0
 
 
@@ -276,10 +326,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     f.set_defaults(func=cmd_fit)
 
-    c = sub.add_parser("calibrate", help="conformal threshold from nominal calibration episodes")
+    c = sub.add_parser(
+        "calibrate",
+        help="conformal threshold from nominal calibration episodes (band, persistence)",
+        description="Fit the conformal threshold on calib.h5. --band max is the paper's flat "
+        "threshold on the per-episode maximum (B.4); --band progress standardises each step by "
+        "a nominal band over time since start, estimated on the training split's out-of-fold "
+        "scores (never the calibration split, so the false-alarm bound stays exact); --persist K "
+        "alarms only after K steps above the band (K of the last --persist-window N).",
+    )
     c.add_argument("--model", required=True)
     c.add_argument("--data", required=True, help="dataset directory (uses calib.h5) or a file")
     c.add_argument("--alpha", type=probability, default=0.05)
+    c.add_argument("--band", choices=BANDS, default="max", help="max (B.4) or progress")
+    c.add_argument("--persist", type=positive_int, default=1, help="steps above the band (k)")
+    c.add_argument(
+        "--persist-window",
+        type=positive_int,
+        default=None,
+        help="n >= k: alarm when k of the last n steps are above the band (default n = k)",
+    )
+    c.add_argument(
+        "--reference-data",
+        default=None,
+        help="band=progress: nominal episodes behind the band (its train split; default: "
+        "--data's train.h5); must not overlap the calibration episodes",
+    )
+    c.add_argument(
+        "--folds",
+        type=_folds,
+        default=3,
+        help="band=progress: K of the out-of-fold reference scores (K refits; a fusion "
+        "model reuses its stored out-of-fold traces)",
+    )
     c.set_defaults(func=cmd_calibrate)
 
     e = sub.add_parser("evaluate", help="score test episodes and report step/episode metrics")
@@ -294,7 +373,34 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--data", default=None)
     b.add_argument("--detectors", required=True)
     b.add_argument("--out", required=True)
-    b.add_argument("--alpha", type=probability, default=0.05)
+    b.add_argument(
+        "--alpha",
+        type=probability,
+        default=0.1,
+        help="episode false-alarm rate (default 0.1: with the default calibration size the "
+        "threshold is the 3rd largest calibration maximum, not the largest)",
+    )
+    b.add_argument(
+        "--bands",
+        type=_bands,
+        default=list(DEFAULT_BANDS),
+        help="comma-separated calibration bands, each evaluated without rescoring "
+        f"(default {','.join(DEFAULT_BANDS)}; the first band and persistence give the "
+        "per-detector tables)",
+    )
+    b.add_argument(
+        "--persist",
+        type=_persist_list,
+        default=list(DEFAULT_PERSIST),
+        help="comma-separated k: steps above the band an alarm needs "
+        f"(default {','.join(map(str, DEFAULT_PERSIST))}); every band x k is a row",
+    )
+    b.add_argument(
+        "--persist-window",
+        type=positive_int,
+        default=None,
+        help="n >= every k: k of the last n steps (default n = k, consecutive)",
+    )
     b.add_argument("--seed", type=count, default=0, help="dataset seed (when it is generated)")
     b.add_argument(
         "--model-seed",
@@ -314,7 +420,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--train", type=count, default=100, help="sizes used when the dataset is generated"
     )
-    b.add_argument("--calib", type=count, default=30)
+    b.add_argument(
+        "--calib",
+        type=count,
+        default=None,
+        help="calibration episodes when generated (default: max(30, the size at which α's "
+        "threshold leaves 2 calibration maxima above it), 30 at α = 0.1, 59 at α = 0.05)",
+    )
     b.add_argument("--test-per-mode", type=count, default=10)
     b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
     b.add_argument("--workers", type=positive_int, default=1)

@@ -178,20 +178,28 @@ def _rate(k: int, n: int) -> float:
 
 
 def evaluate_scores(
-    episodes: Sequence[Any], scores: Sequence[np.ndarray], threshold: float
+    episodes: Sequence[Any],
+    scores: Sequence[np.ndarray],
+    threshold: float,
+    decisions: Sequence[np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Overall, per-failure and per-benign metrics for scored episodes.
 
     Args:
         episodes: Episodes (anything with ``labels``, ``onset_step``, ``failure``, ``benign``, ``fps``).
-        scores: (T_i,) score per episode.
-        threshold: Conformal η; decisions are ``score > η``.
+        scores: (T_i,) score per episode (AUPR and max-MCC rank these).
+        threshold: Conformal η; decisions are ``score > η`` unless ``decisions`` is given.
+        decisions: (T_i,) bool alarms per episode, e.g. a calibrator's banded or persistent
+            rule (``ConformalCalibrator.decide``); TPR/TNR/MCC and the episode outcomes use
+            them, AUPR and max-MCC still rank the raw scores.
 
     Returns:
         ``{"step": {...}, "episode": {...}, "per_failure": {mode: {"step", "episode"}},
         "per_benign": {variation: {"step", "episode"}}}``.
     """
-    decisions = [np.asarray(s) > threshold for s in scores]
+    if decisions is None:
+        decisions = [np.asarray(s) > threshold for s in scores]
+    decisions = [np.asarray(d, dtype=bool) for d in decisions]
     first = [int(np.argmax(d)) if d.any() else None for d in decisions]
 
     def block(idx: list[int]) -> dict[str, Any]:

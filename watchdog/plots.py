@@ -103,9 +103,15 @@ def episode_outcomes(path: Path, records: Sequence[dict[str, Any]], alpha: float
 
 
 def score_trace(
-    path: Path, episode: Episode, score: np.ndarray, threshold: float, detector: str
+    path: Path,
+    episode: Episode,
+    score: np.ndarray,
+    threshold: float,
+    detector: str,
+    ylabel: str = "failure score",
 ) -> None:
-    """Score vs time with the CP threshold and the injection onset (paper Fig. 3)."""
+    """Score (or a calibrator's statistic W) vs time with the CP threshold and the injection
+    onset (paper Fig. 3)."""
     plt = _plt()
     t = np.arange(episode.T) / episode.fps
     fig, ax = plt.subplots(figsize=(6, 3))
@@ -126,9 +132,7 @@ def score_trace(
         ax.axvline(
             episode.onset_step / episode.fps, color="k", ls=":", lw=1.2, label="injection onset"
         )
-    ax.set(
-        xlabel="time [s]", ylabel="failure score", title=f"{episode.failure}: {episode.episode_id}"
-    )
+    ax.set(xlabel="time [s]", ylabel=ylabel, title=f"{episode.failure}: {episode.episode_id}")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -155,3 +159,124 @@ def few_shot_curve(path: Path, curve: dict[str, dict[int, list[float]]]) -> None
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+#: Colours of the controller phases (watchdog.calibration.PHASE_EVENTS), stable across panels.
+PHASE_COLOURS = {
+    "start": "tab:gray",
+    "reach": "tab:blue",
+    "carry": "tab:green",
+    "carry_empty": "tab:olive",
+    "release": "tab:orange",
+    "dropped": "tab:red",
+    "done": "tab:purple",
+    "unknown": "black",
+}
+
+
+def calibration_maxima(path: Path, peaks: dict[str, dict[str, dict[str, Any]]]) -> None:
+    """Where each calibrated threshold comes from (issue 16, item 1).
+
+    One panel per detector (row) and operating point (column): each calibration episode's
+    maximum statistic against its progress (step of the maximum / (T − 1)), coloured by the
+    controller phase at that step; the dashed line is η, and the maxima at or above it
+    (the ones that set it) are ringed.
+
+    Args:
+        peaks: ``{detector: {point label: {"threshold", "episodes": [calibration_peaks
+            records]}}}`` (``results.json``'s ``calibration_peaks``).
+    """
+    plt = _plt()
+    dets = list(peaks)
+    cols = max((len(v) for v in peaks.values()), default=1)
+    fig, axes = plt.subplots(
+        max(1, len(dets)),
+        cols,
+        figsize=(3.6 * cols, 2.6 * max(1, len(dets))),
+        squeeze=False,
+    )
+    seen: dict[str, Any] = {}
+    for r, det in enumerate(dets):
+        for c in range(cols):
+            ax = axes[r][c]
+            items = list(peaks[det].items())
+            if c >= len(items):
+                ax.axis("off")
+                continue
+            label, entry = items[c]
+            eps = entry["episodes"]
+            x = np.array([e["progress"] for e in eps], dtype=float)
+            y = np.array([e["value"] for e in eps], dtype=float)
+            phases = [str(e["phase"]) for e in eps]
+            for ph in dict.fromkeys(phases):
+                m = np.array([p == ph for p in phases])
+                h = ax.scatter(x[m], y[m], s=18, color=PHASE_COLOURS.get(ph, "black"), label=ph)
+                seen.setdefault(ph, h)
+            top = np.array([bool(e["sets_threshold"]) for e in eps])
+            ax.scatter(x[top], y[top], s=70, facecolors="none", edgecolors="red", lw=1)
+            thr = entry.get("threshold")
+            if thr is not None:
+                ax.axhline(thr, color="red", ls="--", lw=1)
+            ax.set_title(label, fontsize=8)
+            ax.set_xlim(-0.02, 1.02)
+            if r == len(dets) - 1:
+                ax.set_xlabel("progress of the maximum (step / (T − 1))", fontsize=8)
+            if c == 0:
+                ax.set_ylabel("episode max statistic", fontsize=8)
+            ax.tick_params(labelsize=7)
+    fig.suptitle(
+        "Calibration maxima by controller phase (red: η and the maxima that set it)", fontsize=9
+    )
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="lower center", ncol=len(seen), fontsize=8)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def alpha_sweep(
+    path: Path, sweeps: dict[str, dict[str, list[dict[str, Any]]]], alpha: float
+) -> None:
+    """Operating characteristic as α sweeps (issue 16, item 5).
+
+    Left: episode detection rate against the nominal false-alarm rate; right: median
+    detection delay against it. One line per detector and operating point, through the α
+    grid in order (``results.json``'s ``alpha_sweep`` holds α of each point); the
+    benchmark's α is ringed.
+    """
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    styles = ("-", "--", ":", "-.")
+    for d, by_point in enumerate(sweeps.values()):
+        colour = f"C{d % 10}"  # one colour per detector, one line style per operating point
+        for p, (label, rows) in enumerate(by_point.items()):
+            far = np.array([_num(r["nominal_false_alarm_rate"]) for r in rows])
+            dr = np.array([_num(r["detection_rate"]) for r in rows])
+            delay = np.array([_num(r["median_delay_s"]) for r in rows])
+            style = {"color": colour, "ls": styles[p % len(styles)], "marker": "o", "ms": 3}
+            ax1.plot(far, dr, lw=1.2, label=label, **style)
+            ax2.plot(far, delay, lw=1.2, **style)
+            for i in [i for i, r in enumerate(rows) if abs(r["alpha"] - alpha) < 1e-12]:
+                ax1.plot(far[i], dr[i], "o", ms=9, mfc="none", color=colour)
+                ax2.plot(far[i], delay[i], "o", ms=9, mfc="none", color=colour)
+    ax1.set(
+        xlabel="nominal false-alarm rate",
+        ylabel="episode detection rate",
+        xlim=(-0.02, 1.02),
+        ylim=(-0.02, 1.02),
+        title="Detection vs false alarms as α sweeps",
+    )
+    ax2.set(
+        xlabel="nominal false-alarm rate",
+        ylabel="median delay [s]",
+        xlim=(-0.02, 1.02),
+        title=f"Delay vs false alarms (ring: α = {alpha})",
+    )
+    ax1.legend(fontsize=6, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)

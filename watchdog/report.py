@@ -46,7 +46,28 @@ window.addEventListener('load', function () {
 """
 
 
-_FIGURES = ("pr_curves.png", "metrics_bars.png", "episode_outcomes.png", "few_shot.png")
+_FIGURES = (
+    "pr_curves.png",
+    "metrics_bars.png",
+    "episode_outcomes.png",
+    "alpha_sweep.png",
+    "few_shot.png",
+)
+
+_FIGURE_CAPTIONS = {
+    "alpha_sweep.png": "alpha_sweep.png: episode detection rate and median delay against the "
+    "nominal false-alarm rate as α sweeps, per detector and operating point (scores computed "
+    "once; ring: the benchmark's α)",
+    "calibration_maxima.png": "calibration_maxima.png: each calibration episode's maximum "
+    "statistic against progress, coloured by controller phase; dashed: η, ringed: the maxima "
+    "that set it",
+}
+
+
+def _figure(rel: str, wide: bool = False) -> str:
+    text = html.escape(_FIGURE_CAPTIONS.get(rel, rel))
+    style = " style='width:100%'" if wide else ""
+    return f"<figure{style}><img src='{rel}' alt='{rel}'><figcaption>{text}</figcaption></figure>"
 
 
 def _legend() -> str:
@@ -137,13 +158,15 @@ def build_report(results_dir: Path) -> Path:
     figs = [p for p in _FIGURES if (d / p).is_file()]
     if figs:
         parts.append("<h2>Plots</h2><div class='grid'>")
-        parts += [
-            f"<figure><img src='{f}' alt='{f}'><figcaption>{f}</figcaption></figure>" for f in figs
-        ]
+        parts += [_figure(f) for f in figs]
         parts.append("</div>")
     traces = sorted((d / "traces").glob("*.png")) if (d / "traces").is_dir() else []
-    if traces:
+    maxima = (d / "calibration_maxima.png").is_file()
+    if traces or maxima:
+        # where the threshold comes from, next to the traces it is drawn on (issue 16, item 1)
         parts.append("<h2>Score vs time (best detector), per mode</h2><div class='grid'>")
+        if maxima:
+            parts.append(_figure("calibration_maxima.png", wide=True))
         for t in traces:
             rel = t.relative_to(d).as_posix()
             parts.append(

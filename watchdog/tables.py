@@ -151,3 +151,59 @@ def per_mode_table(
 def legend(columns: Sequence[Column] = COLUMNS) -> str:
     """A Markdown bullet list: each column label and what it measures."""
     return "\n".join(f"- **{c.label}**: {c.description}" for c in columns)
+
+
+def point_label(record: dict[str, Any]) -> str:
+    """``detector`` for the paper's rule (band max, k = 1), else ``detector [band, k=K]``.
+
+    ``k=K`` means K consecutive steps above the band, ``K/N`` K of the last N.
+    """
+    band, k = record.get("band", "max"), int(record.get("persist", 1))
+    n = int(record.get("persist_window") or k)
+    if band == "max" and k == 1:
+        return _detector(record)
+    rule = f"k={k}" if n == k else f"{k}/{n}"
+    return f"{_detector(record)} [{band}, {rule}]"
+
+
+#: Columns of :func:`operating_table` after the per-mode detection rates.
+OPERATING_COLUMNS: tuple[Column, ...] = tuple(
+    c
+    for c in COLUMNS
+    if c.key in ("detection_rate", "early_alarm_rate", "nominal_false_alarm_rate")
+)
+_DELAY = next(c for c in COLUMNS if c.key == "median_delay_s")
+
+
+def operating_table(records: Sequence[dict[str, Any]]) -> str:
+    """One row per detector and operating point (band, persistence): the episode detection
+    rate overall and per failure mode, the early-alarm and nominal false-alarm rates, the
+    false-alarm rate of each benign variation, and the median delay (issue 16's goal table).
+
+    The per-mode cells are the ``det.`` column of each ``per_failure`` block and the per-benign
+    cells the ``FAR benign`` column of each ``per_benign`` block, so their meaning is that of
+    :data:`COLUMNS`.
+    """
+    det = next(c for c in COLUMNS if c.key == "detection_rate")
+    far_b = next(c for c in COLUMNS if c.key == "benign_false_alarm_rate")
+    modes = sorted({m for r in records for m in r.get("per_failure", {})})
+    benign = sorted({b for r in records for b in r.get("per_benign", {}) if b != "none"})
+    names = [
+        "detector",
+        "band",
+        "k",
+        *(c.label for c in OPERATING_COLUMNS),
+        *(f"{det.label} {m}" for m in modes),
+        *(f"FAR {b}" for b in benign),
+        _DELAY.label,
+    ]
+    lines = ["| " + " | ".join(names) + " |", "|" + "|".join("---" for _ in names) + "|"]
+    for r in records:
+        k, n = int(r.get("persist", 1)), int(r.get("persist_window") or r.get("persist", 1))
+        cells = [_detector(r), str(r.get("band", "max")), str(k) if n == k else f"{k}/{n}"]
+        cells += [_fmt(cell(r, c)) for c in OPERATING_COLUMNS]
+        cells += [_fmt(cell(r.get("per_failure", {}).get(m, {}), det)) for m in modes]
+        cells += [_fmt(cell(r.get("per_benign", {}).get(b, {}), far_b)) for b in benign]
+        cells.append(_fmt(cell(r, _DELAY)))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
