@@ -158,13 +158,16 @@ def build_report(results_dir: Path) -> Path:
     figs = [p for p in _FIGURES if (d / p).is_file()]
     if figs:
         parts.append("<h2>Plots</h2><div class='grid'>")
-        parts += [_figure(f) for f in figs]
+        parts += [_figure(f, wide=f == "alpha_sweep.png") for f in figs]
         parts.append("</div>")
     traces = sorted((d / "traces").glob("*.png")) if (d / "traces").is_dir() else []
     maxima = (d / "calibration_maxima.png").is_file()
     if traces or maxima:
         # where the threshold comes from, next to the traces it is drawn on (issue 16, item 1)
-        parts.append("<h2>Score vs time (best detector), per mode</h2><div class='grid'>")
+        parts.append(
+            "<h2>Where the threshold comes from; Score vs time (best detector), per mode</h2>"
+            "<div class='grid'>"
+        )
         if maxima:
             parts.append(_figure("calibration_maxima.png", wide=True))
         for t in traces:
