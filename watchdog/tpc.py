@@ -6,6 +6,10 @@ Three detectors share this module, for the paper's Table 2 ablation:
 * ``tpc-proj``  :class:`TPCProjection`, the orthogonal-projection score alone (Eq. 5-7),
 * ``tpc-corr``  :class:`TPCCorrelation`, the relational correlation penalty alone (Eq. 8-9).
 
+The timing-aware variant ``tpc-time`` (not in the paper; :mod:`watchdog.tpc_time`) is the fourth
+row of that ablation: the same per-entity, leave-one-out-normalised distance, to the experts at
+the aligned progress instead of to their timing-free polylines.
+
 Online form (what ``score()[t]`` is)
 ------------------------------------
 The paper scores a whole trajectory; the monitor needs ``S_t`` from steps ``0..t`` only (B.4.3).
