@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.metadata
 import os
 import zipfile
 from collections.abc import Mapping
@@ -41,14 +42,41 @@ DETECTOR_MODULES: dict[str, str] = {
 }
 
 
+#: Entry-point group through which an installed package registers its own detectors, e.g.
+#: ``[project.entry-points."watchdog.detectors"] my-det = "my_pkg.module:MyDetector"``; the
+#: object must be a BaseDetector subclass whose ``name`` is the entry point's name. Built-in
+#: names take precedence over a plugin's.
+ENTRY_POINT_GROUP = "watchdog.detectors"
+
+
+def _plugins() -> dict[str, importlib.metadata.EntryPoint]:
+    eps = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    return {ep.name: ep for ep in eps if ep.name not in DETECTOR_MODULES}
+
+
 def detector_names() -> list[str]:
-    return list(DETECTOR_MODULES)
+    return list(DETECTOR_MODULES) + sorted(_plugins())
+
+
+def _plugin_class(name: str, ep: importlib.metadata.EntryPoint) -> type[BaseDetector]:
+    where = f"detector {name!r} (entry point {ep.value!r} of group {ENTRY_POINT_GROUP!r})"
+    try:
+        obj = ep.load()
+    except ImportError as exc:
+        raise NotAvailableError(f"{where} cannot be imported: {exc}") from None
+    if not (isinstance(obj, type) and issubclass(obj, BaseDetector)) or obj.name != name:
+        raise ConfigError(f"{where}: not a BaseDetector subclass whose name is {name!r}")
+    return obj
 
 
 def detector_class(name: str) -> type[BaseDetector]:
-    """The class registered under ``name``."""
+    """The class registered under ``name`` (built in, or a ``watchdog.detectors`` entry point)."""
     if name not in DETECTOR_MODULES:
-        raise UnknownNameError(f"unknown detector {name!r}; known: {', '.join(DETECTOR_MODULES)}")
+        plugins = _plugins()
+        if name in plugins:
+            return _plugin_class(name, plugins[name])
+        known = ", ".join([*DETECTOR_MODULES, *sorted(plugins)])
+        raise UnknownNameError(f"unknown detector {name!r}; known: {known}")
     try:
         module = importlib.import_module(DETECTOR_MODULES[name])
     except ImportError as exc:
