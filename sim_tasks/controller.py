@@ -12,6 +12,11 @@ Moves follow a minimum-jerk profile towards a goal that may move (the object on 
 is re-evaluated every control step, predicted forward by the object's current velocity to the
 phase's end. Durations are distance-based and divided by ``plan.speed``.
 
+The controller only *computes* commands (:meth:`ScriptedController.command`, the 5-vector of
+an episode's ``actions``); :func:`apply_command` applies one to the gripper with the grasp rule
+every policy obeys (closing on an object welds it, opening releases it), so the scripted expert
+and a learned policy act on the simulator through the same interface (issue #19).
+
 Injector hooks: :attr:`phase` says what the controller is doing (e.g. ``phase.name == "carry"``
 and ``phase.obj == "fork"``), :meth:`drop` lets go mid-task, and :attr:`next_task` says which
 plan tasks may still be edited.
@@ -43,6 +48,35 @@ _MOVE_MIN = 0.7
 _WAIT_TIMEOUT = 8.0
 _PLACE_CLEARANCE = 0.004  # released this far above the target so the object settles, metres
 _LAG = 0.04  # s; the hand trails the mocap target by about this (weld solref) when tracking
+#: A commanded finger opening below this (metres) is a closing command: it welds an object both
+#: fingers touch; at or above it, a held object is released. The scripted plan commands 0 to close
+#: and ``task.open_width`` (> this) otherwise.
+GRASP_CLOSE_BELOW = 0.01
+
+
+def apply_command(gripper: Any, action: np.ndarray) -> tuple[str, str] | None:
+    """Apply one control command to the gripper, with the grasp rule.
+
+    Args:
+        gripper: The scene's :class:`~sim_tasks.gripper.Gripper`.
+        action: (5,) mocap x, y, z (m), mocap yaw (rad), total finger opening command (m).
+
+    Returns:
+        ``("grasp", obj)`` when a closing command welded ``obj`` (both fingers touch it, objects
+        tried in entity order), ``("release", obj)`` when an opening command let go of it, else
+        None.
+    """
+    x, y, z, yaw, opening = (float(v) for v in action)
+    gripper.command((x, y, z), yaw, opening)
+    if opening < GRASP_CLOSE_BELOW:
+        if gripper.holding is None:
+            for obj in gripper.objects:
+                if all(gripper.touching(obj)):
+                    gripper.attach(obj)
+                    return ("grasp", obj)
+        return None
+    obj = gripper.release()
+    return None if obj is None else ("release", obj)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,8 +275,7 @@ class ScriptedController:
         elif name == "carry":
             self._yaw_goal = self._place_yaw(task)
         elif name == "release":
-            self.gripper.release()
-            self._log("release", task.obj)
+            self._log("release", task.obj)  # the opening command releases (apply_command)
         elif name == "lift" and self.gripper.holding is None:
             self._log("grasp_missed", task.obj)
 
@@ -264,18 +297,31 @@ class ScriptedController:
             return self._in_region(task) or self._t >= self._T
         return self._t >= self._T - 1e-9
 
-    def update(self, step: int) -> None:
-        """Compute and apply this control step's mocap pose and finger command."""
+    def command(self, step: int) -> np.ndarray:
+        """This control step's (5,) command: mocap xyz, mocap yaw, finger opening.
+
+        Advances the phase machine (reading the scene's state) but leaves the simulator alone:
+        :func:`apply_command` applies the command, then :meth:`applied` tells the controller
+        what the grasp rule did. Once :attr:`done` the last command is held.
+        """
         self._step = step
-        if self._done:
-            return
-        if self._name == "start" or self._phase_finished():
+        if not self._done and (self._name == "start" or self._phase_finished()):
             self._advance()
-            if self._done:
-                return
-        self._t += self.dt
-        self._track()
-        self.gripper.command(self._pos, self._yaw, self._opening)
+        if not self._done:
+            self._t += self.dt
+            self._track()
+        return np.array([*self._pos, self._yaw, self._opening])
+
+    def applied(self, result: tuple[str, str] | None) -> None:
+        """Note what :func:`apply_command` did with this step's command (before the physics)."""
+        if result is not None and result[0] == "grasp":
+            obj = result[1]
+            self._hand_obj_dz = float(self.gripper.position[2] - self.scene.body_pos(obj)[2])
+            self._log("grasp", obj)
+
+    def update(self, step: int) -> None:
+        """Compute and apply this control step's command (:meth:`command`, :func:`apply_command`)."""
+        self.applied(apply_command(self.gripper, self.command(step)))
 
     def _advance(self) -> None:
         while True:
@@ -341,14 +387,6 @@ class ScriptedController:
         assert task is not None
         held_phase = name in ("lift", "carry", "lower")
         if name == "close" or (held_phase and not self._dropped):
-            self._opening = 0.0
+            self._opening = 0.0  # the weld engages when both fingers touch (apply_command)
         else:
             self._opening = task.open_width
-        if (
-            name == "close"
-            and self.gripper.holding is None
-            and all(self.gripper.touching(task.obj))
-        ):
-            self.gripper.attach(task.obj)
-            self._hand_obj_dz = float(self.gripper.position[2] - self.scene.body_pos(task.obj)[2])
-            self._log("grasp", task.obj)

@@ -3,12 +3,18 @@
 Rollout loop, per control step ``k`` (``scene.control_dt`` apart)::
 
     record a frame if one is due     (at k = 0 and then every 1/fps s)
-    controller.update(k)             (mocap pose, finger command, weld on closure / release)
+    a = controller.command(k)        (the scripted expert's command, or a policy's action)
+    apply_command(gripper, a)        (mocap pose, finger command, weld on closure / release)
     for cb in step_callbacks: cb(k, ctx)
     scene.step()                     (control_substeps physics steps)
 
 It stops ``scene.settle_s`` after the controller is done (or at ``scene.max_duration_s``) and
 always records the final state as the last frame.
+
+The loop lives in :class:`Simulation`, one control step per :meth:`Simulation.act` call, so
+:func:`rollout` (the scripted expert's actions) and the Gymnasium environments of
+:mod:`sim_tasks.envs` (any policy's actions) run the very same code: an environment driven by
+``ExpertPolicy`` reproduces ``rollout``'s episodes bit for bit.
 
 Hooks for failure injectors and benign variations (none of them needs a scene edit):
 
@@ -42,7 +48,7 @@ from watchdog.episode import Episode, forward_fill
 from watchdog.errors import ConfigError
 
 from .camera import PinholeCamera
-from .controller import PhaseInfo, ScriptedController
+from .controller import PhaseInfo, ScriptedController, apply_command
 from .errors import SimError
 from .mjcf import SceneVariation
 from .plan import Plan
@@ -214,161 +220,312 @@ def rollout(
         finger opening, holding]; ``meta`` holds the camera, sampled params, plan, events,
         success and the positions' source.
     """
-    H, W = (int(v) for v in image_size)
-    if H <= 0 or W <= 0 or H > 640 or W > 640:
-        raise ConfigError(f"rollout: image_size {tuple(image_size)} must be within 1..640 pixels")
-    fps = float(scene.default_fps if fps is None else fps)
-    if not (math.isfinite(fps) and 0 < fps <= 1.0 / scene.control_dt + 1e-9):
-        raise ConfigError(f"rollout: fps {fps} must be in (0, {1.0 / scene.control_dt:g}]")
-    if video_path is not None and not render:
-        raise ConfigError(f"rollout: video_path={str(video_path)!r} needs render=True")
-    if max_frames is not None and max_frames < 1:
-        raise ConfigError(f"rollout: max_frames must be >= 1, got {max_frames}")
-    if min_mask_pixels < 1:
-        raise ConfigError(f"rollout: min_mask_pixels must be >= 1, got {min_mask_pixels}")
-    if variation is not None:
-        scene = scene.with_variation(variation)
+    sim = Simulation(
+        scene,
+        seed,
+        render=render,
+        image_size=image_size,
+        fps=fps,
+        video_path=video_path,
+        plan_hook=plan_hook,
+        step_callbacks=step_callbacks,
+        variation=variation,
+        on_frame=on_frame,
+        shadows=shadows,
+        min_mask_pixels=min_mask_pixels,
+        max_frames=max_frames,
+        episode_id=episode_id,
+        on_record=on_record,
+    )
+    try:
+        while not sim.finished:
+            assert sim.expert_action is not None  # set whenever the episode goes on
+            sim.act(sim.expert_action)
+        return sim.episode()
+    finally:
+        sim.close()
 
-    params = scene.reset(scene_rng(seed))
-    plan = scene.make_plan()
-    if plan_hook is not None:
-        edited = plan_hook(plan, scene)
-        plan = plan if edited is None else edited
-        if not isinstance(plan, Plan):
-            raise SimError(f"plan_hook returned {type(plan).__name__}, expected Plan or None")
-    plan.validate(scene.objects)
 
-    controller = ScriptedController(scene, plan)
-    events = controller.events
-    ctx = StepContext(scene, controller, 0, events)
-    cam = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
-    renderer = _renderer(scene, H, W, shadows) if render else None
-    writer = _video_writer(os.fspath(video_path), H, W, fps) if video_path is not None else None
+class Simulation:
+    """One episode of a scene, advanced one control step at a time (the rollout loop).
 
-    world: list[np.ndarray] = []
-    mask_xy: list[np.ndarray] = []
-    mask_n: list[np.ndarray] = []
-    actions: list[np.ndarray] = []
-    proprio: list[np.ndarray] = []
+    Construction validates the arguments (as :func:`rollout` documents them), resets the scene
+    from ``scene_rng(seed)``, applies the plan hook, starts the scripted controller and records
+    frame 0. Then, until :attr:`finished`, each :meth:`act` applies one (5,) command with the
+    grasp rule, runs the step callbacks and the physics, and records the next frame when one is
+    due. :meth:`episode` records the final state and returns the Episode.
 
-    C = len(scene.entity_names)
-    last_seen = np.zeros((C, 2))  # causal forward fill for on_record
+    Attributes:
+        scene: The scene (with the variation applied).
+        controller: The scripted controller; it runs every step, whoever acts, so
+            :attr:`expert_action` and ``controller.phase`` are always the expert's.
+        expert_action: (5,) the scripted expert's command for the current step (None once
+            finished).
+        step: The control step the next :meth:`act` simulates.
+        frame: Frames recorded so far.
+        recorded: Whether the last :meth:`act` (or the construction) recorded a frame.
+        last_observation: (positions (C, 2), valid (C,)) of the last recorded frame, causally
+            filled as ``on_record`` sees it (camera projection, or mask centroids when rendering).
+        finished: The episode is over (settled, time or frame limit, or a safe stop).
+        truncated: It ended without the controller settling (limit or safe stop).
+    """
 
-    def record() -> bool:
+    def __init__(
+        self,
+        scene: Scene,
+        seed: int,
+        *,
+        render: bool = False,
+        image_size: tuple[int, int] = (256, 256),
+        fps: float | None = None,
+        video_path: str | os.PathLike[str] | None = None,
+        plan_hook: PlanHook | None = None,
+        step_callbacks: Sequence[StepCallback] = (),
+        variation: SceneVariation | None = None,
+        on_frame: FrameCallback | None = None,
+        shadows: bool = False,
+        min_mask_pixels: int = 4,
+        max_frames: int | None = None,
+        episode_id: str | None = None,
+        on_record: RecordCallback | None = None,
+    ) -> None:
+        H, W = (int(v) for v in image_size)
+        if H <= 0 or W <= 0 or H > 640 or W > 640:
+            raise ConfigError(
+                f"rollout: image_size {tuple(image_size)} must be within 1..640 pixels"
+            )
+        fps = float(scene.default_fps if fps is None else fps)
+        if not (math.isfinite(fps) and 0 < fps <= 1.0 / scene.control_dt + 1e-9):
+            raise ConfigError(f"rollout: fps {fps} must be in (0, {1.0 / scene.control_dt:g}]")
+        if video_path is not None and not render:
+            raise ConfigError(f"rollout: video_path={str(video_path)!r} needs render=True")
+        if max_frames is not None and max_frames < 1:
+            raise ConfigError(f"rollout: max_frames must be >= 1, got {max_frames}")
+        if min_mask_pixels < 1:
+            raise ConfigError(f"rollout: min_mask_pixels must be >= 1, got {min_mask_pixels}")
+        if variation is not None:
+            scene = scene.with_variation(variation)
+        self.scene, self.seed, self.fps, self.image_size = scene, int(seed), fps, (H, W)
+        self._render, self._min_mask, self._max_frames = render, min_mask_pixels, max_frames
+        self._episode_id, self._on_record, self._on_frame = episode_id, on_record, on_frame
+        self._callbacks = tuple(step_callbacks)
+        self._video_path = None if video_path is None else os.fspath(video_path)
+
+        self.params = scene.reset(scene_rng(seed))
+        plan = scene.make_plan()
+        if plan_hook is not None:
+            edited = plan_hook(plan, scene)
+            plan = plan if edited is None else edited
+            if not isinstance(plan, Plan):
+                raise SimError(f"plan_hook returned {type(plan).__name__}, expected Plan or None")
+        plan.validate(scene.objects)
+        self.plan = plan
+
+        self.controller = ScriptedController(scene, plan)
+        self.events = self.controller.events
+        self.ctx = StepContext(scene, self.controller, 0, self.events)
+        self.camera = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
+        self._renderer = _renderer(scene, H, W, shadows) if render else None
+        self._writer = _video_writer(self._video_path, H, W, fps) if self._video_path else None
+        if self._writer is not None:
+            self._writer.__enter__()
+
+        self._world: list[np.ndarray] = []
+        self._mask_xy: list[np.ndarray] = []
+        self._mask_n: list[np.ndarray] = []
+        self._actions: list[np.ndarray] = []
+        self._proprio: list[np.ndarray] = []
+        self._last_seen = np.zeros((len(scene.entity_names), 2))  # causal forward fill
+        self.last_observation: tuple[np.ndarray, np.ndarray] | None = None
+
+        dt = scene.control_dt
+        self._max_steps = round(scene.max_duration_s / dt)
+        self._settle_steps = round(scene.settle_s / dt)
+        self._done_at: int | None = None
+        self.step = 0
+        self.frame = 0
+        self._steps_done = 0  # control steps simulated so far
+        self._stamped = 0  # events[:stamped] carry their frame index
+        self.truncated = True
+        self.stopped_at: int | None = None  # frame at which on_record (or stop()) stopped it
+        self.finished = False
+        self.recorded = False
+        self.expert_action: np.ndarray | None = None
+        self._episode: Episode | None = None
+        self._begin_step()
+
+    # ----------------------------------------------------------------- the loop
+    def _begin_step(self) -> None:
+        """Start control step ``self.step``: record a frame if one is due, ask the expert."""
+        self.recorded = False
+        if self.step >= self._max_steps:
+            self.finished = True
+            return
+        if self.step * self.scene.control_dt >= self.frame / self.fps - 1e-9:
+            if self._max_frames is not None and self.frame >= self._max_frames - 1:
+                self.finished = True  # the final record is frame max_frames - 1
+                return
+            stop = self._record()
+            self.recorded = True
+            self.frame += 1
+            if stop:
+                self.stopped_at = self.frame - 1
+                self.finished = True
+                return
+        self.expert_action = self.controller.command(self.step)
+
+    def act(self, action: np.ndarray) -> None:
+        """Simulate the current control step under ``action`` ((5,) mocap xyz, yaw, opening)."""
+        if self.finished:
+            raise SimError("Simulation.act: the episode is finished")
+        step = self.step
+        self.ctx.frame, self.ctx.step = self.frame, step
+        self.controller.applied(apply_command(self.scene.gripper, action))
+        for cb in self._callbacks:
+            cb(step, self.ctx)
+        while self._stamped < len(self.events):  # stamp events with the first frame showing them
+            self.events[self._stamped].setdefault("frame", self.frame)
+            self._stamped += 1
+        self.scene.step()
+        self._steps_done = step + 1
+        self.expert_action = None
+        if self.controller.done:
+            if self._done_at is None:
+                self._done_at = step
+            elif step - self._done_at >= self._settle_steps:
+                self.truncated = False
+                self.finished = True
+                return
+        self.step = step + 1
+        self._begin_step()
+
+    @property
+    def n_recorded(self) -> int:
+        """Frames recorded so far (the final-state record included once finished)."""
+        return len(self._world)
+
+    def last_record(self) -> dict[str, np.ndarray]:
+        """The physical arrays of the last recorded frame: world_positions (C, 3), actions (5,),
+        proprio (6,)."""
+        return {
+            "world_positions": self._world[-1],
+            "actions": self._actions[-1],
+            "proprio": self._proprio[-1],
+        }
+
+    def stop(self) -> None:
+        """Safe stop at the last recorded frame (as ``on_record`` returning True does)."""
+        if not self.finished:
+            self.stopped_at = self.frame - 1
+            self.finished = True
+
+    def _record(self) -> bool:
         """Record one frame; True when ``on_record`` asks to stop."""
-        world.append(scene.observe())
-        actions.append(scene.gripper.action())
-        proprio.append(scene.gripper.proprio())
+        scene = self.scene
+        self._world.append(scene.observe())
+        self._actions.append(scene.gripper.action())
+        self._proprio.append(scene.gripper.proprio())
+        renderer = self._renderer
         if renderer is not None:
             renderer.update(scene.data)
             rgb = renderer.render_rgb()
-            cent, counts, ent_img = renderer.entity_centroids(with_image=on_frame is not None)
-            mask_xy.append(cent)
-            mask_n.append(counts)
-            if writer is not None:
-                writer.add_image(rgb)
-            if on_frame is not None:
+            cent, counts, ent_img = renderer.entity_centroids(with_image=self._on_frame is not None)
+            self._mask_xy.append(cent)
+            self._mask_n.append(counts)
+            if self._writer is not None:
+                self._writer.add_image(rgb)
+            if self._on_frame is not None:
                 assert ent_img is not None
-                on_frame(len(world) - 1, rgb, ent_img)
-        if on_record is None:
-            return False
-        if renderer is not None:
-            raw_f, valid_f = mask_xy[-1], mask_n[-1] >= min_mask_pixels
+                self._on_frame(len(self._world) - 1, rgb, ent_img)
+            raw_f, valid_f = self._mask_xy[-1], self._mask_n[-1] >= self._min_mask
         else:
             # (C, 3) @ (3, 3) per frame: numpy's matmul runs the same kernel per 2-D slice as
-            # the episode-wide projection below, so the values agree bit for bit
-            raw_f, valid_f = cam.project(world[-1])
-        last_seen[valid_f] = raw_f[valid_f]
-        return bool(on_record(len(world) - 1, last_seen.copy(), valid_f.copy()))
+            # the episode-wide projection in episode(), so the values agree bit for bit
+            raw_f, valid_f = self.camera.project(self._world[-1])
+        self._last_seen[valid_f] = raw_f[valid_f]
+        self.last_observation = (self._last_seen.copy(), valid_f.copy())
+        if self._on_record is None:
+            return False
+        return bool(self._on_record(len(self._world) - 1, *self.last_observation))
 
-    dt = scene.control_dt
-    max_steps = round(scene.max_duration_s / dt)
-    settle_steps = round(scene.settle_s / dt)
-    done_at: int | None = None
-    frame = 0
-    steps_done = 0  # control steps simulated so far
-    stamped = 0  # events[:stamped] carry their frame index
-    truncated = True
-    stopped_at: int | None = None  # frame at which on_record asked to stop
-    try:
-        if writer is not None:
-            writer.__enter__()
-        for step in range(max_steps):
-            if step * dt >= frame / fps - 1e-9:
-                if max_frames is not None and frame >= max_frames - 1:
-                    break  # the final record below is frame max_frames - 1
-                stop = record()
-                frame += 1
-                if stop:
-                    stopped_at = frame - 1
-                    break
-            ctx.frame, ctx.step = frame, step
-            controller.update(step)
-            for cb in step_callbacks:
-                cb(step, ctx)
-            while stamped < len(events):  # stamp events with the first frame that can show them
-                events[stamped].setdefault("frame", frame)
-                stamped += 1
-            scene.step()
-            steps_done = step + 1
-            if controller.done:
-                if done_at is None:
-                    done_at = step
-                elif step - done_at >= settle_steps:
-                    truncated = False
-                    break
-        if stopped_at is None:
-            record()  # the final state
-        for ev in events:
-            ev.setdefault("frame", frame)
-    finally:
-        if writer is not None:
+    # ----------------------------------------------------------------- the result
+    def close(self) -> None:
+        """Close the video writer (idempotent)."""
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
             writer.__exit__(None, None, None)
 
-    world_a = np.stack(world)  # (T, C, 3)
-    if renderer is not None:
-        raw = np.stack(mask_xy)  # (T, C, 2), NaN where empty
-        valid = np.stack(mask_n) >= min_mask_pixels  # (T, C)
-        source = "mask"
-    else:
-        raw, valid = cam.project(world_a)  # (T, C, 2), (T, C)
-        source = "projection"
-    positions = forward_fill(np.where(valid[..., None], raw, np.nan), valid)
-    breakdown = scene.success_breakdown()
-    meta = {
-        "positions_source": source,
-        "camera": cam.to_json(),
-        "params": params,
-        "plan": plan.to_json(),  # as it stood at the end (step callbacks may edit it)
-        "events": events,
-        "success": all(breakdown.values()),
-        "success_breakdown": breakdown,
-        "class_names": list(scene.class_names),
-        "control_dt": dt,
-        "timestep": scene.timestep,
-        "control_steps": steps_done,
-        "truncated": truncated,
-        "stopped_at_frame": stopped_at,
-        "variation": None if scene.variation is None else scene.variation.to_json(),
-        "min_mask_pixels": min_mask_pixels if render else None,
-        "video_path": None if video_path is None else os.fspath(video_path),
-        "action_names": ["mocap_x", "mocap_y", "mocap_z", "mocap_yaw", "finger_opening_cmd"],
-        "proprio_names": ["palm_x", "palm_y", "palm_z", "palm_yaw", "finger_opening", "holding"],
-    }
-    return Episode(
-        task=scene.name,
-        entity_names=scene.entity_names,
-        entity_classes=np.asarray(scene.entity_classes),
-        positions=positions,
-        valid=valid,
-        labels=np.zeros(len(world), dtype=np.int8),
-        image_size=(H, W),
-        fps=fps,
-        benign=() if scene.variation is None else scene.variation.names(),
-        seed=int(seed),
-        episode_id=episode_id or f"{scene.name}-{seed}",
-        meta=meta,
-        world_positions=world_a,
-        actions=np.stack(actions),
-        proprio=np.stack(proprio),
-    )
+    def episode(self) -> Episode:
+        """Finish (final-state record unless safe-stopped) and return the Episode.
+
+        Call once :attr:`finished`; later calls return the same Episode.
+        """
+        if self._episode is not None:
+            return self._episode
+        if not self.finished:
+            raise SimError("Simulation.episode: the episode is not finished")
+        if self.stopped_at is None:
+            self._record()  # the final state
+            self.recorded = True
+        for ev in self.events:
+            ev.setdefault("frame", self.frame)
+        self.close()
+        self._episode = self._build()
+        return self._episode
+
+    def _build(self) -> Episode:
+        scene, (H, W) = self.scene, self.image_size
+        world_a = np.stack(self._world)  # (T, C, 3)
+        if self._renderer is not None:
+            raw = np.stack(self._mask_xy)  # (T, C, 2), NaN where empty
+            valid = np.stack(self._mask_n) >= self._min_mask  # (T, C)
+            source = "mask"
+        else:
+            raw, valid = self.camera.project(world_a)  # (T, C, 2), (T, C)
+            source = "projection"
+        positions = forward_fill(np.where(valid[..., None], raw, np.nan), valid)
+        breakdown = scene.success_breakdown()
+        meta = {
+            "positions_source": source,
+            "camera": self.camera.to_json(),
+            "params": self.params,
+            "plan": self.plan.to_json(),  # as it stood at the end (step callbacks may edit it)
+            "events": self.events,
+            "success": all(breakdown.values()),
+            "success_breakdown": breakdown,
+            "class_names": list(scene.class_names),
+            "control_dt": scene.control_dt,
+            "timestep": scene.timestep,
+            "control_steps": self._steps_done,
+            "truncated": self.truncated,
+            "stopped_at_frame": self.stopped_at,
+            "variation": None if scene.variation is None else scene.variation.to_json(),
+            "min_mask_pixels": self._min_mask if self._render else None,
+            "video_path": self._video_path,
+            "action_names": ["mocap_x", "mocap_y", "mocap_z", "mocap_yaw", "finger_opening_cmd"],
+            "proprio_names": [
+                "palm_x",
+                "palm_y",
+                "palm_z",
+                "palm_yaw",
+                "finger_opening",
+                "holding",
+            ],
+        }
+        return Episode(
+            task=scene.name,
+            entity_names=scene.entity_names,
+            entity_classes=np.asarray(scene.entity_classes),
+            positions=positions,
+            valid=valid,
+            labels=np.zeros(len(self._world), dtype=np.int8),
+            image_size=(H, W),
+            fps=self.fps,
+            benign=() if scene.variation is None else scene.variation.names(),
+            seed=self.seed,
+            episode_id=self._episode_id or f"{scene.name}-{self.seed}",
+            meta=meta,
+            world_positions=world_a,
+            actions=np.stack(self._actions),
+            proprio=np.stack(self._proprio),
+        )

@@ -1,0 +1,37 @@
+"""Gymnasium environments of the simulated tasks (issue #19).
+
+``import sim_tasks.envs`` registers ``watchdog/TableSetting-v0`` and
+``watchdog/ConveyorSorting-v0`` (:class:`WatchdogEnv`; keyword arguments: ``embodiment``,
+``camera``, ``image_size``, ``fps``, ``perception``, ``images``, ``variation``, ``max_frames``,
+``render_mode``). :class:`ExpertPolicy` is the scripted controller as a policy; the wrappers
+inject failures (:class:`InjectFailure`), watch the episode with a calibrated detector
+(:class:`Watchdog`) and write what ran (:class:`RecordEpisodes`). See docs/gym.md.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from .env import EMBODIMENTS, WatchdogEnv
+from .expert import ExpertPolicy, run_episode
+from .wrappers import InjectFailure, RecordEpisodes, Watchdog
+
+ENV_IDS = {
+    "table_setting": "watchdog/TableSetting-v0",
+    "conveyor_sorting": "watchdog/ConveyorSorting-v0",
+}
+
+for _task, _id in ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point="sim_tasks.envs.env:WatchdogEnv", kwargs={"task": _task})
+
+__all__ = [
+    "EMBODIMENTS",
+    "ENV_IDS",
+    "ExpertPolicy",
+    "InjectFailure",
+    "RecordEpisodes",
+    "Watchdog",
+    "WatchdogEnv",
+    "run_episode",
+]

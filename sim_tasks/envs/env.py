@@ -1,0 +1,304 @@
+"""``WatchdogEnv``: a Gymnasium environment around one scene's :class:`~sim_tasks.rollout.Simulation`.
+
+One environment step is one 60 Hz control step of the rollout loop (the same code
+:func:`~sim_tasks.rollout.rollout` runs), so an environment driven by
+:class:`~sim_tasks.envs.expert.ExpertPolicy` records exactly the Episode ``rollout`` returns
+(issue #19). The camera runs at the recording rate: the tracks of the observation are those of
+the last recorded frame (``info["recorded"]`` is True on the steps that record one), while the
+proprioception is read every step.
+
+Spaces (C entities, objects first, the gripper last; (H, W) the camera image)::
+
+    observation  Dict
+      tracks   Box(-0.5, [W-0.5, H-0.5], (C, 2), float64)  pixel centroids of the last frame,
+               causally forward-filled (an invalid entity holds its last valid position, 0
+               before its first): exactly what ``rollout(on_record=...)`` sees
+      valid    MultiBinary(C)          entity observed in that frame (projects inside the image,
+               or its mask has >= 4 pixels with ``perception="mask"``)
+      proprio  Box(-inf, inf, (6,))    palm x, y, z (m), palm yaw (rad), finger opening (m),
+               holding flag (the Episode's ``proprio``)
+      image    Box(0, 255, (H, W, 3), uint8)   with ``images=True``: the last frame's RGB
+    action   Box((5,), float64)        mocap target x, y, z (m, world), mocap yaw (rad), total
+             finger opening command (m): the Episode's ``actions``. A command opening below
+             ``GRASP_CLOSE_BELOW`` (1 cm) closes the fingers and welds an object both fingers
+             touch; a wider one releases it (:func:`sim_tasks.controller.apply_command`)
+
+``terminated`` is True when the scripted plan's schedule is over and the scene has settled
+(``scene.settle_s``), as in ``rollout``; ``truncated`` at ``scene.max_duration_s``, at
+``max_frames`` or on a safe stop (:meth:`WatchdogEnv.safe_stop`). The reward is sparse: 1 on
+the last step when every object reached its goal, else 0.
+
+``info`` (every step): ``step``, ``frame`` (index of the last recorded frame), ``recorded``
+(this step recorded it), ``time``,
+``phase`` (the scripted controller's phase, which runs alongside whoever acts: ``task_index``,
+``obj``, ``name``, ``step``, ``holding``), ``expert_action`` (the expert's (5,) command for the
+next step), ``world_positions`` (C, 3) and ``quaternions`` (C, 4) (ground-truth poses, wxyz),
+``success_breakdown`` and ``success`` (the task check of the current state). On the last step
+:attr:`WatchdogEnv.episode` holds the recorded Episode. :class:`~sim_tasks.envs.InjectFailure`
+adds ``label``, ``onset_step`` and ``failure``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .. import make_scene
+from ..controller import GRASP_CLOSE_BELOW
+from ..errors import SimError
+from ..mjcf import SceneVariation
+from ..rollout import PlanHook, Simulation, StepCallback, _renderer
+from ..scene import Scene
+
+EMBODIMENTS = ("mocap_gripper",)  # the floating parallel gripper; arms come with issue #18
+PERCEPTION = ("projection", "mask")
+# action bounds: a box around both scenes' workspaces (the expert's commands stay inside it)
+_ACTION_LOW = np.array([-1.0, -1.0, 0.0, -4.0 * math.pi, 0.0])
+_ACTION_HIGH = np.array([1.0, 1.0, 1.0, 4.0 * math.pi, 0.2])
+
+__all__ = ["EMBODIMENTS", "GRASP_CLOSE_BELOW", "WatchdogEnv"]
+
+
+class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
+    """A simulated manipulation task as a Gymnasium environment (see module docstring).
+
+    Args:
+        task: ``table_setting`` or ``conveyor_sorting``.
+        embodiment: The robot; only ``"mocap_gripper"`` exists.
+        camera: The MJCF camera the tracks come from (default, and today the only one: the
+            scene's ``main``).
+        image_size: (H, W) of the camera image.
+        fps: Recording (camera) rate; None for the scene's.
+        perception: ``"projection"`` (camera projection of the true positions) or ``"mask"``
+            (segmentation-mask centroids of rendered frames).
+        images: Add the last frame's RGB to the observation (renders every frame).
+        variation: Benign model changes (a :class:`~sim_tasks.SceneVariation`).
+        max_frames: End (truncate) the episode after this many recorded frames.
+        render_mode: None or ``"rgb_array"`` (``render()`` returns the current (H, W, 3) view).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012 (gymnasium's)
+
+    def __init__(
+        self,
+        task: str = "table_setting",
+        *,
+        embodiment: str = "mocap_gripper",
+        camera: str | None = None,
+        image_size: Sequence[int] = (256, 256),
+        fps: float | None = None,
+        perception: str = "projection",
+        images: bool = False,
+        variation: SceneVariation | None = None,
+        max_frames: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if embodiment not in EMBODIMENTS:
+            raise SimError(f"embodiment {embodiment!r}: choose one of {', '.join(EMBODIMENTS)}")
+        if perception not in PERCEPTION:
+            raise SimError(f"perception {perception!r}: choose one of {', '.join(PERCEPTION)}")
+        if render_mode not in (None, "rgb_array"):
+            raise SimError(f"render_mode {render_mode!r}: choose None or 'rgb_array'")
+        self.task = task
+        self.embodiment = embodiment
+        self.base_scene: Scene = make_scene(task)
+        cams = [self.base_scene.model.camera(i).name for i in range(self.base_scene.model.ncam)]
+        if camera is not None and camera != self.base_scene.camera_name:
+            # the scenes have one camera today; a second one needs its own renderer and tracks
+            raise SimError(
+                f"camera {camera!r}: the {task} scene renders tracks from "
+                f"{self.base_scene.camera_name!r} (cameras: {cams})"
+            )
+        self.camera = self.base_scene.camera_name
+        H, W = (int(v) for v in image_size)
+        self.image_size = (H, W)
+        self.fps = float(self.base_scene.default_fps if fps is None else fps)
+        self.perception = perception
+        self.images = bool(images)
+        self.variation = variation
+        self.max_frames = max_frames
+        self.render_mode = render_mode
+        names = self.base_scene.entity_names
+        C = len(names)
+        self.entity_names: tuple[str, ...] = tuple(names)
+        self.entity_classes = np.asarray(self.base_scene.entity_classes)
+        obs: dict[str, spaces.Space[Any]] = {
+            "tracks": spaces.Box(
+                low=np.full((C, 2), -0.5),
+                high=np.tile([W - 0.5, H - 0.5], (C, 1)),
+                dtype=np.float64,
+            ),
+            "valid": spaces.MultiBinary(C),
+            "proprio": spaces.Box(-np.inf, np.inf, (6,), np.float64),
+        }
+        if self.images:
+            obs["image"] = spaces.Box(0, 255, (H, W, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)  # type: ignore[assignment]
+        self.action_space = spaces.Box(_ACTION_LOW.copy(), _ACTION_HIGH.copy(), dtype=np.float64)
+        self.sim: Simulation | None = None
+        self.episode: Any = None  # the last finished Episode
+        self._plan_hook: PlanHook | None = None
+        self._callbacks: tuple[StepCallback, ...] = ()
+        self._hook_variation: SceneVariation | None = None
+        self._rgb: np.ndarray | None = None
+        #: ``fn(episode) -> episode`` applied, in order, when an episode is finished (wrappers
+        #: label or annotate it there, whichever of them ended it)
+        self.finish_hooks: list[Any] = []
+        #: ``fn(episode)`` called with the finished, hooked Episode (recorders)
+        self.episode_listeners: list[Any] = []
+
+    # ----------------------------------------------------------------- hooks (wrappers)
+    def set_hooks(
+        self,
+        plan_hook: PlanHook | None = None,
+        step_callbacks: Sequence[StepCallback] = (),
+        variation: SceneVariation | None = None,
+    ) -> None:
+        """Rollout hooks for the next :meth:`reset` (how :class:`InjectFailure` injects)."""
+        self._plan_hook = plan_hook
+        self._callbacks = tuple(step_callbacks)
+        self._hook_variation = variation
+
+    @property
+    def scene(self) -> Scene:
+        """The scene of the current episode (the base scene before the first reset)."""
+        return self.base_scene if self.sim is None else self.sim.scene
+
+    def scene_for(self, variation: SceneVariation | None = None) -> Scene:
+        """The base scene built with the env's variation and ``variation`` (cached)."""
+        variations = [v for v in (self.variation, variation) if v is not None]
+        if not variations:
+            return self.base_scene
+        if len(variations) == 1:
+            return self.base_scene.with_variation(variations[0])
+        from failure_injectors.edits import merge_variations
+
+        return self.base_scene.with_variation(merge_variations(variations))
+
+    # ----------------------------------------------------------------- gymnasium API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Draw the scene from ``scene_rng(seed)`` exactly as ``rollout(scene, seed)`` does.
+
+        Without a seed the scene seed is drawn from the env's ``np_random``.
+        """
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(2**31 - 1))
+        if self.sim is not None:
+            self.sim.close()
+        self.episode = None
+        self._rgb = None
+        render = self.images or self.perception == "mask"
+        scene = self.scene_for(self._hook_variation)
+        self.sim = Simulation(
+            scene,
+            int(seed),
+            render=render,
+            image_size=self.image_size,
+            fps=self.fps,
+            plan_hook=self._plan_hook,
+            step_callbacks=self._callbacks,
+            max_frames=self.max_frames,
+            on_frame=self._keep_rgb if self.images else None,
+            episode_id=(options or {}).get("episode_id"),
+        )
+        return self._observation(), self._info()
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Simulate one control step under ``action`` (see the action space)."""
+        sim = self.sim
+        if sim is None:
+            raise SimError("WatchdogEnv.step: call reset() first")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (5,) or not np.isfinite(a).all():
+            raise SimError(f"WatchdogEnv.step: action must be 5 finite numbers, got {a!r}")
+        sim.act(a)
+        reward = 0.0
+        if sim.finished:
+            self._finish()  # records the final state
+            reward = float(self.episode.meta["success"])
+        terminated = sim.finished and not sim.truncated
+        truncated = sim.finished and sim.truncated
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    def safe_stop(self) -> None:
+        """End the episode at the last recorded frame (a monitor's alarm)."""
+        if self.sim is not None and not self.sim.finished:
+            self.sim.stop()
+            self._finish()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """(H, W, 3) uint8 view of the current state from the env's camera."""
+        if self.render_mode != "rgb_array":
+            return None
+        H, W = self.image_size
+        r = _renderer(self.scene, H, W, False)
+        r.update(self.scene.data)
+        return np.array(r.render_rgb(), copy=True)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+
+    # ----------------------------------------------------------------- helpers
+    def _finish(self) -> None:
+        assert self.sim is not None
+        ep = self.sim.episode()
+        for hook in self.finish_hooks:
+            ep = hook(ep)
+        self.episode = ep
+        for listener in self.episode_listeners:
+            listener(ep)
+
+    def _keep_rgb(self, frame: int, rgb: np.ndarray, ent: np.ndarray) -> None:
+        self._rgb = np.array(rgb, copy=True)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        sim = self.sim
+        assert sim is not None and sim.last_observation is not None
+        pos, valid = sim.last_observation
+        obs = {
+            "tracks": pos.copy(),
+            "valid": valid.astype(np.int8),
+            "proprio": self.scene.gripper.proprio(),
+        }
+        if self.images:
+            assert self._rgb is not None
+            obs["image"] = self._rgb.copy()
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        sim = self.sim
+        assert sim is not None
+        scene = sim.scene
+        ph = sim.controller.phase
+        bodies = scene.entity_bodies
+        breakdown = {k: bool(v) for k, v in scene.success_breakdown().items()}
+        expert = sim.expert_action
+        return {
+            "step": sim.step,
+            "frame": sim.n_recorded - 1,  # index of the frame the tracks come from
+            "recorded": sim.recorded,
+            "time": float(scene.data.time),
+            "phase": {
+                "task_index": ph.task_index,
+                "obj": ph.obj,
+                "name": ph.name,
+                "step": ph.step,
+                "holding": ph.holding,
+            },
+            "expert_action": None if expert is None else expert.copy(),
+            "world_positions": scene.data.xpos[bodies].copy(),
+            "quaternions": scene.data.xquat[bodies].copy(),
+            "success_breakdown": breakdown,
+            "success": all(breakdown.values()),
+        }

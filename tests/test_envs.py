@@ -1,0 +1,177 @@
+"""Gymnasium environments, the scripted expert as a policy, wrappers and BC policies (issue #19)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+import sim_tasks  # noqa: E402
+import sim_tasks.envs as E  # noqa: E402
+from failure_injectors import make_episode  # noqa: E402
+from sim_tasks import SimError  # noqa: E402
+from watchdog.dataset import load_split  # noqa: E402
+
+TASKS = tuple(E.ENV_IDS)
+
+
+# ------------------------------------------------------------------ item 1: the environments
+@pytest.mark.parametrize("task", TASKS)
+def test_check_env_passes(task: str) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(E.ENV_IDS[task], image_size=(48, 64), max_frames=12, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_check_env_with_images_and_masks(task: str) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = E.WatchdogEnv(task, image_size=(32, 40), max_frames=6, images=True, perception="mask")
+    check_env(env)
+    obs, _ = env.reset(seed=1)
+    assert obs["image"].shape == (32, 40, 3) and obs["image"].dtype == np.uint8
+    assert obs["image"].any()
+
+
+def test_render_rgb_array() -> None:
+    env = E.WatchdogEnv("table_setting", image_size=(24, 32), render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img is not None and img.shape == (24, 32, 3) and img.dtype == np.uint8
+    assert img.std() > 0  # not a blank frame
+    assert E.WatchdogEnv("table_setting").render() is None  # no render_mode: nothing
+
+
+def test_bad_keywords_name_the_problem() -> None:
+    with pytest.raises(SimError, match="embodiment 'ur5'"):
+        E.WatchdogEnv("table_setting", embodiment="ur5")
+    with pytest.raises(SimError, match="camera 'wrist'"):
+        E.WatchdogEnv("table_setting", camera="wrist")
+    with pytest.raises(SimError, match="perception"):
+        E.WatchdogEnv("table_setting", perception="lidar")
+    env = E.WatchdogEnv("table_setting")
+    with pytest.raises(SimError, match="reset"):
+        env.step(np.zeros(5))
+    env.reset(seed=0)
+    with pytest.raises(SimError, match="5 finite numbers"):
+        env.step(np.array([0.0, 0.0, np.nan, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reset_draws_the_rollout_scene(task: str) -> None:
+    env = E.WatchdogEnv(task)
+    obs, info = env.reset(seed=11)
+    ref = sim_tasks.rollout(sim_tasks.make_scene(task), 11, max_frames=1)
+    assert np.array_equal(info["world_positions"], ref.world_positions[0])
+    assert np.array_equal(obs["tracks"][obs["valid"] == 1], ref.positions[0][ref.valid[0]])
+    assert np.array_equal(obs["proprio"], ref.proprio[0])
+    assert env.unwrapped.sim.params == ref.meta["params"]
+    assert info["recorded"] and info["frame"] == 0 and info["phase"]["name"] == "approach"
+
+
+# ------------------------------------------------------------------ item 2: expert == rollout
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_reproduces_rollout_bit_for_bit(task: str) -> None:
+    env = gym.make(E.ENV_IDS[task])
+    expert = E.ExpertPolicy()
+    obs, info = env.reset(seed=5)
+    phases, recorded, reward, term, trunc = set(), 1, 0.0, False, False
+    while not (term or trunc):
+        action = expert(obs, info)
+        assert env.action_space.contains(action)
+        obs, reward, term, trunc, info = env.step(action)
+        phases.add(info["phase"]["name"])
+        recorded += info["recorded"]
+    ep = env.unwrapped.episode
+    ref = sim_tasks.rollout(sim_tasks.make_scene(task), 5)
+    assert ep.digest() == ref.digest()
+    assert ep.meta["events"] == ref.meta["events"]
+    assert term and not trunc and reward == 1.0 and info["success"]
+    assert recorded == ep.T and info["frame"] == ep.T - 1
+    assert {"carry", "release", "home", "done"} <= phases
+    # the tracks of the last step are the episode's last frame
+    assert np.array_equal(obs["tracks"][ep.valid[-1]], ep.positions[-1][ep.valid[-1]])
+
+
+def test_a_different_action_changes_the_episode() -> None:
+    """The env really is driven by the action: a perturbed expert records another episode."""
+    env = E.WatchdogEnv("table_setting")
+    expert = E.ExpertPolicy()
+
+    def nudged(obs, info):
+        a = expert(obs, info)
+        a[0] += 0.02 if info["step"] > 30 else 0.0
+        return a
+
+    ep = E.run_episode(env, nudged, seed=5)
+    ref = sim_tasks.rollout(sim_tasks.make_scene("table_setting"), 5)
+    assert ep.digest() != ref.digest()
+    assert np.array_equal(ep.actions[:2], ref.actions[:2])  # frames before step 31 agree
+    assert not np.array_equal(ep.actions[10], ref.actions[10])
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    from watchdog.generate import generate_dataset
+
+    out = tmp_path_factory.mktemp("gen") / "ds"
+    with pytest.warns(UserWarning, match="n_calib"):
+        generate_dataset(
+            "table_setting",
+            out,
+            seed=3,
+            n_train=2,
+            n_calib=0,
+            n_test_per_mode=1,
+            failures=["drop", "misplacement", "order_violation"],
+            benign=["lighting"],
+        )
+    return out
+
+
+def test_expert_reproduces_generated_digests(generated) -> None:
+    """Env + InjectFailure + ExpertPolicy gives every episode of ``watchdog generate`` exactly."""
+    import json
+
+    rows = json.loads((generated / "manifest.json").read_text())["episodes"]
+    eps = {ep.episode_id: ep for s in ("train", "test") for ep in load_split(generated / f"{s}.h5")}
+    assert len(rows) == 2 + 1 + 1 + 3
+    for row in rows:
+        gen_ep = eps[row["episode_id"]]
+        attempt = gen_ep.meta["generation"]["attempt"]
+        env = E.InjectFailure(
+            E.WatchdogEnv("table_setting"), row["failure"], benign=row["benign"], attempt=attempt
+        )
+        ep = E.run_episode(env, E.ExpertPolicy(), seed=row["seed"])
+        assert ep.digest() == row["sha256"], row["episode_id"]
+        assert ep.onset_step == row["onset_step"] and ep.failure == row["failure"]
+        assert ep.meta["outcome"] == gen_ep.meta["outcome"]
+        assert ep.meta["injection"] == gen_ep.meta["injection"]
+
+
+# ------------------------------------------------------------------ item 3: wrappers
+@pytest.mark.parametrize(
+    ("task", "mode"), [("table_setting", "drop"), ("conveyor_sorting", "wrong_bin")]
+)
+def test_inject_failure_labels_online_as_make_episode(task: str, mode: str) -> None:
+    seed = 4
+    ref = make_episode(task, seed, mode)
+    env = E.InjectFailure(E.WatchdogEnv(task), mode)
+    expert = E.ExpertPolicy()
+    obs, info = env.reset(seed=seed)
+    labels = [info["label"]]
+    while True:
+        obs, _, term, trunc, info = env.step(expert(obs, info))
+        if info["recorded"]:
+            labels.append(info["label"])
+        if term or trunc:
+            break
+    ep = env.unwrapped.episode
+    assert ep.digest() == ref.digest()
+    assert info["onset_step"] == ref.onset_step and info["failure"] == mode
+    assert labels == ref.labels.tolist()  # the causal labels equal the offline ones
+    assert not ep.meta["outcome"]["task_success"]
