@@ -339,3 +339,24 @@ def test_flow_head_does_not_attribute(data):
     with pytest.raises(NotAvailableError, match="does not attribute"):
         det.fit(train).entity_scores(tests[0])
     assert not GnnT(preset="tiny", config={"head": "flow"}).can_attribute()
+
+
+@pytest.mark.parametrize("cls", [GnnT, VARIANTS[-1]], ids=lambda c: c.name)
+def test_scene_frame_contract_and_shift_invariance(cls, data, tmp_path):
+    """frame='scene' (issue #17): the contract holds, and shifting the whole workspace of a test
+    episode leaves its scores unchanged (the image frame does not)."""
+    train, tests = data
+    check_detector(
+        cls(preset="tiny-scene", progress=False),
+        train,
+        test_episodes=tests[:2],
+        tmp_dir=tmp_path,
+        rtol=RTOL,
+        atol=ATOL,
+    )
+    ep = tests[0]
+    shifted = ep.replace(positions=ep.positions + np.array([7.0, -5.0]))
+    scene = cls(preset="tiny-scene", progress=False).fit(train)
+    np.testing.assert_allclose(scene.score(shifted), scene.score(ep), rtol=1e-4, atol=1e-5)
+    image = cls(preset="tiny", progress=False).fit(train)
+    assert not np.allclose(image.score(shifted), image.score(ep), rtol=1e-3, atol=1e-4)

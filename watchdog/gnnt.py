@@ -77,6 +77,7 @@ import torch
 
 from .episode import Episode
 from .errors import ConfigError
+from .kernels import SceneFrame
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, chunks
 from .nn.gnnt_model import GnnTNet, random_edge_index
 from .windows import FrameRing, progress, window_frame_index
@@ -224,6 +225,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "flow_hidden": 16,
     },
 }
+# Scene-frame twins of every preset (issue #17: view-invariant inputs), e.g. ``cpu-scene``.
+PRESETS |= {f"{k}-scene": {**v, "frame": "scene"} for k, v in list(PRESETS.items())}
 
 
 @functools.lru_cache(maxsize=64)
@@ -381,6 +384,7 @@ class _GnnTStream:
         self.cfg = self.model.cfg
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
+        self.frame = SceneFrame(self.cfg.frame)
         self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(self.cfg.window)
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
         self.src_valid: list[np.ndarray] = []  # validity (C,) of step t - k
@@ -394,6 +398,7 @@ class _GnnTStream:
         cfg, model = self.cfg, self.model
         p = np.asarray(positions, dtype=np.float64) / self.wh  # same op as normalized_positions
         v = np.asarray(valid, dtype=bool)
+        p = self.frame.push(p, v)  # same op as _positions (to_frame)
         pt = torch.as_tensor(p, dtype=torch.float32)[None]
         vt = torch.tensor(v)[None]
         with torch.inference_mode():
@@ -535,7 +540,7 @@ class GnnT(TorchDetector):
         model = self.model_
         cfg = model.cfg
         T = episode.T
-        pos = torch.as_tensor(episode.normalized_positions, dtype=torch.float32)
+        pos = torch.as_tensor(self._positions(episode), dtype=torch.float32)
         idx = torch.as_tensor(window_frame_index(T, cfg.window))
         prog = torch.as_tensor(progress(np.arange(T), self.t_max_), dtype=torch.float32)
         flow = model.flow is not None
@@ -558,7 +563,7 @@ class GnnT(TorchDetector):
             return out
         return prediction_scores(
             out,
-            episode.normalized_positions,
+            self._positions(episode),
             episode.valid,
             self.scale_,
             self.edge_scale_,
@@ -568,7 +573,7 @@ class GnnT(TorchDetector):
     def _entity_scores(self, episode: Episode) -> np.ndarray:
         return prediction_scores(
             self._outputs(episode),
-            episode.normalized_positions,
+            self._positions(episode),
             episode.valid,
             self.scale_,
             self.edge_scale_,

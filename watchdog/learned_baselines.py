@@ -54,6 +54,7 @@ from torch import nn
 
 from .episode import Episode
 from .errors import ConfigError
+from .kernels import SceneFrame
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, _positive, chunks, mlp, sinusoid
 from .windows import FrameRing, window_frame_index
 
@@ -114,6 +115,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "val_fraction": 0.25,
     },
 }
+# Scene-frame twins of every preset (issue #17: view-invariant inputs), e.g. ``cpu-scene``.
+PRESETS |= {f"{k}-scene": {**v, "frame": "scene"} for k, v in list(PRESETS.items())}
 
 
 class WindowFeatures(nn.Module):
@@ -192,14 +195,16 @@ class _WindowStream:
         self.det = det
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
-        self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(
-            det.resolved_config().window
-        )
+        cfg = det.resolved_config()
+        self.frame = SceneFrame(cfg.frame)
+        self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(cfg.window)
         self._last: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
-        p = torch.as_tensor(np.asarray(positions, dtype=np.float64) / self.wh, dtype=torch.float32)
-        v = torch.tensor(np.asarray(valid, dtype=bool))
+        vn = np.asarray(valid, dtype=bool)
+        pn = self.frame.push(np.asarray(positions, dtype=np.float64) / self.wh, vn)
+        p = torch.as_tensor(pn, dtype=torch.float32)
+        v = torch.tensor(vn)
         self.ring.push((p, v))
         win = self.ring.window()
         x = torch.stack([f[0] for f in win])[None]
@@ -246,7 +251,7 @@ class WindowDetector(TorchDetector):
     def _windows(self, episode: Episode, fn: Any, shape: tuple[int, ...]) -> np.ndarray:
         """``fn`` over every step's window, all windows stacked in chunks."""
         cfg = self.resolved_config()
-        pos = torch.as_tensor(episode.normalized_positions, dtype=torch.float32)
+        pos = torch.as_tensor(self._positions(episode), dtype=torch.float32)
         valid = torch.tensor(episode.valid)
         idx = torch.as_tensor(window_frame_index(episode.T, cfg.window))
         out = np.zeros(shape)

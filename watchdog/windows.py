@@ -32,6 +32,7 @@ from typing import Generic, TypeVar
 import numpy as np
 
 from .episode import Episode
+from .kernels import to_frame
 
 _Item = TypeVar("_Item")
 
@@ -76,7 +77,12 @@ class WindowSet:
 
 
 def build_windows(
-    episodes: Sequence[Episode], m: int, horizon: int, t_max: int, stride: int = 1
+    episodes: Sequence[Episode],
+    m: int,
+    horizon: int,
+    t_max: int,
+    stride: int = 1,
+    frame: str = "image",
 ) -> WindowSet:
     """All windows (every ``stride``-th step) of ``episodes`` that have a full ``horizon`` target.
 
@@ -86,6 +92,7 @@ def build_windows(
         horizon: Prediction horizon L; 0 keeps every step.
         t_max: The fitted T_max for the progress feature.
         stride: Keep every ``stride``-th window start (a cheaper epoch on long episodes).
+        frame: Coordinates of the positions (:func:`~watchdog.kernels.to_frame`).
 
     Returns:
         A :class:`WindowSet`; empty (N = 0) when no episode is longer than ``horizon``.
@@ -94,7 +101,7 @@ def build_windows(
     offset = 0
     for k, ep in enumerate(episodes):
         T = ep.T
-        pos.append(ep.normalized_positions.astype(np.float32))
+        pos.append(to_frame(ep.normalized_positions, ep.valid, frame).astype(np.float32))
         val.append(np.asarray(ep.valid, dtype=bool))
         s = np.arange(0, T - horizon, max(int(stride), 1))
         fidx.append(window_frame_index(T, m)[s] + offset)

@@ -43,6 +43,7 @@ from torch import nn
 from ..detector import BaseDetector
 from ..episode import Episode
 from ..errors import ConfigError, DatasetError, EntityMismatchError, WatchdogError
+from ..kernels import FRAMES, to_frame
 from ..windows import WindowSet, build_windows, split_episodes
 
 PAYLOAD_VERSION = 2  # 2: validity is a network input (models of version 1 do not load)
@@ -66,6 +67,10 @@ class TrainConfig:
         segment: Batches are made of shuffled runs of ``segment`` consecutive windows of one
             episode (1 = independently shuffled windows). Runs share frames, so a per-frame
             encoder (GnnT's GATv2) runs once per distinct frame of the batch.
+        frame: Input coordinates (not in the paper, issue #17): ``"image"`` (the paper's
+            image-normalised positions) or ``"scene"`` (relative to the initial scene centroid,
+            :class:`~watchdog.kernels.SceneFrame`, as TPC's ``frame``), for training windows,
+            targets and scoring alike.
     """
 
     epochs: int = 100
@@ -78,6 +83,7 @@ class TrainConfig:
     train_stride: int = 1
     max_windows_per_epoch: int | None = None
     segment: int = 1
+    frame: str = "image"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -85,6 +91,8 @@ class TrainConfig:
             if isinstance(v, list):  # JSON round trip: lists back to tuples
                 object.__setattr__(self, f.name, tuple(v))
         _positive(self, "epochs", "batch_size", "train_stride", "segment")
+        if self.frame not in FRAMES:
+            raise ConfigError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if not self.lr > 0 or self.weight_decay < 0:
             raise ConfigError(
                 f"lr must be > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}"
@@ -313,6 +321,10 @@ class TorchDetector(BaseDetector):
             raise ConfigError(f"{self.name}: unknown config keys {unknown}; known: {sorted(known)}")
         return self.config_cls(**values)
 
+    def _positions(self, episode: Episode) -> np.ndarray:
+        """(T, C, 2) normalised positions in the config's ``frame`` (what the model reads)."""
+        return to_frame(episode.normalized_positions, episode.valid, self.resolved_config().frame)
+
     # ------------------------------------------------------------ hooks
     def _window_spec(self, cfg: Any) -> tuple[int, int]:
         """(window length m, horizon L) of the training windows."""
@@ -352,8 +364,12 @@ class TorchDetector(BaseDetector):
         self.t_max_ = max(ep.T for ep in episodes)
         m, L = self._window_spec(cfg)
         tr, va = split_episodes(len(episodes), cfg.val_fraction, self.seed)
-        train_ws = build_windows([episodes[i] for i in tr], m, L, self.t_max_, cfg.train_stride)
-        val_ws = build_windows([episodes[i] for i in va], m, L, self.t_max_, cfg.train_stride)
+        train_ws = build_windows(
+            [episodes[i] for i in tr], m, L, self.t_max_, cfg.train_stride, cfg.frame
+        )
+        val_ws = build_windows(
+            [episodes[i] for i in va], m, L, self.t_max_, cfg.train_stride, cfg.frame
+        )
         if len(train_ws) == 0:
             raise WatchdogError(
                 f"{self.name}.fit: no training window: episodes must be longer than the "
