@@ -28,7 +28,9 @@ def with_gaps(ep, seed=0):
 
 
 @pytest.mark.parametrize(
-    "det", [TPCTime(), TPCTime(frame="scene"), TPCTime(decay=0.0, max_step=1)], ids=repr
+    "det",
+    [TPCTime(), TPCTime(frame="scene"), TPCTime(decay=0.0, max_step=1, phase_bins=4)],
+    ids=repr,
 )
 def test_check_detector(det, toy_data, tmp_path):
     nom, fail = toy_data
@@ -55,6 +57,7 @@ def test_registry_preset_and_round_trip(toy_data, tmp_path):
         (TPCTime(max_step=0), "max_step"),
         (TPCTime(frame="world"), "frame"),
         (TPCTime(eps=0.0), "eps"),
+        (TPCTime(phase_bins=0), "phase_bins"),
     ],
 )
 def test_bad_params_raise(det, match, toy_data):
@@ -67,10 +70,12 @@ def test_needs_two_experts(toy_data):
         TPCTime().fit(toy_data[0][:1])
 
 
-def _brute_distances(experts, x, v, max_step, exclude=None):
-    """r_c(t) by plain loops: full open-ended DTW table per expert, argmin of each row."""
+def _brute_distances(experts, x, v, max_step, exclude=None, bins=1):
+    """r_c(t) by plain loops: full open-ended DTW table per expert, argmin of each row; and the
+    progress bin of the expert step that gives the minimum."""
     T, C = v.shape
     out = np.full((T, C), np.nan)
+    out_bin = np.zeros((T, C), dtype=int)
     D = []
     for ex, ev in experts:
         Tk = len(ev)
@@ -94,41 +99,51 @@ def _brute_distances(experts, x, v, max_step, exclude=None):
         for c in range(C):
             if not v[t, c]:
                 continue
-            best = np.inf
+            best, best_bin = np.inf, 0
             for k, (ex, ev) in enumerate(experts):
                 j = int(np.argmin(D[k][t]))
                 if k != exclude and ev[j, c]:
-                    best = min(best, float(np.linalg.norm(x[t, c] - ex[j, c])))
+                    d = float(np.linalg.norm(x[t, c] - ex[j, c]))
+                    if d < best:
+                        best, best_bin = d, min(int(j / max(len(ev) - 1, 1) * bins), bins - 1)
             if np.isfinite(best):
-                out[t, c] = best
-    return out
+                out[t, c], out_bin[t, c] = best, best_bin
+    return out, out_bin
 
 
-@pytest.mark.parametrize("frame, max_step", [("image", 2), ("scene", 1)])
-def test_matches_brute_force(frame, max_step, toy_data):
-    """μ, σ (leave-one-out), the DTW alignment, d̂ and the exponential average by loops."""
+@pytest.mark.parametrize("frame, max_step, bins", [("image", 2, 1), ("scene", 1, 3)])
+def test_matches_brute_force(frame, max_step, bins, toy_data):
+    """μ, σ (leave-one-out, per progress bin), the DTW alignment, d̂ and the exponential
+    average by loops."""
     nom, fail = toy_data
-    experts = [with_gaps(e, seed=10 + i) for i, e in enumerate(nom[:3])]
+    experts = [with_gaps(e, seed=10 + i) for i, e in enumerate(nom[:4])]
     decay = 0.7
-    det = TPCTime(decay=decay, max_step=max_step, frame=frame).fit(experts)
+    det = TPCTime(decay=decay, max_step=max_step, frame=frame, phase_bins=bins).fit(experts)
     framed = [(K.to_frame(e.normalized_positions, e.valid, frame), e.valid) for e in experts]
-    loo = np.concatenate(
-        [_brute_distances(framed, f, v, max_step, exclude=k) for k, (f, v) in enumerate(framed)]
-    )
+    parts = [
+        _brute_distances(framed, f, v, max_step, exclude=k, bins=bins)
+        for k, (f, v) in enumerate(framed)
+    ]
+    loo = np.concatenate([p[0] for p in parts])
+    loo_bin = np.concatenate([p[1] for p in parts])
+    assert det.mu_.shape == (loo.shape[1], bins)
     for c in range(loo.shape[1]):
         ok = np.isfinite(loo[:, c])
-        assert det.mu_[c] == pytest.approx(loo[ok, c].mean(), rel=1e-9)
-        assert det.sigma_[c] == pytest.approx(loo[ok, c].std(), rel=1e-9)
+        for b in range(bins):
+            sel = ok & (loo_bin[:, c] == b)
+            assert sel.sum() >= 2  # every bin is populated here: no global fallback
+            assert det.mu_[c, b] == pytest.approx(loo[sel, c].mean(), rel=1e-9)
+            assert det.sigma_[c, b] == pytest.approx(loo[sel, c].std(), rel=1e-9)
     ep = with_gaps(fail[2], seed=4)
-    r = _brute_distances(
-        framed, K.to_frame(ep.normalized_positions, ep.valid, frame), ep.valid, max_step
-    )
+    framed_ep = K.to_frame(ep.normalized_positions, ep.valid, frame)
+    r, rb = _brute_distances(framed, framed_ep, ep.valid, max_step, bins=bins)
     num, den = np.zeros(ep.C), np.zeros(ep.C)
     want = np.zeros((ep.T, ep.C))
     for t in range(ep.T):
         for c in range(ep.C):
             if np.isfinite(r[t, c]):
-                dhat = abs(r[t, c] - det.mu_[c]) / (det.sigma_[c] + det.eps)
+                b = rb[t, c]
+                dhat = abs(r[t, c] - det.mu_[c, b]) / (det.sigma_[c, b] + det.eps)
                 num[c], den[c] = decay * num[c] + dhat, decay * den[c] + 1
             want[t, c] = num[c] / den[c] if den[c] > 0 else 0.0
     np.testing.assert_allclose(det.entity_scores(ep), want, rtol=1e-9, atol=1e-12)

@@ -27,8 +27,13 @@ Per step t (``score()[t]`` uses steps ``0..t`` only):
    in the expert). One row per step: O(K T_max C) time and O(K T_max) memory per step.
 3. *Aligned distance* (Eq. 5 at one progress): ``r_c(t) = min_k |x_c(t) - e_kc(j*_k(t))|`` over
    the experts in which c is valid at ``j*_k(t)``.
-4. *Normalisation* (Eq. 6): ``d̂_c(t) = |r_c(t) - μ_c| / (σ_c + eps)``, μ_c and σ_c the mean and
-   std of ``r_c`` of every expert step scored leave-one-out (each expert aligned to the others).
+4. *Normalisation* (Eq. 6): ``d̂_c(t) = |r_c(t) - μ_cb| / (σ_cb + eps)``, μ_cb and σ_cb the mean
+   and std of ``r_c`` of every expert step scored leave-one-out (each expert aligned to the
+   others) whose progress falls in bin b. The progress of a step is ``j*_k / (T_k - 1)`` of the
+   expert k that gives the minimum in 3, binned into ``phase_bins`` equal bins;
+   ``phase_bins = 1`` is Eq. 6's single μ_c, σ_c. More bins normalise a carried object by the
+   spread of the carrying phase and a resting one by the (much smaller) spread at rest. A bin
+   with fewer than 2 leave-one-out samples uses the entity's global μ_c, σ_c.
 5. *Time weighting* (Eq. 7, causal): ``S_c(t)`` the normalised exponential average with decay λ
    of ``d̂_c`` over the steps where ``r_c`` is defined (c valid and aligned); c's last value is
    held otherwise, 0 before its first. Unlike TPC there is no static filter: an object that
@@ -44,7 +49,7 @@ Use it alone (Table 2 ablation) or fused with TPC: ``fuse:tpc+tpc-time``.
 Shapes::
 
     experts_ (K, T_max, C, 2) framed expert positions (0 where invalid or past the end);
-    expert_valid_ (K, T_max, C); expert_len_ (K,); mu_, sigma_ (C,); score (T,)
+    expert_valid_ (K, T_max, C); expert_len_ (K,); mu_, sigma_ (C, phase_bins); score (T,)
 """
 
 from __future__ import annotations
@@ -120,6 +125,8 @@ class TPCTime(BaseDetector):
         eps: ε of Eq. 6.
         max_step: Largest expert advance per observed step of the alignment (>= 1).
         frame: ``"image"`` or ``"scene"`` (:class:`~watchdog.kernels.SceneFrame`).
+        phase_bins: Progress bins of the normalisation statistics (1 = Eq. 6's per-entity
+            μ, σ; module doc, 4).
     """
 
     name: ClassVar[str] = "tpc-time"
@@ -133,12 +140,18 @@ class TPCTime(BaseDetector):
     sigma_: np.ndarray
 
     def __init__(
-        self, decay: float = 0.8, eps: float = 1e-6, max_step: int = 2, frame: str = "image"
+        self,
+        decay: float = 0.8,
+        eps: float = 1e-6,
+        max_step: int = 2,
+        frame: str = "image",
+        phase_bins: int = 1,
     ) -> None:
         self.decay = decay
         self.eps = eps
         self.max_step = max_step
         self.frame = frame
+        self.phase_bins = phase_bins
 
     def _validate_params(self) -> None:
         if self.frame not in FRAMES:
@@ -149,6 +162,10 @@ class TPCTime(BaseDetector):
             raise ConfigError(
                 f"{self.name}: need eps > 0 and an integer max_step >= 1; got "
                 f"{self.eps}, {self.max_step}"
+            )
+        if int(self.phase_bins) != self.phase_bins or self.phase_bins < 1:
+            raise ConfigError(
+                f"{self.name}: phase_bins must be an integer >= 1, got {self.phase_bins}"
             )
 
     # ------------------------------------------------------------------ fit
@@ -170,8 +187,11 @@ class TPCTime(BaseDetector):
             V[k, : ep.T] = ep.valid
         self.experts_, self.expert_valid_, self.expert_len_ = X, V, lengths
         # Leave-one-out aligned distances of every expert step (Eq. 6's μ, σ).
-        r = [self._aligned(X[k, : lengths[k]], V[k, : lengths[k]], k) for k in range(K)]
-        R = np.concatenate(r)  # (Σ T_k, C), NaN where undefined
+        r, b = zip(
+            *(self._aligned(X[k, : lengths[k]], V[k, : lengths[k]], k) for k in range(K)),
+            strict=True,
+        )
+        R, Bn = np.concatenate(r), np.concatenate(b)  # (Σ T_k, C): r (NaN where undefined), bin
         defined = np.isfinite(R)
         if (defined.sum(axis=0) < 2).any():
             c = int(np.argmin(defined.sum(axis=0)))
@@ -179,32 +199,47 @@ class TPCTime(BaseDetector):
                 f"{self.name}: entity {self.entity_names_[c]!r} is valid in fewer than 2 nominal "
                 "episodes; its aligned-distance statistics cannot be estimated"
             )
-        self.mu_ = np.array([R[defined[:, c], c].mean() for c in range(C)])
-        self.sigma_ = np.array([R[defined[:, c], c].std() for c in range(C)])
+        B = int(self.phase_bins)
+        self.mu_, self.sigma_ = np.zeros((C, B)), np.zeros((C, B))
+        for c in range(C):
+            rc, bc = R[defined[:, c], c], Bn[defined[:, c], c]
+            for i in range(B):
+                sel = rc[bc == i] if B > 1 else rc
+                use = sel if len(sel) >= 2 else rc
+                self.mu_[c, i], self.sigma_[c, i] = use.mean(), use.std()
 
-    def _aligned(self, F: np.ndarray, V: np.ndarray, exclude: int | None) -> np.ndarray:
-        """r_c(t) (T, C) of framed positions F (T, C, 2), NaN where undefined."""
+    def _aligned(
+        self, F: np.ndarray, V: np.ndarray, exclude: int | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """r_c(t) (T, C) of framed positions F (T, C, 2), NaN where undefined, and its bin."""
         dtw = self._dtw(exclude)
         out = np.full(V.shape, np.nan)
+        bins = np.zeros(V.shape, dtype=np.int64)
         for t in range(len(V)):
-            out[t] = self._distance(dtw, F[t], V[t])
-        return out
+            out[t], bins[t] = self._distance(dtw, F[t], V[t])
+        return out, bins
 
     def _dtw(self, exclude: int | None = None) -> OpenEndDTW:
         return OpenEndDTW(
             self.experts_, self.expert_valid_, self.expert_len_, int(self.max_step), exclude
         )
 
-    def _distance(self, dtw: OpenEndDTW, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Advance the alignment with one framed step; r_c (C,), NaN where undefined."""
+    def _distance(
+        self, dtw: OpenEndDTW, x: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the alignment with one framed step; r_c (C,), NaN where undefined, and the
+        progress bin (C,) of the expert step that gives it."""
         j = dtw.push(x, v)  # (K,)
         k = np.arange(len(j))
         e = self.experts_[k, j]  # (K, C, 2)
         ok = self.expert_valid_[k, j] & v[None, :] & dtw.alive[:, None]  # (K, C)
         diff = e - x[None]
         d = np.where(ok, np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]), np.inf)
-        r = d.min(axis=0)  # (C,)
-        return np.where(np.isfinite(r), r, np.nan)
+        best = np.argmin(d, axis=0)  # (C,) the expert of the minimum
+        r = d[best, np.arange(d.shape[1])]  # (C,)
+        prog = j[best] / np.maximum(self.expert_len_[best] - 1, 1)
+        b = np.minimum((prog * self.phase_bins).astype(np.int64), int(self.phase_bins) - 1)
+        return np.where(np.isfinite(r), r, np.nan), b
 
     # ------------------------------------------------------------------ state
     def _state(self) -> dict[str, np.ndarray]:
@@ -255,16 +290,18 @@ class _TPCTimeStream:
         self.dtw = det._dtw()
         C = template.C
         self.num, self.den = np.zeros(C), np.zeros(C)
+        self.entities = np.arange(C)
         self.entity_scores_: np.ndarray | None = None
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         det = self.det
         v = np.asarray(valid, dtype=bool)  # (C,)
         x = self.frame.push(np.asarray(positions, dtype=np.float64) / self.scale, v)  # (C, 2)
-        r = det._distance(self.dtw, x, v)  # (C,)
+        r, b = det._distance(self.dtw, x, v)  # (C,), (C,)
         keep = np.isfinite(r)
+        mu, sigma = det.mu_[self.entities, b], det.sigma_[self.entities, b]
         dhat = np.zeros_like(r)
-        dhat[keep] = np.abs(r[keep] - det.mu_[keep]) / (det.sigma_[keep] + det.eps)
+        dhat[keep] = np.abs(r[keep] - mu[keep]) / (sigma[keep] + det.eps)
         self.num[keep] = det.decay * self.num[keep] + dhat[keep]
         self.den[keep] = det.decay * self.den[keep] + 1.0
         row = np.divide(self.num, self.den, out=np.zeros_like(self.num), where=self.den > 0)
