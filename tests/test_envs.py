@@ -175,3 +175,79 @@ def test_inject_failure_labels_online_as_make_episode(task: str, mode: str) -> N
     assert info["onset_step"] == ref.onset_step and info["failure"] == mode
     assert labels == ref.labels.tolist()  # the causal labels equal the offline ones
     assert not ep.meta["outcome"]["task_success"]
+
+
+SIZE = (96, 128)
+
+
+@pytest.fixture(scope="module")
+def watch_model():
+    """TPC-time fitted on a few nominal table-setting rollouts at a small image size."""
+    from watchdog.calibration import ConformalCalibrator
+    from watchdog.registry import make_detector
+
+    train = [make_episode("table_setting", s, image_size=SIZE) for s in (20, 21, 22, 25, 26)]
+    det = make_detector("tpc-time").fit(train)
+    calib = [make_episode("table_setting", s, image_size=SIZE) for s in (23, 24)]
+    cal = ConformalCalibrator(0.5).fit([det.score(ep) for ep in calib], fps=train[0].fps)
+    return det, cal
+
+
+def _run(env, seed):
+    expert = E.ExpertPolicy()
+    obs, info = env.reset(seed=seed)
+    infos = [info]
+    while True:
+        obs, _, term, trunc, info = env.step(expert(obs, info))
+        infos.append(info)
+        if term or trunc:
+            return env.unwrapped.episode, infos, term, trunc
+
+
+def test_watchdog_wrapper_equals_the_online_monitor_and_safe_stops(watch_model) -> None:
+    from watchdog.online import OnlineMonitor
+
+    det, cal = watch_model
+    full = make_episode("table_setting", 4, "drop", image_size=SIZE)
+    scores = det.score(full)
+    cal.threshold_ = float(scores[: full.onset_step].max())  # alarms only after the onset
+    offline = OnlineMonitor(det, cal).run(full, stop_at_alarm=True)
+    assert offline.first_alarm is not None
+
+    env = E.Watchdog(
+        E.InjectFailure(E.WatchdogEnv("table_setting", image_size=SIZE), "drop"), det, cal
+    )
+    ep, infos, term, trunc = _run(env, 4)
+    frames = [i["watchdog"] for i in infos if i["recorded"]]
+    assert [f["score"] for f in frames] == offline.scores  # stream == offline monitor
+    assert [f["alarm"] for f in frames] == offline.alarms
+    assert trunc and not term and ep.T == offline.first_alarm + 1  # safe stop at the alarm
+    assert ep.meta["stopped_at_frame"] == offline.first_alarm
+    last = infos[-1]["watchdog"]
+    assert last["alarm"] and last["alarm_entities"] == offline.alarm_entities
+    assert last["entity_scores"].shape == (len(ep.entity_names),)
+    assert np.array_equal(ep.positions, full.positions[: ep.T])  # a prefix of the full run
+    assert ep.onset_step == full.onset_step and ep.labels.sum() == ep.T - full.onset_step
+
+    env = E.Watchdog(E.WatchdogEnv("table_setting", image_size=SIZE), det, cal, stop_on_alarm=False)
+    ep2, infos2, term2, _ = _run(env, 4)
+    assert term2 and ep2.T == make_episode("table_setting", 4, image_size=SIZE).T
+    assert all("watchdog" in i for i in infos2)
+
+
+@pytest.mark.parametrize("fmt", ["native", "lerobot"])
+def test_record_episodes_writes_what_ran(tmp_path, fmt: str) -> None:
+    from watchdog.formats import read_dataset
+
+    out = tmp_path / "rec"
+    env = E.RecordEpisodes(E.InjectFailure(E.WatchdogEnv("conveyor_sorting"), "drop"), out, fmt)
+    ran = [E.run_episode(env, E.ExpertPolicy(), seed=s) for s in (1, 2)]
+    env.close()
+    got = read_dataset(out, "train", fmt=fmt)
+    assert len(got) == 2
+    assert [ep.onset_step for ep in got] == [ep.onset_step for ep in ran]
+    for a, b in zip(got, ran, strict=True):
+        np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-5)
+        assert np.array_equal(a.labels, b.labels)
+    if fmt == "native":
+        assert [ep.digest() for ep in got] == [ep.digest() for ep in ran]

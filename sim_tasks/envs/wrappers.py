@@ -254,8 +254,11 @@ class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        if self._stopped:  # alarm on frame 0: the episode was stopped at reset
-            raise SimError("Watchdog.step: the episode was safe-stopped; call reset()")
+        if self._stopped:  # alarm on frame 0: stopped at reset, the first step says so
+            u = _base(self.env)
+            info = u._info()
+            info["watchdog"] = dict(self._state)
+            return u._observation(), 0.0, False, True, info
         obs, reward, terminated, truncated, info = self.env.step(action)
         if self._watch(obs, info) and not (terminated or truncated):
             truncated = True
