@@ -20,7 +20,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..errors import ConfigError, DatasetError
-from .bootstrap import LABELS, METRICS, BootstrapSpec, metric_reps, percentile_interval
+from .bootstrap import (
+    LABELS,
+    METRICS,
+    BootstrapSpec,
+    EpisodeTable,
+    metric_reps,
+    percentile_interval,
+)
 from .bootstrap import resample_counts as _counts
 from .results import SuiteRun
 
@@ -86,6 +93,25 @@ def _same_episodes(old: SuiteRun, new: SuiteRun, task: str) -> None:
     )
 
 
+Reps = dict[str, dict[str, np.ndarray]]
+
+
+def _reps(
+    run: SuiteRun, task: str, det: str, spec: BootstrapSpec, table: EpisodeTable
+) -> tuple[Reps, Reps]:
+    """(point estimates, replicates) of one detector, memoised on the run.
+
+    ``table`` is the comparison's episode table: the resamples are drawn from its strata, so
+    both sides of a pair see the same ones (their episodes were checked equal)."""
+    key = ("reps", task, det, spec)
+    if key not in run.cache:
+        s, fa = run.scores(task, det), run.first_alarm(task, det)
+        ones = np.ones((1, table.n), np.int64)
+        counts = _counts(table.modes, spec, task)
+        run.cache[key] = (metric_reps(table, s, fa, ones), metric_reps(table, s, fa, counts))
+    return run.cache[key]
+
+
 def paired_deltas(
     run_a: SuiteRun,
     det_a: str,
@@ -96,13 +122,9 @@ def paired_deltas(
 ) -> dict[str, dict[str, tuple[float, float, float, float]]]:
     """``{group: {metric: (value_a, value_b, lo, hi)}}``: the paired interval of b − a."""
     table = run_b.table(task)
-    counts = _counts(table.modes, spec, task)
-    ones = np.ones((1, table.n), np.int64)
     groups = table.groups()
-    sa, fa = run_a.scores(task, det_a), run_a.first_alarm(task, det_a)
-    sb, fb = run_b.scores(task, det_b), run_b.first_alarm(task, det_b)
-    pa, pb = metric_reps(table, sa, fa, ones, groups), metric_reps(table, sb, fb, ones, groups)
-    ra, rb = metric_reps(table, sa, fa, counts, groups), metric_reps(table, sb, fb, counts, groups)
+    pa, ra = _reps(run_a, task, det_a, spec, table)
+    pb, rb = _reps(run_b, task, det_b, spec, table)
     out: dict[str, dict[str, tuple[float, float, float, float]]] = {}
     for g in groups:
         for m in METRICS:

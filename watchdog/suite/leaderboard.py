@@ -39,7 +39,7 @@ def best_marks(run: SuiteRun, columns: list[Column]) -> dict[Column, str | None]
     """Per column, the detector marked best (None: none separated from its runner-up)."""
     spec = _spec(run)
 
-    @cache
+    @cache  # one paired bootstrap per (task, pair); replicates are memoised on the run
     def deltas(
         task: str, a: str, b: str
     ) -> dict[str, dict[str, tuple[float, float, float, float]]]:

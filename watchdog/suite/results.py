@@ -123,6 +123,8 @@ class SuiteRun:
         if not isinstance(self.results, dict) or self.results.get("schema") != RESULTS_SCHEMA:
             raise DatasetError(f"{f}: not a suite results file (schema {RESULTS_SCHEMA!r})")
         self.path = f
+        #: Memo of derived arrays (bootstrap replicates per task, detector and spec).
+        self.cache: dict[Any, Any] = {}
         npz = f.with_name(SCORES_FILE)
         try:
             with np.load(npz, allow_pickle=False) as z:
