@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -245,20 +246,27 @@ def alpha_sweep(
     benchmark's α is ringed.
     """
     plt = _plt()
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    styles = ("-", "--", ":", "-.")
-    for d, by_point in enumerate(sweeps.values()):
-        colour = f"C{d % 10}"  # one colour per detector, one line style per operating point
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 5.5))
+    styles, markers = ("-", "--", ":", "-."), ("o", "s", "^", "v", "D", "P", "X", "*")
+    rules: dict[str, dict[str, Any]] = {}  # the rule part of each label -> its line style
+    handles = []
+    for d, (det, by_point) in enumerate(sweeps.items()):
+        colour = f"C{d % 10}"  # one colour per detector, one style per operating point
+        handles.append(plt.Line2D([], [], color=colour, lw=2, label=det))
         for p, (label, rows) in enumerate(by_point.items()):
+            rule = label[len(det) :].strip(" []") or "max, k=1"
+            style = rules.setdefault(
+                rule, {"ls": styles[p % len(styles)], "marker": markers[p % len(markers)]}
+            )
             far = np.array([_num(r["nominal_false_alarm_rate"]) for r in rows])
             dr = np.array([_num(r["detection_rate"]) for r in rows])
             delay = np.array([_num(r["median_delay_s"]) for r in rows])
-            style = {"color": colour, "ls": styles[p % len(styles)], "marker": "o", "ms": 3}
-            ax1.plot(far, dr, lw=1.2, label=label, **style)
-            ax2.plot(far, delay, lw=1.2, **style)
+            ax1.plot(far, dr, lw=1.1, ms=3, color=colour, **style)
+            ax2.plot(far, delay, lw=1.1, ms=3, color=colour, **style)
             for i in [i for i, r in enumerate(rows) if abs(r["alpha"] - alpha) < 1e-12]:
                 ax1.plot(far[i], dr[i], "o", ms=9, mfc="none", color=colour)
                 ax2.plot(far[i], delay[i], "o", ms=9, mfc="none", color=colour)
+    handles += [plt.Line2D([], [], color="k", ms=4, label=r, **st) for r, st in rules.items()]
     ax1.set(
         xlabel="nominal false-alarm rate",
         ylabel="episode detection rate",
@@ -272,8 +280,9 @@ def alpha_sweep(
         xlim=(-0.02, 1.02),
         title=f"Delay vs false alarms (ring: α = {alpha})",
     )
-    ax1.legend(fontsize=6, loc="lower right")
-    fig.tight_layout()
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=7)
+    rows_of_legend = math.ceil(len(handles) / 6)
+    fig.tight_layout(rect=(0, 0.06 * rows_of_legend, 1, 1))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
