@@ -131,6 +131,16 @@ def test_shipped_suites_pin_definition_and_digests() -> None:
         assert all(re.fullmatch(r"[0-9a-f]{64}", h) for h in pinned[t.task]["calib"].values())
 
 
+def test_cli_list_and_unknown_suite(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert cli.main(["suite", "list"]) == 0
+    out = capsys.readouterr().out
+    names = [line.split(":")[0] for line in out.splitlines() if not line.startswith(" ")]
+    assert names == ["v1-ci", "v1"] and "train 60, calib 40, test 6 per mode" in out
+    assert cli.main(["suite", "run", "v9", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["watchdog: error: unknown suite 'v9'; known: v1-ci, v1"]
+
+
 def test_bad_suite_file_is_one_line(tmp_path: Path) -> None:
     f = tmp_path / "bad.json"
     f.write_text(json.dumps(TINY | {"alpha": 1.5}))
@@ -340,6 +350,10 @@ def test_entry_point_detector_runs_in_suite(
     assert run.detectors("conveyor_sorting") == ["tpc", "demo-speed"]
     assert run.metrics("conveyor_sorting", "demo-speed")["overall"]["aupr"]["value"] > 0
     assert (out / "leaderboard.md").is_file() and (out / "leaderboard.html").is_file()
+    assert (
+        cli.main(["suite", "report", str(out / "results.json"), "--out", str(tmp_path / "b")]) == 0
+    )
+    assert "| demo-speed |" in (tmp_path / "b" / "leaderboard.md").read_text()
 
 
 def test_weakened_detector_fails_gate_and_itself_passes(
