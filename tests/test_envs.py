@@ -251,3 +251,144 @@ def test_record_episodes_writes_what_ran(tmp_path, fmt: str) -> None:
         assert np.array_equal(a.labels, b.labels)
     if fmt == "native":
         assert [ep.digest() for ep in got] == [ep.digest() for ep in ran]
+
+
+# ------------------------------------------------------------------ item 4: BC policies
+@pytest.fixture(scope="module")
+def demos():
+    return [
+        sim_tasks.rollout(sim_tasks.make_scene("conveyor_sorting"), s, image_size=SIZE)
+        for s in (1, 2)
+    ]
+
+
+@pytest.mark.parametrize("kind", ["mlp", "flow"])
+def test_policy_training_is_deterministic_and_round_trips(tmp_path, demos, kind: str) -> None:
+    pytest.importorskip("torch")
+    pytest.importorskip("safetensors")
+    from watchdog.policy import (
+        BCPolicy,
+        PolicyConfig,
+        evaluate_policy,
+        frame_features,
+        train_policy,
+    )
+
+    def fit(seed: int) -> BCPolicy:
+        cfg = PolicyConfig("conveyor_sorting", kind=kind, steps=40, hidden=32, batch=64, seed=seed)
+        return train_policy(demos, cfg)
+
+    a, b, c = fit(0), fit(0), fit(1)
+    wa, wb, wc = (
+        np.concatenate([v.numpy().ravel() for v in p.net.state_dict().values()]) for p in (a, b, c)
+    )
+    assert np.array_equal(wa, wb) and not np.array_equal(wa, wc)
+    assert a.config.image_size == SIZE and a.config.fps == demos[0].fps
+    a.save(tmp_path / "p")
+    assert not list((tmp_path / "p").glob("*.pkl"))
+    back = BCPolicy.load(tmp_path / "p")
+    ep = demos[0]
+    f = frame_features(ep.positions[5], ep.valid[5], ep.proprio[5], 5 / ep.fps, ep.image_size)
+    a.reset(3)
+    back.reset(3)
+    assert np.array_equal(a.predict_chunk(f), back.predict_chunk(f))
+    assert a.predict_chunk(f).shape == (4, 5)
+    # in the loop: same seeds -> the same rollouts
+    r1 = evaluate_policy(back, "conveyor_sorting", [7], image_size=SIZE, fps=ep.fps)
+    r2 = evaluate_policy(
+        BCPolicy.load(tmp_path / "p"), "conveyor_sorting", [7], image_size=SIZE, fps=ep.fps
+    )
+    assert r1["results"] == r2["results"] and 0.0 <= r1["success_rate"] <= 1.0
+
+
+def test_policy_features_match_what_the_env_observes(demos) -> None:
+    """Training features of frame t == features the policy builds from the env at frame t."""
+    from watchdog.policy import frame_features
+
+    ep = demos[0]
+    env = E.WatchdogEnv("conveyor_sorting", image_size=SIZE)
+    obs, info = env.reset(seed=1)
+    expert, got = E.ExpertPolicy(), []
+    while len(got) < 8:
+        if info["recorded"]:
+            got.append(
+                frame_features(
+                    obs["tracks"], obs["valid"], obs["proprio"], info["frame"] / env.fps, SIZE
+                )
+            )
+        obs, _, _, _, info = env.step(expert(obs, info))
+    want = frame_features(
+        ep.positions[:8], ep.valid[:8], ep.proprio[:8], np.arange(8) / ep.fps, SIZE
+    )
+    np.testing.assert_array_equal(np.stack(got), want)
+
+
+def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
+    pytest.importorskip("torch")
+    import json
+
+    from watchdog.cli import main
+    from watchdog.dataset import write_split
+
+    data = tmp_path / "demos"
+    write_split(
+        data / "train.h5",
+        [sim_tasks.rollout(sim_tasks.make_scene("conveyor_sorting"), 3, image_size=SIZE)],
+    )
+    assert (
+        main(
+            [
+                "policy",
+                "train",
+                "--task",
+                "conveyor_sorting",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "p"),
+                "--steps",
+                "5",
+                "--hidden",
+                "16",
+            ]
+        )
+        == 0
+    )
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["demos"] == 1 and rec["samples"] > 100
+    out = tmp_path / "r.json"
+    assert (
+        main(
+            [
+                "policy",
+                "eval",
+                "--policy",
+                str(tmp_path / "p"),
+                "--episodes",
+                "1",
+                "--expert",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    res = json.loads(out.read_text())
+    assert res["episodes"] == 1 and res["expert_success_rate"] == 1.0
+    assert main(["policy", "eval", "--policy", str(tmp_path / "nope")]) == 1
+    assert "cannot read the policy" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "policy",
+                "train",
+                "--task",
+                "kitchen",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "q"),
+            ]
+        )
+        == 1
+    )

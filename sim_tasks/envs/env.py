@@ -21,7 +21,9 @@ Spaces (C entities, objects first, the gripper last; (H, W) the camera image)::
     action   Box((5,), float64)        mocap target x, y, z (m, world), mocap yaw (rad), total
              finger opening command (m): the Episode's ``actions``. A command opening below
              ``GRASP_CLOSE_BELOW`` (1 cm) closes the fingers and welds an object both fingers
-             touch; a wider one releases it (:func:`sim_tasks.controller.apply_command`)
+             touch; a wider one releases it (:func:`sim_tasks.controller.apply_command`).
+             Actions are clipped to the box (x, y in [-1, 1] m, z in [0, 1] m, yaw in
+             [-4 pi, 4 pi], opening in [0, 0.2] m); the expert's always lie inside it
 
 ``terminated`` is True when the scripted plan's schedule is over and the scene has settled
 (``scene.settle_s``), as in ``rollout``; ``truncated`` at ``scene.max_duration_s``, at
@@ -29,7 +31,7 @@ Spaces (C entities, objects first, the gripper last; (H, W) the camera image)::
 the last step when every object reached its goal, else 0.
 
 ``info`` (every step): ``step``, ``frame`` (index of the last recorded frame), ``recorded``
-(this step recorded it), ``time``,
+(this step recorded it), ``time``, ``control_dt``,
 ``phase`` (the scripted controller's phase, which runs alongside whoever acts: ``task_index``,
 ``obj``, ``name``, ``step``, ``holding``), ``expert_action`` (the expert's (5,) command for the
 next step), ``world_positions`` (C, 3) and ``quaternions`` (C, 4) (ground-truth poses, wxyz),
@@ -221,7 +223,9 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (5,) or not np.isfinite(a).all():
             raise SimError(f"WatchdogEnv.step: action must be 5 finite numbers, got {a!r}")
-        sim.act(a)
+        # clipped to the action space (the expert's commands lie inside it: unchanged); a
+        # learned policy's stray target would otherwise drag the hand off into the void
+        sim.act(np.clip(a, _ACTION_LOW, _ACTION_HIGH))
         reward = 0.0
         if sim.finished:
             self._finish()  # records the final state
@@ -289,6 +293,7 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "frame": sim.n_recorded - 1,  # index of the frame the tracks come from
             "recorded": sim.recorded,
             "time": float(scene.data.time),
+            "control_dt": scene.control_dt,
             "phase": {
                 "task_index": ph.task_index,
                 "obj": ph.obj,

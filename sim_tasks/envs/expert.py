@@ -29,7 +29,7 @@ class ExpertPolicy:
         episode = env.unwrapped.episode
     """
 
-    def reset(self) -> None:
+    def reset(self, seed: int = 0) -> None:
         """Nothing to reset: the expert's state lives in the env's controller."""
 
     def __call__(self, observation: Any, info: dict[str, Any]) -> np.ndarray:
