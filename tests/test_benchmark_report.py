@@ -253,9 +253,10 @@ def test_benchmark_bands_option(toy_dir, tmp_path, capsys):
     """--bands/--persist choose the rows; a bad rule is one line before any work."""
     argv = ["benchmark", "--task", "toy_pick_place", "--data", str(toy_dir), "--detectors", "tpc"]
     argv += ["--out", str(tmp_path / "o"), "--alpha", "0.1"]
-    assert main([*argv, "--bands", "progress", "--persist", "2"]) == 0
+    assert main([*argv, "--bands", "progress", "--persist", "2", "--folds", "2"]) == 0
     res = json.loads((tmp_path / "o" / "results.json").read_text())
     assert [(r["band"], r["persist"]) for r in res["operating_points"]] == [("progress", 2)]
+    assert res["operating_points"][0]["reference"].endswith("(2 folds)")
     assert res["results"][0]["band"] == "progress"
     capsys.readouterr()
     assert main([*argv, "--persist", "1,4", "--persist-window", "3"]) == 1

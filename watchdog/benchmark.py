@@ -496,6 +496,7 @@ def main(a: argparse.Namespace) -> int:
         bands=a.bands,
         persist=a.persist,
         persist_window=a.persist_window,
+        n_folds=a.folds,
     )
     print((Path(a.out) / "results.md").read_text())
     below = []

@@ -403,6 +403,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="n >= every k: k of the last n steps (default n = k, consecutive)",
     )
+    b.add_argument(
+        "--folds",
+        type=_folds,
+        default=3,
+        help="band progress: K of the out-of-fold reference scores (K extra fits per "
+        "detector; a fusion reuses its stored out-of-fold traces)",
+    )
     b.add_argument("--seed", type=count, default=0, help="dataset seed (when it is generated)")
     b.add_argument(
         "--model-seed",
