@@ -177,3 +177,10 @@ def test_scene_frame_contract_and_shift_invariance(cls, data, tmp_path):
     np.testing.assert_allclose(scene.score(shifted), scene.score(ep), rtol=1e-4, atol=1e-5)
     image = cls(preset="tiny", progress=False).fit(train)
     assert not np.allclose(image.score(shifted), image.score(ep), rtol=1e-3, atol=1e-4)
+    check_detector(
+        cls(preset="tiny-objects", progress=False),
+        train,
+        test_episodes=tests[:1],
+        rtol=RTOL,
+        atol=ATOL,
+    )

@@ -229,3 +229,30 @@ def test_entity_scores_point_at_the_misplaced_object(toy_data):
         top = rank_entities(det.entity_scores(ep)[t], ep.entity_names, exclude=("gripper",))[0][0]
         hits, n = hits + (top == ep.entity_names[obj]), n + 1
     assert n >= 9 and hits >= 0.8 * n  # chance is 0.5
+
+
+def test_objects_frame_moves_objects_only_and_streams(toy_data):
+    """frame='objects': objects relative to the initial centroid of the objects valid there,
+    the gripper untouched; SceneFrame step by step equals to_frame; TPC passes check_detector."""
+    nom, fail = toy_data
+    ep = with_gaps(fail[0], seed=5)
+    ee = K.end_effector_mask(ep.entity_names)
+    assert ee.tolist() == [n == "gripper" for n in ep.entity_names]
+    x, v = ep.normalized_positions, ep.valid
+    out = K.to_frame(x, v, "objects", ee)
+    t0 = int(np.flatnonzero((v & ~ee).any(1))[0])
+    origin = x[t0][v[t0] & ~ee].mean(0)
+    np.testing.assert_array_equal(out[:, ee], x[:, ee])
+    np.testing.assert_allclose(out[t0:, ~ee], x[t0:, ~ee] - origin)
+    frame = K.SceneFrame("objects", ee)
+    np.testing.assert_array_equal(np.stack([frame.push(x[t], v[t]) for t in range(ep.T)]), out)
+    with pytest.raises(ValueError, match="end-effector"):
+        K.SceneFrame("objects")
+    # Shifting the objects only leaves the objects-frame projection unchanged.
+    pos = ep.positions.copy()
+    pos[:, ~ee] += np.array([6.0, -4.0])
+    det = TPCProjection(frame="objects").fit(nom[:6])
+    np.testing.assert_allclose(
+        det.score(ep.replace(positions=pos)), det.score(ep), rtol=1e-6, atol=1e-6
+    )
+    check_detector(TPC(frame="objects"), nom[:6], test_episodes=[fail[1], nom[9]])

@@ -205,3 +205,10 @@ def test_scene_frame_cancels_a_workspace_shift(toy_data):
     np.testing.assert_allclose(scene.score(shifted), scene.score(ep), rtol=1e-6, atol=1e-6)
     image = TPCTime().fit(nom[:6])
     assert not np.allclose(image.score(shifted), image.score(ep))
+
+
+def test_objects_frame_contract(toy_data, tmp_path):
+    nom, fail = toy_data
+    det = make_detector("tpc-time", preset="objects")
+    assert det.frame == "objects"
+    check_detector(det, nom[:6], test_episodes=[with_gaps(fail[1]), nom[9]], tmp_dir=tmp_path)

@@ -77,7 +77,7 @@ import torch
 
 from .episode import Episode
 from .errors import ConfigError
-from .kernels import SceneFrame
+from .kernels import SceneFrame, end_effector_mask
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, chunks
 from .nn.gnnt_model import GnnTNet, random_edge_index
 from .windows import FrameRing, progress, window_frame_index
@@ -226,7 +226,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 # Scene-frame twins of every preset (issue #17: view-invariant inputs), e.g. ``cpu-scene``.
-PRESETS |= {f"{k}-scene": {**v, "frame": "scene"} for k, v in list(PRESETS.items())}
+PRESETS |= {
+    f"{k}-{frame}": {**v, "frame": frame}
+    for k, v in list(PRESETS.items())
+    for frame in ("scene", "objects")
+}
 
 
 @functools.lru_cache(maxsize=64)
@@ -384,7 +388,7 @@ class _GnnTStream:
         self.cfg = self.model.cfg
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
-        self.frame = SceneFrame(self.cfg.frame)
+        self.frame = SceneFrame(self.cfg.frame, end_effector_mask(det.entity_names_))
         self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(self.cfg.window)
         self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
         self.src_valid: list[np.ndarray] = []  # validity (C,) of step t - k

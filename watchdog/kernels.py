@@ -41,6 +41,7 @@ __all__ = [
     "correlation_l1_entities",
     "discrete_frechet",
     "discrete_frechet_matrix",
+    "end_effector_mask",
     "frechet_row",
     "pad_last",
     "point_polyline_distance",
@@ -56,7 +57,15 @@ __all__ = [
 
 
 # ----------------------------------------------------------------------------- frames
-FRAMES = ("image", "scene")
+FRAMES = ("image", "scene", "objects")
+
+#: Entities whose name contains this are end effectors (as :mod:`watchdog.localisation`).
+END_EFFECTOR = "gripper"
+
+
+def end_effector_mask(names: Sequence[str]) -> np.ndarray:
+    """(C,) True for the end effectors among entity ``names`` (the ``"objects"`` frame)."""
+    return np.array([END_EFFECTOR in n for n in names], dtype=bool)
 
 
 class SceneFrame:
@@ -67,38 +76,67 @@ class SceneFrame:
     is valid, fixed from then on: a global workspace shift between episodes cancels, while the
     placement of each entity relative to the initial scene is kept. Steps before that origin is
     known have no valid entity and are passed through unchanged.
+    ``"objects"`` (issue #17) takes that origin over the manipulated objects only (the entities
+    not in ``end_effector``, valid at the first step where one is) and subtracts it from them
+    only; the end effectors stay in image coordinates. Why: the end effector's reference is the
+    robot base, which is fixed to the camera in the nominal data, while the objects' is the
+    table. With ``"scene"`` the end effector is measured from the centroid of randomly placed
+    objects (noise), and under a camera shift it moves by a different parallax than the table
+    plane, since it works above it: both showed as false alarms on camera-shift episodes of
+    table setting (docs/sensitivity.md).
+
+    Args:
+        frame: One of :data:`FRAMES`.
+        end_effector: (C,) bool, the entities the ``"objects"`` frame leaves in image
+            coordinates (required for it; :func:`end_effector_mask`).
 
     Shapes::
 
         push: positions (C, 2), valid (C,) -> (C, 2)
     """
 
-    def __init__(self, frame: str) -> None:
+    def __init__(self, frame: str, end_effector: np.ndarray | None = None) -> None:
         if frame not in FRAMES:
             raise ValueError(f"unknown frame {frame!r}; known: {', '.join(FRAMES)}")
+        if frame == "objects" and end_effector is None:
+            raise ValueError("frame 'objects' needs the end-effector mask")
         self.frame = frame
+        self.moved = None if frame != "objects" else ~np.asarray(end_effector, dtype=bool)
         self.origin: np.ndarray | None = None
 
     def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
         if self.frame == "image":
             return positions
-        if self.origin is None and valid.any():
-            self.origin = positions[valid].mean(axis=0)
-        return positions if self.origin is None else positions - self.origin
+        anchor = valid if self.moved is None else valid & self.moved
+        if self.origin is None and anchor.any():
+            self.origin = positions[anchor].mean(axis=0)
+        if self.origin is None:
+            return positions
+        if self.moved is None:
+            return positions - self.origin
+        out = np.array(positions, dtype=np.float64)
+        out[self.moved] -= self.origin
+        return out
 
 
-def to_frame(positions: np.ndarray, valid: np.ndarray, frame: str) -> np.ndarray:
+def to_frame(
+    positions: np.ndarray, valid: np.ndarray, frame: str, end_effector: np.ndarray | None = None
+) -> np.ndarray:
     """Batch form of :class:`SceneFrame`: (T, C, 2), (T, C) -> (T, C, 2)."""
-    f = SceneFrame(frame)
+    f = SceneFrame(frame, end_effector)
     if frame == "image":
         return positions
     out = np.array(positions, dtype=np.float64)
-    rows = np.flatnonzero(valid.any(axis=1))
+    anchor = valid if f.moved is None else valid & f.moved[None, :]
+    rows = np.flatnonzero(anchor.any(axis=1))
     if rows.size:
         t0 = int(rows[0])
         f.push(out[t0], valid[t0])
         assert f.origin is not None
-        out[t0:] -= f.origin
+        if f.moved is None:
+            out[t0:] -= f.origin
+        else:
+            out[t0:, f.moved] -= f.origin
     return out
 
 

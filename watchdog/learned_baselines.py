@@ -54,7 +54,7 @@ from torch import nn
 
 from .episode import Episode
 from .errors import ConfigError
-from .kernels import SceneFrame
+from .kernels import SceneFrame, end_effector_mask
 from .nn.common import TorchDetector, TrainConfig, WindowTensors, _positive, chunks, mlp, sinusoid
 from .windows import FrameRing, window_frame_index
 
@@ -116,7 +116,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 # Scene-frame twins of every preset (issue #17: view-invariant inputs), e.g. ``cpu-scene``.
-PRESETS |= {f"{k}-scene": {**v, "frame": "scene"} for k, v in list(PRESETS.items())}
+PRESETS |= {
+    f"{k}-{frame}": {**v, "frame": frame}
+    for k, v in list(PRESETS.items())
+    for frame in ("scene", "objects")
+}
 
 
 class WindowFeatures(nn.Module):
@@ -196,7 +200,7 @@ class _WindowStream:
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
         cfg = det.resolved_config()
-        self.frame = SceneFrame(cfg.frame)
+        self.frame = SceneFrame(cfg.frame, end_effector_mask(det.entity_names_))
         self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(cfg.window)
         self._last: tuple[torch.Tensor, torch.Tensor] | None = None
 

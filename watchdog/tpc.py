@@ -18,7 +18,9 @@ entity c and step t:
 
 0. *Frame* (projection part only): ``frame="image"`` keeps the paper's absolute image
    coordinates; ``frame="scene"`` subtracts the centroid of the entities valid at the episode's
-   first step (:class:`~watchdog.kernels.SceneFrame`), for experts and observed alike.
+   first step (:class:`~watchdog.kernels.SceneFrame`), for experts and observed alike;
+   ``frame="objects"`` takes that origin over the objects only and leaves the end effector in
+   image coordinates (issue #17: the ``scene`` frame's false alarms on camera shift).
 1. *Static filter* (B.3 "filtered to remove static segments"), causal: step t is kept for c iff
    c is valid and it is c's first valid step or c moved at least ``static_eps`` away from its
    last kept position (:class:`~watchdog.kernels.StaticFilter`). Experts are filtered the same
@@ -104,6 +106,7 @@ from .kernels import (
     StaticFilter,
     correlation_l1,
     correlation_l1_entities,
+    end_effector_mask,
     prefix_correlations,
     static_filter,
     to_frame,
@@ -141,7 +144,11 @@ class _TPCBase(BaseDetector):
     corr_weight: float = 1.0
     frame: str = "image"
 
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "scene": {"frame": "scene"}}
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {},
+        "scene": {"frame": "scene"},
+        "objects": {"frame": "objects"},
+    }
 
     seg_a_: np.ndarray
     seg_b_: np.ndarray
@@ -149,6 +156,10 @@ class _TPCBase(BaseDetector):
     mu_: np.ndarray
     sigma_: np.ndarray
     corr_ref_: np.ndarray
+
+    def _end_effector(self) -> np.ndarray:
+        """(C,) end-effector mask of the fitted entities (the ``"objects"`` frame)."""
+        return end_effector_mask(self.entity_names_)
 
     def _validate_params(self) -> None:
         if self.frame not in FRAMES:
@@ -173,7 +184,13 @@ class _TPCBase(BaseDetector):
         X = [ep.normalized_positions for ep in episodes]  # K x (T_k, C, 2)
         V = [ep.valid for ep in episodes]  # K x (T_k, C)
         if self.use_projection:
-            self._fit_projection([to_frame(x, v, self.frame) for x, v in zip(X, V, strict=True)], V)
+            self._fit_projection(
+                [
+                    to_frame(x, v, self.frame, self._end_effector())
+                    for x, v in zip(X, V, strict=True)
+                ],
+                V,
+            )
         if self.use_correlation:
             self._fit_correlation(X, V)
 
@@ -265,7 +282,7 @@ class _TPCBase(BaseDetector):
         T, C = V.shape
         proj = np.zeros((T, C))
         if self.use_projection:
-            F = to_frame(X, V, self.frame)  # (T, C, 2)
+            F = to_frame(X, V, self.frame, self._end_effector())  # (T, C, 2)
             keep = static_filter(F, V, self.static_eps)  # (T, C)
             tt, cc = np.nonzero(keep)
             dhat = np.zeros((T, C))
@@ -311,7 +328,7 @@ class _TPCStream:
         self.entity_scores_: np.ndarray | None = None
         self.entities = np.arange(C)
         if det.use_projection:
-            self.frame = SceneFrame(det.frame)
+            self.frame = SceneFrame(det.frame, det._end_effector())
             self.filter = StaticFilter(C, det.static_eps)
             self.num, self.den = np.zeros(C), np.zeros(C)
             self.dhat = np.zeros(C)

@@ -61,7 +61,7 @@ import numpy as np
 from .detector import BaseDetector
 from .episode import Episode
 from .errors import ConfigError
-from .kernels import FRAMES, SceneFrame, to_frame
+from .kernels import FRAMES, SceneFrame, end_effector_mask, to_frame
 
 __all__ = ["OpenEndDTW", "TPCTime"]
 
@@ -131,7 +131,11 @@ class TPCTime(BaseDetector):
 
     name: ClassVar[str] = "tpc-time"
     supports_entity_scores: ClassVar[bool] = True
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "scene": {"frame": "scene"}}
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {},
+        "scene": {"frame": "scene"},
+        "objects": {"frame": "objects"},
+    }
 
     experts_: np.ndarray
     expert_valid_: np.ndarray
@@ -181,8 +185,9 @@ class TPCTime(BaseDetector):
         T_max = int(lengths.max())
         X = np.zeros((K, T_max, C, 2))
         V = np.zeros((K, T_max, C), dtype=bool)
+        ee = end_effector_mask(self.entity_names_)
         for k, ep in enumerate(episodes):
-            f = to_frame(ep.normalized_positions, ep.valid, self.frame)  # (T_k, C, 2)
+            f = to_frame(ep.normalized_positions, ep.valid, self.frame, ee)  # (T_k, C, 2)
             X[k, : ep.T] = np.where(ep.valid[..., None], f, 0.0)
             V[k, : ep.T] = ep.valid
         self.experts_, self.expert_valid_, self.expert_len_ = X, V, lengths
@@ -286,7 +291,7 @@ class _TPCTimeStream:
         self.det = det
         H, W = template.image_size
         self.scale = np.array([W, H], dtype=np.float64)
-        self.frame = SceneFrame(det.frame)
+        self.frame = SceneFrame(det.frame, end_effector_mask(det.entity_names_))
         self.dtw = det._dtw()
         C = template.C
         self.num, self.den = np.zeros(C), np.zeros(C)

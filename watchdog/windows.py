@@ -83,6 +83,7 @@ def build_windows(
     t_max: int,
     stride: int = 1,
     frame: str = "image",
+    end_effector: np.ndarray | None = None,
 ) -> WindowSet:
     """All windows (every ``stride``-th step) of ``episodes`` that have a full ``horizon`` target.
 
@@ -92,7 +93,7 @@ def build_windows(
         horizon: Prediction horizon L; 0 keeps every step.
         t_max: The fitted T_max for the progress feature.
         stride: Keep every ``stride``-th window start (a cheaper epoch on long episodes).
-        frame: Coordinates of the positions (:func:`~watchdog.kernels.to_frame`).
+        frame, end_effector: Coordinates of the positions (:func:`~watchdog.kernels.to_frame`).
 
     Returns:
         A :class:`WindowSet`; empty (N = 0) when no episode is longer than ``horizon``.
@@ -101,7 +102,9 @@ def build_windows(
     offset = 0
     for k, ep in enumerate(episodes):
         T = ep.T
-        pos.append(to_frame(ep.normalized_positions, ep.valid, frame).astype(np.float32))
+        pos.append(
+            to_frame(ep.normalized_positions, ep.valid, frame, end_effector).astype(np.float32)
+        )
         val.append(np.asarray(ep.valid, dtype=bool))
         s = np.arange(0, T - horizon, max(int(stride), 1))
         fidx.append(window_frame_index(T, m)[s] + offset)

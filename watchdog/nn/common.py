@@ -43,7 +43,7 @@ from torch import nn
 from ..detector import BaseDetector
 from ..episode import Episode
 from ..errors import ConfigError, DatasetError, EntityMismatchError, WatchdogError
-from ..kernels import FRAMES, to_frame
+from ..kernels import FRAMES, end_effector_mask, to_frame
 from ..windows import WindowSet, build_windows, split_episodes
 
 PAYLOAD_VERSION = 2  # 2: validity is a network input (models of version 1 do not load)
@@ -68,9 +68,10 @@ class TrainConfig:
             episode (1 = independently shuffled windows). Runs share frames, so a per-frame
             encoder (GnnT's GATv2) runs once per distinct frame of the batch.
         frame: Input coordinates (not in the paper, issue #17): ``"image"`` (the paper's
-            image-normalised positions) or ``"scene"`` (relative to the initial scene centroid,
-            :class:`~watchdog.kernels.SceneFrame`, as TPC's ``frame``), for training windows,
-            targets and scoring alike.
+            image-normalised positions), ``"scene"`` (relative to the initial scene centroid)
+            or ``"objects"`` (objects relative to their initial centroid, end effectors in
+            image coordinates), :class:`~watchdog.kernels.SceneFrame` as TPC's ``frame``, for
+            training windows, targets and scoring alike.
     """
 
     epochs: int = 100
@@ -323,7 +324,9 @@ class TorchDetector(BaseDetector):
 
     def _positions(self, episode: Episode) -> np.ndarray:
         """(T, C, 2) normalised positions in the config's ``frame`` (what the model reads)."""
-        return to_frame(episode.normalized_positions, episode.valid, self.resolved_config().frame)
+        frame = self.resolved_config().frame
+        ee = end_effector_mask(self.entity_names_)
+        return to_frame(episode.normalized_positions, episode.valid, frame, ee)
 
     # ------------------------------------------------------------ hooks
     def _window_spec(self, cfg: Any) -> tuple[int, int]:
@@ -364,11 +367,12 @@ class TorchDetector(BaseDetector):
         self.t_max_ = max(ep.T for ep in episodes)
         m, L = self._window_spec(cfg)
         tr, va = split_episodes(len(episodes), cfg.val_fraction, self.seed)
+        ee = end_effector_mask(self.entity_names_)
         train_ws = build_windows(
-            [episodes[i] for i in tr], m, L, self.t_max_, cfg.train_stride, cfg.frame
+            [episodes[i] for i in tr], m, L, self.t_max_, cfg.train_stride, cfg.frame, ee
         )
         val_ws = build_windows(
-            [episodes[i] for i in va], m, L, self.t_max_, cfg.train_stride, cfg.frame
+            [episodes[i] for i in va], m, L, self.t_max_, cfg.train_stride, cfg.frame, ee
         )
         if len(train_ws) == 0:
             raise WatchdogError(
