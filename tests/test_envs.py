@@ -190,7 +190,7 @@ def watch_model():
     det = make_detector("tpc-time").fit(train)
     calib = [make_episode("table_setting", s, image_size=SIZE) for s in (23, 24)]
     cal = ConformalCalibrator(0.5).fit([det.score(ep) for ep in calib], fps=train[0].fps)
-    return det, cal
+    return det, cal, train
 
 
 def _run(env, seed):
@@ -207,7 +207,7 @@ def _run(env, seed):
 def test_watchdog_wrapper_equals_the_online_monitor_and_safe_stops(watch_model) -> None:
     from watchdog.online import OnlineMonitor
 
-    det, cal = watch_model
+    det, cal, _ = watch_model
     full = make_episode("table_setting", 4, "drop", image_size=SIZE)
     scores = det.score(full)
     cal.threshold_ = float(scores[: full.onset_step].max())  # alarms only after the onset
@@ -392,3 +392,27 @@ def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
         )
         == 1
     )
+
+
+def test_learned_policy_runs_under_the_watchdog(watch_model) -> None:
+    """A trained BC policy in the loop with the Watchdog wrapper: every frame is scored."""
+    pytest.importorskip("torch")
+    from watchdog.policy import PolicyConfig, train_policy
+
+    det, cal, train = watch_model
+    policy = train_policy(train, PolicyConfig("table_setting", steps=5, hidden=16))
+    env = E.Watchdog(
+        E.WatchdogEnv("table_setting", image_size=SIZE, max_frames=30), det, cal, False
+    )
+    policy.reset(0)
+    obs, info = env.reset(seed=9)
+    scores = [info["watchdog"]["score"]]
+    while True:
+        obs, _, term, trunc, info = env.step(policy(obs, info))
+        if info["recorded"]:
+            scores.append(info["watchdog"]["score"])
+        if term or trunc:
+            break
+    ep = env.unwrapped.episode
+    assert len(scores) == ep.T == 30 and np.isfinite(scores).all()
+    np.testing.assert_allclose(scores, det.score(ep), rtol=1e-9, atol=1e-12)

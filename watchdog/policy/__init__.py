@@ -246,6 +246,13 @@ def _dataset(episodes: Sequence[Episode], chunk: int) -> tuple[np.ndarray, np.nd
     return np.concatenate(xs), np.concatenate(ys)
 
 
+def _scale(std: np.ndarray) -> np.ndarray:
+    """Standardisation scale: a (near) constant feature keeps scale 1. A validity flag that is
+    always 1 in the demonstrations would otherwise turn one missed detection in the loop into a
+    feature of -1e6."""
+    return np.where(std < 1e-3, 1.0, std)
+
+
 def train_policy(
     episodes: Sequence[Episode], config: PolicyConfig, data: str | None = None
 ) -> BCPolicy:
@@ -274,9 +281,9 @@ def train_policy(
     y5 = y.reshape(len(y), config.chunk, 5)
     stats = {
         "x_mean": x.mean(0),
-        "x_std": np.maximum(x.std(0), 1e-6),
+        "x_std": _scale(x.std(0)),
         "y_mean": y5.reshape(-1, 5).mean(0),
-        "y_std": np.maximum(y5.reshape(-1, 5).std(0), 1e-6),
+        "y_std": _scale(y5.reshape(-1, 5).std(0)),
     }
     xn = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
     yn = torch.from_numpy(((y5 - stats["y_mean"]) / stats["y_std"]).reshape(len(y), -1))
