@@ -256,3 +256,9 @@ def test_objects_frame_moves_objects_only_and_streams(toy_data):
         det.score(ep.replace(positions=pos)), det.score(ep), rtol=1e-6, atol=1e-6
     )
     check_detector(TPC(frame="objects"), nom[:6], test_episodes=[fail[1], nom[9]])
+
+
+def test_trajectory_baselines_take_the_objects_frame(toy_data):
+    """AP-RMS shares to_frame/SceneFrame: the objects frame passes the contract there too."""
+    nom, fail = toy_data
+    check_detector(APRMS(frame="objects"), nom[:6], test_episodes=[fail[0], nom[8]])

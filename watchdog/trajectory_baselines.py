@@ -53,6 +53,7 @@ from .kernels import (
     StaticFilter,
     arc_length_resample,
     discrete_frechet,
+    end_effector_mask,
     frechet_row,
     soft_dtw_row,
     static_filter,
@@ -85,6 +86,9 @@ class _FramedDetector(BaseDetector):
     frame: str = "image"
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "scene": {"frame": "scene"}}
 
+    def _end_effector(self) -> np.ndarray:
+        return end_effector_mask(self.entity_names_)
+
     def _check_frame(self) -> None:
         if self.frame not in FRAMES:
             raise ConfigError(f"{self.name}: frame must be one of {FRAMES}, got {self.frame!r}")
@@ -93,8 +97,10 @@ class _FramedDetector(BaseDetector):
 class _PointSequences:
     """Causal frame + static filter + arc-length resampler for the C entities of one episode."""
 
-    def __init__(self, spacing: np.ndarray, static_eps: float, frame: str) -> None:
-        self.frame = SceneFrame(frame)
+    def __init__(
+        self, spacing: np.ndarray, static_eps: float, frame: str, end_effector: np.ndarray
+    ) -> None:
+        self.frame = SceneFrame(frame, end_effector)
         self.filter = StaticFilter(len(spacing), static_eps)
         self.resamplers = [ArcLengthResampler(float(s)) for s in spacing]
 
@@ -129,7 +135,7 @@ class _ArcLengthBaseline(_FramedDetector):
         has = np.zeros((C, K), bool)
         arclen = np.full((C, K), np.nan)
         for k, ep in enumerate(episodes):
-            x = to_frame(ep.normalized_positions, ep.valid, self.frame)
+            x = to_frame(ep.normalized_positions, ep.valid, self.frame, self._end_effector())
             keep = static_filter(x, ep.valid, self.static_eps)
             for c in range(C):
                 pts = x[keep[:, c], c]  # (L, 2)
@@ -225,7 +231,7 @@ class _RMSRunner(_Runner):
     def __init__(self, det: APRMS) -> None:
         self.E = det.experts_  # (C, K, n, 2)
         self.has = det.has_
-        self.seq = _PointSequences(det.spacing_, det.static_eps, det.frame)
+        self.seq = _PointSequences(det.spacing_, det.static_eps, det.frame, det._end_effector())
         C, K = self.has.shape
         self.cum = np.zeros((C, K))
         self.count = np.zeros(C, np.int64)
@@ -301,7 +307,7 @@ class _FrechetRunner(_Runner):
         self.E = det.experts_  # (C, K, n, 2)
         self.has = det.has_
         self.mu, self.sigma, self.eps = det.mu_, det.sigma_, float(det.eps)
-        self.seq = _PointSequences(det.spacing_, det.static_eps, det.frame)
+        self.seq = _PointSequences(det.spacing_, det.static_eps, det.frame, det._end_effector())
         C = self.has.shape[0]
         self.rows: list[np.ndarray | None] = [None] * C
         self.count = np.zeros(C, np.int64)
@@ -450,7 +456,7 @@ class _SoftDTWRunner(_Runner):
             _SoftDTWCore(det.experts_[c], det.lengths_[c], det.lengths_[c] > 0, float(det.gamma))
             for c in range(C)
         ]
-        self.frame = SceneFrame(det.frame)
+        self.frame = SceneFrame(det.frame, det._end_effector())
         self.rows = np.zeros(C, np.int64)
         self.value = np.zeros(C)
         self.t = 0
@@ -535,7 +541,9 @@ class SoftDTW(_FramedDetector):
         C, K = episodes[0].C, len(episodes)
         seqs = [[np.zeros((0, 2))] * K for _ in range(C)]
         for k, ep in enumerate(episodes):
-            x = to_frame(ep.normalized_positions, ep.valid, self.frame)[:: self.stride_]
+            x = to_frame(ep.normalized_positions, ep.valid, self.frame, self._end_effector())[
+                :: self.stride_
+            ]
             v = ep.valid[:: self.stride_]
             for c in range(C):
                 seqs[c][k] = x[v[:, c], c]
