@@ -416,3 +416,61 @@ def test_learned_policy_runs_under_the_watchdog(watch_model) -> None:
     ep = env.unwrapped.episode
     assert len(scores) == ep.T == 30 and np.isfinite(scores).all()
     np.testing.assert_allclose(scores, det.score(ep), rtol=1e-9, atol=1e-12)
+
+
+# ------------------------------------------------------------------ item 5: natural-failure rules
+NATURAL_OF = {
+    ("table_setting", None): "nominal",
+    ("table_setting", "drop"): "grasp_lost",
+    ("table_setting", "misplacement"): "misplaced",
+    ("table_setting", "swap"): "misplaced",
+    ("table_setting", "order_violation"): "order_broken",
+    ("table_setting", "missed_object"): "not_picked",
+    ("conveyor_sorting", None): "nominal",
+    ("conveyor_sorting", "drop"): "grasp_lost",
+    ("conveyor_sorting", "misplacement"): "grasp_lost",
+    ("conveyor_sorting", "swap"): "wrong_bin",
+    ("conveyor_sorting", "wrong_bin"): "wrong_bin",
+    ("conveyor_sorting", "missed_object"): "not_picked",
+}
+
+
+@pytest.mark.parametrize(("task", "mode"), list(NATURAL_OF))
+def test_natural_rules_recover_the_injected_modes(task: str, mode: str | None) -> None:
+    from failure_injectors import get_scene
+
+    ep = make_episode(task, 2, mode)
+    scene = get_scene(task)
+    scene.reset(sim_tasks.scene_rng(2))
+    got = E.natural_failure(ep, scene.make_plan(), ep.meta["outcome"])
+    assert got["mode"] == NATURAL_OF[(task, mode)]
+    if mode is None:
+        assert got["onset_step"] is None and not got["events"]
+    else:
+        assert ep.onset_step <= got["onset_step"] < ep.T
+        if mode == "drop":  # the weld lets go at the injected frame itself
+            assert got["onset_step"] == ep.onset_step
+
+
+def test_natural_rules_timeout_and_unexplained() -> None:
+    from failure_injectors import get_scene
+
+    ep = sim_tasks.rollout(sim_tasks.make_scene("table_setting"), 2, max_frames=40)
+    scene = get_scene("table_setting")
+    scene.reset(sim_tasks.scene_rng(2))
+    plan = scene.make_plan()
+    got = E.natural_failure(ep, plan, {"task_success": False})
+    assert got["mode"] == "not_picked"  # nothing after the plate was picked in 40 frames
+    grasped = [{"event": "grasp", "obj": o, "frame": 1} for o in plan.objects]  # all picked
+    timed_out = ep.replace(meta={**ep.meta, "events": grasped})
+    h = ep.proprio[:, 5]
+    assert ep.meta["truncated"] and not (h[:-1] > h[1:]).any()  # no release in 40 frames
+    assert E.natural_failure(timed_out, plan, {"task_success": False})["mode"] == "timeout"
+    assert E.natural_failure(timed_out, plan, {"task_success": True})["mode"] == "nominal"
+    settled = ep.replace(meta={**ep.meta, "events": grasped, "truncated": False})
+    got = E.natural_failure(settled, plan, {"task_success": False})
+    assert got == {
+        "mode": "unexplained",
+        "onset_step": ep.T - 1,
+        "events": [{"rule": "unexplained", "obj": None, "frame": ep.T - 1}],
+    }

@@ -14,6 +14,7 @@ import gymnasium as gym
 
 from .env import EMBODIMENTS, WatchdogEnv
 from .expert import ExpertPolicy, run_episode
+from .natural import NATURAL_MODES, natural_failure
 from .wrappers import InjectFailure, RecordEpisodes, Watchdog
 
 ENV_IDS = {
@@ -28,10 +29,12 @@ for _task, _id in ENV_IDS.items():
 __all__ = [
     "EMBODIMENTS",
     "ENV_IDS",
+    "NATURAL_MODES",
     "ExpertPolicy",
     "InjectFailure",
     "RecordEpisodes",
     "Watchdog",
     "WatchdogEnv",
+    "natural_failure",
     "run_episode",
 ]
