@@ -375,6 +375,10 @@ def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
     )
     res = json.loads(out.read_text())
     assert res["episodes"] == 1 and res["expert_success_rate"] == 1.0
+    r0 = res["results"][0]
+    assert sum(res["natural_failures"].values()) == 1
+    assert (r0["natural_failure"] == "nominal") == r0["success"]
+    assert r0["natural_failure"] in (*E.NATURAL_MODES, "nominal")
     assert main(["policy", "eval", "--policy", str(tmp_path / "nope")]) == 1
     assert "cannot read the policy" in capsys.readouterr().err
     assert (

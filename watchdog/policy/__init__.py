@@ -329,9 +329,13 @@ def evaluate_policy(
 
     Returns:
         ``success_rate``, ``objects_placed_rate`` (mean fraction of objects at their goal),
-        ``grasps_per_episode``, ``episodes``, per-episode ``results`` (seed, success,
-        final-state and order checks, frames, grasps) and ``seconds``.
+        ``grasps_per_episode``, ``natural_failures`` (episodes per natural failure mode,
+        :func:`sim_tasks.envs.natural_failure`), ``episodes``, per-episode ``results`` (seed,
+        success, final-state and order checks, frames, grasps, natural failure mode and onset)
+        and ``seconds``.
     """
+    from collections import Counter
+
     import sim_tasks.envs as envs
     from failure_injectors import outcome
 
@@ -349,6 +353,7 @@ def evaluate_policy(
         ep = env.episode
         assert env.sim is not None
         out = outcome(env.scene, ep, env.sim.plan)
+        natural = envs.natural_failure(ep, env.sim.plan, out)
         results.append(
             {
                 "seed": int(s),
@@ -358,6 +363,8 @@ def evaluate_policy(
                 "breakdown": out["breakdown"],
                 "frames": ep.T,
                 "grasps": sum(e["event"] == "grasp" for e in ep.meta["events"]),
+                "natural_failure": natural["mode"],
+                "onset_step": natural["onset_step"],
             }
         )
     env.close()
@@ -369,6 +376,7 @@ def evaluate_policy(
         "objects_placed_rate": (
             float(np.mean([np.mean(list(r["breakdown"].values())) for r in results])) if n else 0.0
         ),
+        "natural_failures": dict(Counter(r["natural_failure"] for r in results)),
         "grasps_per_episode": float(np.mean([r["grasps"] for r in results])) if n else 0.0,
         "seconds": time.perf_counter() - t0,
         "results": results,
