@@ -379,6 +379,28 @@ def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
     assert sum(res["natural_failures"].values()) == 1
     assert (r0["natural_failure"] == "nominal") == r0["success"]
     assert r0["natural_failure"] in (*E.NATURAL_MODES, "nominal")
+    nat = tmp_path / "natural"
+    argv = [
+        "policy",
+        "generate",
+        "--policy",
+        str(tmp_path / "p"),
+        "--out",
+        str(nat),
+        "--episodes",
+        "2",
+    ]
+    assert main(argv) == 0
+    man = json.loads((nat / "manifest.json").read_text())
+    eps = load_split(nat / "test.h5")
+    assert sum(man["modes"].values()) == len(eps) == len(man["episodes"]) == 2
+    for row, ep in zip(man["episodes"], eps, strict=True):
+        assert row["sha256"] == ep.digest() and row["mode"] == ep.failure
+        assert row["onset_step"] == ep.onset_step
+        if ep.onset_step is not None:
+            assert ep.labels.tolist() == [int(t >= ep.onset_step) for t in range(ep.T)]
+    assert main(argv) == 1  # exists: refused without --overwrite
+    capsys.readouterr()
     assert main(["policy", "eval", "--policy", str(tmp_path / "nope")]) == 1
     assert "cannot read the policy" in capsys.readouterr().err
     assert (

@@ -48,7 +48,15 @@ KINDS = ("mlp", "flow")
 SCHEMA = "robot-watchdog/bc-policy"
 FLOW_STEPS = 10  # Euler steps of the flow-matching sampler
 
-__all__ = ["KINDS", "BCPolicy", "PolicyConfig", "evaluate_policy", "frame_features", "train_policy"]
+__all__ = [
+    "KINDS",
+    "BCPolicy",
+    "PolicyConfig",
+    "evaluate_policy",
+    "frame_features",
+    "generate_natural",
+    "train_policy",
+]
 
 
 def frame_features(
@@ -323,9 +331,19 @@ def train_policy(
 
 # ----------------------------------------------------------------------------- evaluation
 def evaluate_policy(
-    policy: Any, task: str, seeds: Sequence[int], *, image_size: Sequence[int], fps: float
+    policy: Any,
+    task: str,
+    seeds: Sequence[int],
+    *,
+    image_size: Sequence[int],
+    fps: float,
+    keep: list[Episode] | None = None,
 ) -> dict[str, Any]:
     """Roll ``policy(obs, info)`` out on scene seeds; success = the generator's task check.
+
+    Args:
+        keep: If given, each rollout's Episode is appended here, labelled with its natural
+            failure (``failure`` = the mode, ``onset_step``, labels 1 from the onset on).
 
     Returns:
         ``success_rate``, ``objects_placed_rate`` (mean fraction of objects at their goal),
@@ -367,6 +385,8 @@ def evaluate_policy(
                 "onset_step": natural["onset_step"],
             }
         )
+        if keep is not None:
+            keep.append(_labelled(ep, out, natural))
     env.close()
     n = len(results)
     return {
@@ -381,3 +401,65 @@ def evaluate_policy(
         "seconds": time.perf_counter() - t0,
         "results": results,
     }
+
+
+def _labelled(ep: Episode, out: dict[str, Any], natural: dict[str, Any]) -> Episode:
+    meta = dict(ep.meta)
+    meta["outcome"] = out
+    meta["natural"] = natural
+    meta["injection"] = None
+    onset = natural["onset_step"]
+    if onset is None:
+        return ep.replace(meta=meta)
+    labels = (np.arange(ep.T) >= onset).astype(np.int8)
+    return ep.replace(meta=meta, failure=natural["mode"], onset_step=int(onset), labels=labels)
+
+
+def generate_natural(
+    policy: BCPolicy, out: str | Path, seeds: Sequence[int], *, overwrite: bool = False
+) -> dict[str, Any]:
+    """A natural-failure dataset: the policy's rollouts, labelled by the event rules.
+
+    Writes ``out/test.h5`` (every rollout; ``failure`` = its natural mode, labels from the
+    onset) and ``out/manifest.json`` (per-mode counts, one row per episode with mode, onset,
+    seed and digest, the policy and its evaluation summary).
+    """
+    from ..dataset import write_split
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise ConfigError(f"{out}: output directory exists and is not empty; pass --overwrite")
+    cfg = policy.config
+    eps: list[Episode] = []
+    res = evaluate_policy(policy, cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps, keep=eps)
+    eps = [ep.replace(episode_id=f"test-{i:04d}-{ep.failure}") for i, ep in enumerate(eps)]
+    write_split(
+        out / "test.h5",
+        eps,
+        meta={"task": cfg.task, "split": "test", "generator": "watchdog policy generate"},
+    )
+    rows = [
+        {
+            "split": "test",
+            "index": i,
+            "episode_id": ep.episode_id,
+            "mode": ep.failure,
+            "onset_step": ep.onset_step,
+            "seed": ep.seed,
+            "T": ep.T,
+            "sha256": ep.digest(),
+            "natural_events": ep.meta["natural"]["events"],
+        }
+        for i, ep in enumerate(eps)
+    ]
+    summary = {k: v for k, v in res.items() if k != "results"}
+    manifest = {
+        "schema": "robot-watchdog/natural-manifest",
+        "task": cfg.task,
+        "policy": dataclasses.asdict(cfg) | {"image_size": list(cfg.image_size)},
+        "modes": summary["natural_failures"],
+        "evaluation": summary,
+        "episodes": rows,
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    return {"out": str(out), **summary}

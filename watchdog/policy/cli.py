@@ -4,12 +4,15 @@
 
     watchdog policy train --task table_setting --data DIR --out P [--kind mlp|flow] [--steps N]
     watchdog policy eval --policy P [--episodes 20] [--seed 100000] [--json OUT] [--expert]
+    watchdog policy generate --policy P --out DIR [--episodes 20] [--seed 200000]
 
 ``train`` fits on ``DIR``'s train split (nominal demonstrations, e.g. ``watchdog generate``) and
 writes ``P/policy.json`` + ``P/weights.safetensors``; ``eval`` rolls the policy out in the
 task's Gymnasium environment on scene seeds ``seed .. seed + episodes - 1`` and prints the
 success rate (the generator's task check), with ``--expert`` the scripted expert's on the same
-seeds next to it.
+seeds next to it. ``generate`` writes a natural-failure dataset: the rollouts in
+``DIR/test.h5``, each labelled by :func:`sim_tasks.envs.natural_failure`, and
+``DIR/manifest.json`` with the per-mode counts, onsets and digests.
 """
 
 from __future__ import annotations
@@ -48,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=count, default=100000, help="first scene seed")
     e.add_argument("--expert", action="store_true", help="also roll out the scripted expert")
     e.add_argument("--json", type=Path, default=None, help="write the full result here")
+    g = sub.add_parser("generate", help="natural-failure dataset of the policy's rollouts")
+    g.add_argument("--policy", required=True, type=Path)
+    g.add_argument("--out", required=True, type=Path)
+    g.add_argument("--episodes", type=positive_int, default=20)
+    g.add_argument("--seed", type=count, default=200000, help="first scene seed")
+    g.add_argument("--overwrite", action="store_true")
     return p
 
 
@@ -91,7 +100,14 @@ def main(a: argparse.Namespace | Sequence[str]) -> int:
     """Entry point of ``watchdog policy`` (``a.args``: the remaining argv strings)."""
     argv = list(a.args) if isinstance(a, argparse.Namespace) else list(a)
     ns = build_parser().parse_args(argv)
-    out = _train(ns) if ns.verb == "train" else _eval(ns)
+    if ns.verb == "generate":
+        from . import BCPolicy, generate_natural
+
+        policy = BCPolicy.load(ns.policy)
+        seeds = range(ns.seed, ns.seed + ns.episodes)
+        out = generate_natural(policy, ns.out, seeds, overwrite=ns.overwrite)
+    else:
+        out = _train(ns) if ns.verb == "train" else _eval(ns)
     if getattr(ns, "json", None) is not None:
         atomic_write_json(ns.json, out)
     brief = {k: v for k, v in out.items() if k != "results"}
