@@ -255,7 +255,10 @@ DELEGATED: dict[str, tuple[str, str]] = {
     ),
     "monitor": ("watchdog.monitor", "live sim rollout with online alarms and safe-stop"),
     "convert": ("watchdog.convert", "convert between dataset formats (native, lerobot, robomimic)"),
-    "suite": ("watchdog.suite.cli", "versioned benchmark suites: run, regression gate, leaderboard"),
+    "suite": (
+        "watchdog.suite.cli",
+        "versioned benchmark suites: run, regression gate, leaderboard",
+    ),
     "policy": ("watchdog.policy.cli", "train / evaluate a behaviour-cloning policy (sim loop)"),
 }
 
