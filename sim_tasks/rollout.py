@@ -208,8 +208,8 @@ def rollout(
         on_record: ``fn(frame_index, positions (C, 2) float64, valid (C,) bool)`` called right
             after each recorded frame, in order, with the values the returned Episode holds at
             that frame: valid entries are exact; an invalid entry holds the entity's last valid
-            position (causal forward fill), or 0 before its first valid frame (the Episode
-            back-fills such a leading gap once the episode is over, which a live caller cannot).
+            position, or the zero placeholder before its first valid frame (the one causal fill
+            rule, :func:`watchdog.episode.forward_fill`; the Episode holds the same values).
             Returning True stops the rollout right there (safe stop): the Episode then ends with
             that frame, ``meta["truncated"]`` and ``meta["stopped_at_frame"]`` are set, and the
             final-state record is skipped.
