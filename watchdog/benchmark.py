@@ -29,7 +29,6 @@ from .pipeline import (
     DEFAULT_BANDS,
     DEFAULT_PERSIST,
     REFERENCE_FOLDS,
-    alarms,
     alpha_sweep,
     calibrate,
     check_rule,
@@ -291,15 +290,14 @@ def run_benchmark(
                 "persist": int(cal.persist),
                 "episodes": calibration_peaks(cal, calib),
             }
-        statistics[record["detector"]] = [
-            cals[0].statistic(sc, ep.fps) for ep, sc in zip(test, scores, strict=True)
-        ]
+        stats = [cals[0].statistic(sc, ep.fps) for ep, sc in zip(test, scores, strict=True)]
+        statistics[record["detector"]] = stats
         write_scores(
             out / "scores" / f"{_stem(record['detector'])}.npz",
             test,
             scores,
             np.inf if record["threshold"] is None else record["threshold"],
-            alarms(cals[0], test, scores),
+            [w > cals[0].threshold_ for w in stats],  # = alarms(cals[0], ...), W already known
         )
 
     results: dict[str, Any] = {
