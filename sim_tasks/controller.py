@@ -319,10 +319,6 @@ class ScriptedController:
             self._hand_obj_dz = float(self.gripper.position[2] - self.scene.body_pos(obj)[2])
             self._log("grasp", obj)
 
-    def update(self, step: int) -> None:
-        """Compute and apply this control step's command (:meth:`command`, :func:`apply_command`)."""
-        self.applied(apply_command(self.gripper, self.command(step)))
-
     def _advance(self) -> None:
         while True:
             if self._name == "home":
