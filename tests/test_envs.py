@@ -193,12 +193,12 @@ def watch_model():
     return det, cal, train
 
 
-def _run(env, seed):
-    expert = E.ExpertPolicy()
+def _run(env, seed, policy=None):
+    policy = E.ExpertPolicy() if policy is None else policy
     obs, info = env.reset(seed=seed)
     infos = [info]
     while True:
-        obs, _, term, trunc, info = env.step(expert(obs, info))
+        obs, _, term, trunc, info = env.step(policy(obs, info))
         infos.append(info)
         if term or trunc:
             return env.unwrapped.episode, infos, term, trunc
@@ -431,15 +431,8 @@ def test_learned_policy_runs_under_the_watchdog(watch_model) -> None:
         E.WatchdogEnv("table_setting", image_size=SIZE, max_frames=30), det, cal, False
     )
     policy.reset(0)
-    obs, info = env.reset(seed=9)
-    scores = [info["watchdog"]["score"]]
-    while True:
-        obs, _, term, trunc, info = env.step(policy(obs, info))
-        if info["recorded"]:
-            scores.append(info["watchdog"]["score"])
-        if term or trunc:
-            break
-    ep = env.unwrapped.episode
+    ep, infos, _, _ = _run(env, 9, policy)
+    scores = [i["watchdog"]["score"] for i in infos if i["recorded"]]
     assert len(scores) == ep.T == 30 and np.isfinite(scores).all()
     np.testing.assert_allclose(scores, det.score(ep), rtol=1e-9, atol=1e-12)
 
@@ -461,14 +454,19 @@ NATURAL_OF = {
 }
 
 
-@pytest.mark.parametrize(("task", "mode"), list(NATURAL_OF))
-def test_natural_rules_recover_the_injected_modes(task: str, mode: str | None) -> None:
+def _plan(task: str, seed: int):
+    """The nominal plan of the scene ``rollout(scene, seed)`` draws."""
     from failure_injectors import get_scene
 
-    ep = make_episode(task, 2, mode)
     scene = get_scene(task)
-    scene.reset(sim_tasks.scene_rng(2))
-    got = E.natural_failure(ep, scene.make_plan(), ep.meta["outcome"])
+    scene.reset(sim_tasks.scene_rng(seed))
+    return scene.make_plan()
+
+
+@pytest.mark.parametrize(("task", "mode"), list(NATURAL_OF))
+def test_natural_rules_recover_the_injected_modes(task: str, mode: str | None) -> None:
+    ep = make_episode(task, 2, mode)
+    got = E.natural_failure(ep, _plan(task, 2), ep.meta["outcome"])
     assert got["mode"] == NATURAL_OF[(task, mode)]
     if mode is None:
         assert got["onset_step"] is None and not got["events"]
@@ -479,12 +477,8 @@ def test_natural_rules_recover_the_injected_modes(task: str, mode: str | None) -
 
 
 def test_natural_rules_timeout_and_unexplained() -> None:
-    from failure_injectors import get_scene
-
     ep = sim_tasks.rollout(sim_tasks.make_scene("table_setting"), 2, max_frames=40)
-    scene = get_scene("table_setting")
-    scene.reset(sim_tasks.scene_rng(2))
-    plan = scene.make_plan()
+    plan = _plan("table_setting", 2)
     got = E.natural_failure(ep, plan, {"task_success": False})
     assert got["mode"] == "not_picked"  # nothing after the plate was picked in 40 frames
     grasped = [{"event": "grasp", "obj": o, "frame": 1} for o in plan.objects]  # all picked
