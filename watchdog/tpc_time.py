@@ -62,6 +62,7 @@ from .detector import BaseDetector
 from .episode import Episode
 from .errors import ConfigError
 from .kernels import FRAMES, SceneFrame, end_effector_mask, to_frame
+from .tpc import _ewma_step
 
 __all__ = ["OpenEndDTW", "TPCTime"]
 
@@ -307,8 +308,6 @@ class _TPCTimeStream:
         mu, sigma = det.mu_[self.entities, b], det.sigma_[self.entities, b]
         dhat = np.zeros_like(r)
         dhat[keep] = np.abs(r[keep] - mu[keep]) / (sigma[keep] + det.eps)
-        self.num[keep] = det.decay * self.num[keep] + dhat[keep]
-        self.den[keep] = det.decay * self.den[keep] + 1.0
-        row = np.divide(self.num, self.den, out=np.zeros_like(self.num), where=self.den > 0)
+        row = _ewma_step(self.num, self.den, keep, dhat, det.decay)  # Eq. 7, as TPC's
         self.entity_scores_ = row
         return float(row.sum())
