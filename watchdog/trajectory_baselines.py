@@ -79,7 +79,7 @@ def _stat_queries(n_experts: int, max_queries: int) -> np.ndarray:
 
 
 class _FramedDetector(BaseDetector):
-    """Presets and the ``frame`` check shared by the three baselines."""
+    """Presets, the ``frame`` check and the per-entity value loop shared by the three baselines."""
 
     name: ClassVar[str] = "framed-base"
     supports_entity_scores: ClassVar[bool] = True  # per-entity terms of the sum (module doc)
@@ -92,6 +92,18 @@ class _FramedDetector(BaseDetector):
     def _check_frame(self) -> None:
         if self.frame not in FRAMES:
             raise ConfigError(f"{self.name}: frame must be one of {FRAMES}, got {self.frame!r}")
+
+    def _entity_values(self, episode: Episode) -> np.ndarray:
+        """(T, C) per-entity per-step values, running the causal state machine."""
+        X, V = episode.normalized_positions, episode.valid
+        run = self._runner()
+        out = np.zeros(V.shape)
+        for t in range(len(X)):
+            out[t] = run.update_normalised(X[t], V[t])
+        return out
+
+    def _runner(self) -> _Runner:
+        raise NotImplementedError
 
 
 class _PointSequences:
@@ -152,18 +164,6 @@ class _ArcLengthBaseline(_FramedDetector):
         median_len = np.array([np.median(arclen[c, has[c]]) for c in range(C)])
         self.experts_, self.has_ = experts, has
         self.spacing_ = np.maximum(median_len / (n - 1), _MIN_SPACING)
-
-    def _entity_values(self, episode: Episode) -> np.ndarray:
-        """(T, C) per-entity per-step values, running the causal state machine."""
-        X, V = episode.normalized_positions, episode.valid
-        run = self._runner()
-        out = np.zeros(V.shape)
-        for t in range(len(X)):
-            out[t] = run.update_normalised(X[t], V[t])
-        return out
-
-    def _runner(self) -> _Runner:
-        raise NotImplementedError
 
     def _state(self) -> dict[str, np.ndarray]:
         return {"experts": self.experts_, "has": self.has_, "spacing": self.spacing_}
@@ -596,12 +596,7 @@ class SoftDTW(_FramedDetector):
         return np.array([run.update_normalised(X[t], V[t]).sum() for t in range(len(X))])
 
     def _entity_scores(self, episode: Episode) -> np.ndarray:
-        X, V = episode.normalized_positions, episode.valid
-        run = self._runner()
-        out = np.zeros(V.shape)
-        for t in range(len(X)):
-            out[t] = run.update_normalised(X[t], V[t])
-        return out
+        return self._entity_values(episode)
 
     def stream(self, template: Episode) -> _Stream:
         """Incremental scorer: one soft-DTW DP row (K, M) per sampled step and valid entity."""
