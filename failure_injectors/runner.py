@@ -16,6 +16,7 @@ their renderers across episodes).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -47,6 +48,75 @@ def get_scene(task: str) -> Scene:
     if scene is None:
         scene = _SCENES[task] = sim_tasks.make_scene(task)
     return scene
+
+
+@dataclasses.dataclass(frozen=True)
+class InjectionDraw:
+    """The parameters and hooks of one (seed, attempt) draw of the injectors.
+
+    Attributes:
+        plan0: The nominal plan of the episode's initial state.
+        benign_params: Sampled parameters per benign variation.
+        benign_callbacks: The benign variations' step callbacks.
+        variation: The merged benign scene variation (None: none).
+        scene: The scene built with it (by the caller's ``scene_for``).
+        fail_params: The failure's sampled parameters ({} without a failure).
+        fail_hooks: The failure's hooks, or None.
+    """
+
+    plan0: Any
+    benign_params: dict[str, Any]
+    benign_callbacks: tuple[Any, ...]
+    variation: Any
+    scene: Scene
+    fail_params: dict[str, Any]
+    fail_hooks: Any
+
+
+def sample_injection(
+    base: Scene,
+    scene_for: Callable[[Any], Scene],
+    seed: int,
+    attempt: int,
+    inj_f: BaseInjector | None,
+    inj_b: Sequence[BaseInjector],
+) -> InjectionDraw:
+    """Sample every injector's params on the episode's initial state, as ``make_episode`` does.
+
+    Shared by :func:`make_episode` and the gymnasium ``InjectFailure`` wrapper, so both draw
+    the same parameters for the same (seed, attempt). Benign params are sampled first, on the
+    plain scene, so they are the same with and without a failure; the failure's params are
+    sampled on the scene with the benign variation (``scene_for(variation)``). Resets are cheap;
+    the rollouts reset again.
+    """
+    base.reset(scene_rng(seed))
+    plan0 = base.make_plan()
+    benign_params = {
+        inj.name: inj.sample(injector_rng(seed, inj.name, attempt), base, plan0.copy())
+        for inj in inj_b
+    }
+    benign_hooks = [inj.hooks(benign_params[inj.name]) for inj in inj_b]
+    if any(h.plan_hook is not None for h in benign_hooks):
+        raise ConfigError("benign variations must not edit the plan")
+    variation = merge_variations([h.variation for h in benign_hooks])
+    scene = scene_for(variation)
+    fail_params: dict[str, Any] = {}
+    fail_hooks = None
+    if inj_f is not None:
+        scene.reset(scene_rng(seed))
+        fail_params = inj_f.sample(
+            injector_rng(seed, inj_f.name, attempt), scene, scene.make_plan()
+        )
+        fail_hooks = inj_f.hooks(fail_params)
+    return InjectionDraw(
+        plan0=plan0,
+        benign_params=benign_params,
+        benign_callbacks=tuple(cb for h in benign_hooks for cb in h.step_callbacks),
+        variation=variation,
+        scene=scene,
+        fail_params=fail_params,
+        fail_hooks=fail_hooks,
+    )
 
 
 def outcome(scene: Scene, episode: Episode, nominal_plan: Any) -> dict[str, Any]:
@@ -163,29 +233,9 @@ def make_episode(
     inj_b = [make_injector(b, task, **options.get(b, {})) for b in benigns]
 
     base = get_scene(task)
-    # Sample every param on the episode's initial state (reset is cheap; the rollouts reset
-    # again). Benign params first, so they are the same with and without a failure.
-    base.reset(scene_rng(seed))
-    plan0 = base.make_plan()
-    benign_params = {
-        inj.name: inj.sample(injector_rng(seed, inj.name, attempt), base, plan0.copy())
-        for inj in inj_b
-    }
-    benign_hooks = [inj.hooks(benign_params[inj.name]) for inj in inj_b]
-    variation = merge_variations([h.variation for h in benign_hooks])
-    scene = base.with_variation(variation)
-    benign_cbs = tuple(cb for h in benign_hooks for cb in h.step_callbacks)
-    if any(h.plan_hook is not None for h in benign_hooks):
-        raise ConfigError("benign variations must not edit the plan")
-
-    fail_params: dict[str, Any] = {}
-    fail_hooks = None
-    if inj_f is not None:
-        scene.reset(scene_rng(seed))
-        fail_params = inj_f.sample(
-            injector_rng(seed, inj_f.name, attempt), scene, scene.make_plan()
-        )
-        fail_hooks = inj_f.hooks(fail_params)
+    draw = sample_injection(base, base.with_variation, seed, attempt, inj_f, inj_b)
+    plan0, scene, benign_cbs = draw.plan0, draw.scene, draw.benign_callbacks
+    benign_params, fail_params, fail_hooks = draw.benign_params, draw.fail_params, draw.fail_hooks
 
     mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
     eid = episode_id or f"{task}-{seed}-{mode}"

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..errors import SimError
-from ..rollout import rollout, scene_rng
+from ..rollout import rollout
 
 
 def _base(env: gym.Env[Any, Any]) -> Any:
@@ -80,42 +80,26 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        from failure_injectors import injector_rng
-        from failure_injectors.edits import merge_variations
+        from failure_injectors.runner import sample_injection
 
         u = _base(self.env)
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
-        base = u.scene_for(None)
-        base.reset(scene_rng(seed))
-        self._plan0 = base.make_plan()
-        self._benign_params = {
-            inj.name: inj.sample(
-                injector_rng(seed, inj.name, self.attempt), base, self._plan0.copy()
-            )
-            for inj in self._inj_b
-        }
-        hooks_b = [inj.hooks(self._benign_params[inj.name]) for inj in self._inj_b]
-        if any(h.plan_hook is not None for h in hooks_b):
-            raise SimError("benign variations must not edit the plan")
-        variations = [h.variation for h in hooks_b if h.variation is not None]
-        variation = merge_variations(variations) if variations else None
-        scene = u.scene_for(variation)
-        cbs_b = tuple(cb for h in hooks_b for cb in h.step_callbacks)
+        # The very draw make_episode makes, on the env's own scene (its variation merged in).
+        draw = sample_injection(
+            u.scene_for(None), u.scene_for, seed, self.attempt, self._inj_f, self._inj_b
+        )
+        self._plan0, self._benign_params = draw.plan0, draw.benign_params
+        cbs_b = draw.benign_callbacks
         plan_hook: Any = None
         cbs_f: tuple[Any, ...] = ()
-        self.params, self.twin, self.onset_step = {}, None, None
-        if self._inj_f is not None:
-            scene.reset(scene_rng(seed))
-            self.params = self._inj_f.sample(
-                injector_rng(seed, self._inj_f.name, self.attempt), scene, scene.make_plan()
-            )
-            hooks_f = self._inj_f.hooks(self.params)
-            plan_hook, cbs_f = hooks_f.plan_hook, tuple(hooks_f.step_callbacks)
+        self.params, self.twin, self.onset_step = draw.fail_params, None, None
+        if draw.fail_hooks is not None:
+            plan_hook, cbs_f = draw.fail_hooks.plan_hook, tuple(draw.fail_hooks.step_callbacks)
             self.twin = rollout(
-                scene, seed, step_callbacks=cbs_b, image_size=u.image_size, fps=u.fps
+                draw.scene, seed, step_callbacks=cbs_b, image_size=u.image_size, fps=u.fps
             )
-        u.set_hooks(plan_hook, cbs_b + tuple(cbs_f), variation)
+        u.set_hooks(plan_hook, cbs_b + cbs_f, draw.variation)
         self._seed = int(seed)
         obs, info = self.env.reset(seed=seed, options=options)
         return obs, self._annotate(obs, info)
