@@ -5,7 +5,7 @@
 # no fork of robot-watchdog is needed; in your pyproject.toml:
 #
 #   [project.entry-points."watchdog.detectors"]
-#   my-det = "my_pkg.detector:MyDetector"     # a watchdog.detector.BaseDetector, name = "my-det"
+#   my-det = "my_pkg.detector:MyDetector"     # a watchdog.detectors.base.BaseDetector, name = "my-det"
 #
 # Once, on main, record the baseline and commit it (results.json + scores.npz, ~0.3 MB):
 #
@@ -45,7 +45,7 @@ jobs:
           # robot-watchdog from wherever you get it (a wheel, a git URL, a mirror), then yours
           pip install "robot-watchdog[sim,gnn] @ git+https://example.org/robot-watchdog.git"
           pip install -e .
-      - name: Unit tests (may use watchdog.testing.assert_detector_not_worse)
+      - name: Unit tests (may use watchdog.testing.asserts.assert_detector_not_worse)
         run: pytest -q
       - name: Regression gate on the v1-ci suite
         run: |

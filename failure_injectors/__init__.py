@@ -23,17 +23,20 @@ lighting            yes            yes               model edit: key light, tint
 The nominal workspace shift (±4 cm, table setting) is part of every nominal episode already.
 
 Each injector names the entities it acts on (``Injector.affected``), the ground truth of failure
-localisation (:mod:`watchdog.localisation`): ``meta["injection"]["affected"]``, read as
-:attr:`watchdog.episode.Episode.affected` and shown in the manifest and ``watchdog info``.
+localisation (:mod:`watchdog.evaluation.localisation`): ``meta["injection"]["affected"]``, read as
+:attr:`watchdog.core.episode.Episode.affected` and shown in the manifest and ``watchdog info``.
 misplacement, drop, missed_object, wrong_bin: ``[obj]``; swap: both objects of the pair;
 order_violation: ``[moved, before]`` (the object picked too early, the one it jumped).
 Benign variations affect none (``[]``), and so do episodes read from foreign formats.
 
 :func:`make_episode` rolls out one labelled episode (exact onset from the nominal twin, see
-:mod:`failure_injectors.onset`); :func:`watchdog.generate.generate_dataset` builds datasets.
+:mod:`failure_injectors.onset`); :func:`failure_injectors.generate.generate_dataset` builds datasets.
 """
 
 from __future__ import annotations
+
+from sim_tasks.mjcf import EditChain, merge_variations
+from sim_tasks.outcome import ORDERED_TASKS, outcome
 
 from .base import (
     INJECTOR_STREAM,
@@ -44,7 +47,7 @@ from .base import (
     injector_rng,
     name_code,
 )
-from .edits import AimShift, EditChain, LightTint, MocapBody, merge_variations
+from .edits import AimShift, LightTint, MocapBody
 from .onset import ALL_FIELDS, PHYSICAL_FIELDS, first_difference
 from .registry import (
     BENIGN,
@@ -55,7 +58,7 @@ from .registry import (
     failure_modes,
     make_injector,
 )
-from .runner import ORDERED_TASKS, PERCEPTIONS, get_scene, make_episode, outcome
+from .runner import PERCEPTIONS, get_scene, make_episode
 
 __all__ = [
     "ALL_FIELDS",

@@ -30,8 +30,8 @@ from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from watchdog.episode import Episode
-from watchdog.errors import ConfigError, UnknownNameError, WatchdogError
+from watchdog.core.episode import Episode
+from watchdog.core.errors import ConfigError, UnknownNameError, WatchdogError
 
 INJECTOR_STREAM = 1  # injectors draw from np.random.default_rng([seed, INJECTOR_STREAM, ...])
 

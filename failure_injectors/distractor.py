@@ -34,7 +34,7 @@ import numpy as np
 
 from sim_tasks.controller import minjerk
 from sim_tasks.mjcf import GEOM_SHAPES, SceneVariation
-from watchdog.errors import ConfigError
+from watchdog.core.errors import ConfigError
 
 from .base import BaseInjector, Hooks, Kind, pick
 from .edits import MocapBody

@@ -21,8 +21,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from watchdog.episode import Episode
-from watchdog.errors import ConfigError
+from watchdog.core.episode import Episode
+from watchdog.core.errors import ConfigError
 
 from .base import BaseInjector, Hooks, Kind, _range, breakdown, pick
 

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from sim_tasks._gl import mujoco
-from sim_tasks.mjcf import SceneVariation, geom_type, look_at_quat
+from sim_tasks.mjcf import geom_type, look_at_quat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,39 +100,3 @@ class LightTint:
         hl = spec.visual.headlight
         hl.ambient = np.clip(np.asarray(hl.ambient) * self.headlight, 0.0, 1.0)
         hl.diffuse = np.clip(np.asarray(hl.diffuse) * self.headlight, 0.0, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class EditChain:
-    """Apply several edits in order."""
-
-    edits: tuple[Any, ...]
-
-    def __call__(self, spec: Any) -> None:
-        for e in self.edits:
-            e(spec)
-
-
-def merge_variations(parts: Sequence[SceneVariation | None]) -> SceneVariation | None:
-    """One variation doing everything ``parts`` do (shifts add, light scales multiply)."""
-    given = [p for p in parts if p is not None]
-    if not given:
-        return None
-    if len(given) == 1:
-        return given[0]
-    edits: list[Any] = []
-    for p in given:
-        if isinstance(p.edit, EditChain):
-            edits.extend(p.edit.edits)
-        elif p.edit is not None:
-            edits.append(p.edit)
-    scale = 1.0
-    for p in given:
-        scale *= p.light_scale
-    return SceneVariation(
-        distractors=tuple(d for p in given for d in p.distractors),
-        camera_shift=tuple(np.sum([p.camera_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
-        light_scale=scale,
-        light_shift=tuple(np.sum([p.light_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
-        edit=EditChain(tuple(edits)) if len(edits) > 1 else (edits[0] if edits else None),
-    )

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from watchdog.episode import Episode
+from watchdog.core.episode import Episode
 
 from .base import BaseInjector, Hooks, Kind, _range, breakdown, pick
 

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from watchdog.episode import Episode
+from watchdog.core.episode import Episode
 
 ALL_FIELDS = ("positions", "valid", "world_positions", "actions", "proprio")
 PHYSICAL_FIELDS = ("world_positions", "actions", "proprio")

@@ -6,7 +6,7 @@ earlier task ``i`` (``plan.reorder``); the first ``i`` tasks run as in the nomin
 the departure (the onset) comes when the controller heads for the wrong object.
 
 The final arrangement can be correct: the scene's final-state check (``scene.success()``) then
-holds, but the task check the generator applies (:func:`failure_injectors.outcome`) also
+holds, but the task check the generator applies (:func:`sim_tasks.outcome.outcome`) also
 requires the pick order, and fails.
 
 Params: ``{"order": [...], "moved", "before", "index"}``.
@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from watchdog.episode import Episode
+from watchdog.core.episode import Episode
 
 from .base import BaseInjector, Hooks, Kind
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from watchdog.errors import UnknownNameError
+from watchdog.core.errors import UnknownNameError
 
 from .base import BaseInjector
 from .camera_shift import CameraShift

@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from watchdog.episode import Episode
+from watchdog.core.episode import Episode
 
 from .base import BaseInjector, Hooks, Kind, pick
 

@@ -2,7 +2,7 @@
 
 For each detector: fit on train, score calib and test (and optional extra held-out nominal
 episodes), take reference traces for ``band="progress"`` from the training split
-(out of fold, :func:`watchdog.fusion.reference_scores`), then calibrate every
+(out of fold, :func:`watchdog.detectors.fusion.reference_scores`), then calibrate every
 (band, persist) configuration on the same calib scores and evaluate it on the test episodes.
 
 Example::
@@ -25,17 +25,17 @@ from typing import Any
 
 import numpy as np
 
-from watchdog.calibration import ConformalCalibrator
-from watchdog.dataset import load_episodes
-from watchdog.fusion import (
+from watchdog.calibration.conformal import ConformalCalibrator
+from watchdog.detectors.fusion import (
     FusionDetector,
     parse_detector_spec,
     parse_fusion_preset,
     parse_member,
     reference_scores,
 )
-from watchdog.metrics import evaluate_scores
-from watchdog.registry import detector_class, make_detector
+from watchdog.detectors.registry import detector_class, make_detector
+from watchdog.evaluation.metrics import evaluate_scores
+from watchdog.formats import load_episodes
 
 
 def _quiet(name: str) -> dict[str, Any]:

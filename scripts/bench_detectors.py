@@ -11,11 +11,11 @@ Sections (``--sections``, default all):
 * ``fit``: fit time against K (at T) and against T (at K = ``--fit-k-at-t``); median of
   ``--repeats`` fits.
 * ``aupr``: step-level AUPR (``sklearn.metrics.average_precision_score``) on the analytic toy
-  misplacement task (``watchdog.synthetic.toy_dataset``), several dataset seeds, detectors at
+  misplacement task (``watchdog.testing.toy.toy_dataset``), several dataset seeds, detectors at
   their defaults and with preset ``scene``.
 
 * ``fidel`` (not in the default list; needs MuJoCo rendering): the video baseline
-  (:mod:`watchdog.fidel`). Rolls out ``--fidel-k`` nominal table-setting episodes with video at
+  (:mod:`watchdog.detectors.fidel`). Rolls out ``--fidel-k`` nominal table-setting episodes with video at
   ``--fidel-size``, fits ``fidel`` at its defaults, then feeds held-out episodes (one nominal, one
   camera shift) frame by frame through ``stream().push_frame`` and reports the per-step wall
   time: p50 / p99 over the *scored* frames (``t % frame_stride == 0``: features + exact EMDs),
@@ -53,10 +53,10 @@ import numpy as np  # noqa: E402  (after the thread settings)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from watchdog.detector import BaseDetector  # noqa: E402
-from watchdog.episode import Episode  # noqa: E402
-from watchdog.tpc import TPC, TPCCorrelation, TPCProjection  # noqa: E402
-from watchdog.trajectory_baselines import APRMS, APFrechet, SoftDTW  # noqa: E402
+from watchdog.core.episode import Episode  # noqa: E402
+from watchdog.detectors.base import BaseDetector  # noqa: E402
+from watchdog.detectors.tpc import TPC, TPCCorrelation, TPCProjection  # noqa: E402
+from watchdog.detectors.trajectory import APRMS, APFrechet, SoftDTW  # noqa: E402
 
 #: name -> constructor of an unfitted detector (with ``preset`` -> from_preset(preset)).
 DETECTORS: dict[str, Callable[..., BaseDetector]] = {
@@ -199,7 +199,7 @@ def bench_fit(
 def bench_aupr(names: list[str], seeds: list[int], n_train: int, n_test: int) -> dict[str, dict]:
     from sklearn.metrics import average_precision_score
 
-    from watchdog.synthetic import toy_dataset
+    from watchdog.testing.toy import toy_dataset
 
     out: dict[str, dict] = {}
     for preset in (None, "scene"):
@@ -339,7 +339,8 @@ def make_video_dataset(
     """Write train/calib/test.h5 (+ videos/) of table-setting episodes; returns split sizes."""
     import multiprocessing as mp
 
-    from watchdog.dataset import atomic_write_json, write_split
+    from watchdog.io.atomic import atomic_write_json
+    from watchdog.io.dataset import write_split
 
     out.mkdir(parents=True, exist_ok=True)
     plan = {"train": [("nominal", n_train)], "calib": [("nominal", n_calib)]}
@@ -381,8 +382,8 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
 
     import ot
 
-    from watchdog.fidel import FIDeL
-    from watchdog.video import read_video
+    from watchdog.detectors.fidel import FIDeL
+    from watchdog.io.video import read_video
 
     with tempfile.TemporaryDirectory() as d:
         import multiprocessing as mp

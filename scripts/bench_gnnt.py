@@ -42,9 +42,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from watchdog.episode import NOMINAL, Episode
-from watchdog.metrics import average_precision, max_mcc
-from watchdog.registry import make_detector
+from watchdog.core.episode import NOMINAL, Episode
+from watchdog.detectors.registry import make_detector
+from watchdog.evaluation.metrics import average_precision, max_mcc
 
 IMAGE_SIZE = (480, 640)  # (H, W)
 FPS = 15.0
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(a.threads)
 
     if a.data:
-        from watchdog.dataset import load_episodes
+        from watchdog.formats import load_episodes
 
         train = load_episodes(a.data, "train")
         if len(train) < a.train:

@@ -7,7 +7,7 @@ SAM2 CPU speed.
     .venv/bin/python scripts/bench_perception.py sam2-speed --image-size 256 --frames 10
 
 ``figures`` generates (or resumes) one ``watchdog generate --video`` dataset per task under
-``OUT/<task>`` (:func:`watchdog.generate.generate_dataset`: every failure mode and benign
+``OUT/<task>`` (:func:`failure_injectors.generate.generate_dataset`: every failure mode and benign
 variation, the generator's own injectors and exact onsets) and runs the comparison on each,
 writing ``OUT/cmp_<task>_<tracker>_<centroid>.json``. ``compare`` runs it on one such dataset.
 The comparison reads only the dataset (videos and the stored ground truth), never the simulator.
@@ -31,9 +31,9 @@ TASKS = ("table_setting", "conveyor_sorting")
 def compare(
     data: Path, tracker: str, centroid: str, method: str, detectors: list[str], **kw: Any
 ) -> dict[str, Any]:
-    """:func:`watchdog.perception.compare.compare_dataset` on a generated --video dataset."""
-    from watchdog.errors import DatasetError
-    from watchdog.perception.compare import compare_dataset
+    """:func:`watchdog.evaluation.tracking.compare_dataset` on a generated --video dataset."""
+    from watchdog.core.errors import DatasetError
+    from watchdog.evaluation.tracking import compare_dataset
 
     man = data / "manifest.json"
     if not man.is_file() or not json.loads(man.read_text()).get("config", {}).get("video"):
@@ -46,10 +46,10 @@ def figures(a: argparse.Namespace) -> dict[str, Any]:
     """Generate (resume) one --video dataset per task, then compare the tracker on each."""
     import warnings
 
-    from watchdog.dataset import atomic_write_json
-    from watchdog.generate import generate_dataset
-    from watchdog.pipeline import jsonable
-    from watchdog.track import format_report
+    from failure_injectors.generate import generate_dataset
+    from watchdog.cli.track import format_report
+    from watchdog.evaluation.pipeline import jsonable
+    from watchdog.io.atomic import atomic_write_json
 
     out = Path(a.out)
     reports: dict[str, Any] = {}
@@ -82,8 +82,8 @@ def sam2_speed(
 
     if threads:
         torch.set_num_threads(threads)
-    from watchdog.perception.sam2_tracker import SAM2Tracker
     from watchdog.perception.synthetic import moving_shapes
+    from watchdog.perception.trackers.sam2 import SAM2Tracker
 
     f, ent, names = moving_shapes(T=frames, size=(size, size), n_objects=objects - 1, seed=0)
     from watchdog.perception import OracleInitialiser
@@ -108,8 +108,8 @@ def sam2_speed(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from watchdog.dataset import atomic_write_json
-    from watchdog.errors import WatchdogError
+    from watchdog.core.errors import WatchdogError
+    from watchdog.io.atomic import atomic_write_json
 
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -146,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             figures(a)
             return 0
         if a.cmd == "compare":
-            from watchdog.pipeline import jsonable
-            from watchdog.track import format_report
+            from watchdog.cli.track import format_report
+            from watchdog.evaluation.pipeline import jsonable
 
             r = compare(
                 Path(a.data), a.tracker, a.centroid, a.method,

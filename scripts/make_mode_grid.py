@@ -20,8 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import failure_injectors as fi  # noqa: E402  (imports sim_tasks: sets MUJOCO_GL first)
-from watchdog.episode import Episode  # noqa: E402
-from watchdog.generate import episode_seed  # noqa: E402
+from failure_injectors.generate import episode_seed  # noqa: E402
+from watchdog.core.episode import Episode  # noqa: E402
 
 RED = (220, 30, 30)
 ORANGE = (245, 150, 20)

@@ -56,9 +56,9 @@ def make_scene(name: str, variation: SceneVariation | None = None) -> Scene:
     """Build a registered scene by name.
 
     Raises:
-        watchdog.errors.UnknownNameError: ``name`` is not in :data:`SCENES`.
+        watchdog.core.errors.UnknownNameError: ``name`` is not in :data:`SCENES`.
     """
-    from watchdog.errors import UnknownNameError
+    from watchdog.core.errors import UnknownNameError
 
     try:
         cls = SCENES[name]

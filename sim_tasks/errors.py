@@ -1,13 +1,13 @@
 """The simulation testbed's one extra error type.
 
-It lives here rather than in :mod:`watchdog.errors` so that ``import watchdog`` stays free of
-anything simulation-specific; it still derives from :class:`watchdog.errors.WatchdogError`, so the
+It lives here rather than in :mod:`watchdog.core.errors` so that ``import watchdog`` stays free of
+anything simulation-specific; it still derives from :class:`watchdog.core.errors.WatchdogError`, so the
 CLI's single ``except WatchdogError`` prints it as one line.
 """
 
 from __future__ import annotations
 
-from watchdog.errors import WatchdogError
+from watchdog.core.errors import WatchdogError
 
 
 class SimError(WatchdogError, RuntimeError):

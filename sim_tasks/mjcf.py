@@ -276,3 +276,39 @@ def compile_model(xml: str, variation: SceneVariation | None) -> Any:
         return spec.compile()
     except Exception as exc:
         raise SimError(f"scene model does not compile: {str(exc).splitlines()[0]}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class EditChain:
+    """Apply several edits in order."""
+
+    edits: tuple[Any, ...]
+
+    def __call__(self, spec: Any) -> None:
+        for e in self.edits:
+            e(spec)
+
+
+def merge_variations(parts: Sequence[SceneVariation | None]) -> SceneVariation | None:
+    """One variation doing everything ``parts`` do (shifts add, light scales multiply)."""
+    given = [p for p in parts if p is not None]
+    if not given:
+        return None
+    if len(given) == 1:
+        return given[0]
+    edits: list[Any] = []
+    for p in given:
+        if isinstance(p.edit, EditChain):
+            edits.extend(p.edit.edits)
+        elif p.edit is not None:
+            edits.append(p.edit)
+    scale = 1.0
+    for p in given:
+        scale *= p.light_scale
+    return SceneVariation(
+        distractors=tuple(d for p in given for d in p.distractors),
+        camera_shift=tuple(np.sum([p.camera_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
+        light_scale=scale,
+        light_shift=tuple(np.sum([p.light_shift for p in given], axis=0).tolist()),  # type: ignore[arg-type]
+        edit=EditChain(tuple(edits)) if len(edits) > 1 else (edits[0] if edits else None),
+    )

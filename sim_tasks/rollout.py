@@ -1,4 +1,4 @@
-"""Run a scene's scripted plan and record an :class:`~watchdog.episode.Episode`.
+"""Run a scene's scripted plan and record an :class:`~watchdog.core.episode.Episode`.
 
 Rollout loop, per control step ``k`` (``scene.control_dt`` apart)::
 
@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from watchdog.episode import Episode, forward_fill
-from watchdog.errors import ConfigError
+from watchdog.core.episode import Episode, forward_fill
+from watchdog.core.errors import ConfigError
 
 from .camera import PinholeCamera
 from .controller import PhaseInfo, ScriptedController, apply_command
@@ -145,8 +145,8 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
 def _video_writer(path: str, height: int, width: int, fps: float) -> Any:
     import mediapy
 
-    from watchdog.errors import NotAvailableError
-    from watchdog.video import ensure_ffmpeg
+    from watchdog.core.errors import NotAvailableError
+    from watchdog.io.video import ensure_ffmpeg
 
     try:
         ensure_ffmpeg()
@@ -209,7 +209,7 @@ def rollout(
             after each recorded frame, in order, with the values the returned Episode holds at
             that frame: valid entries are exact; an invalid entry holds the entity's last valid
             position, or the zero placeholder before its first valid frame (the one causal fill
-            rule, :func:`watchdog.episode.forward_fill`; the Episode holds the same values).
+            rule, :func:`watchdog.core.episode.forward_fill`; the Episode holds the same values).
             Returning True stops the rollout right there (safe stop): the Episode then ends with
             that frame, ``meta["truncated"]`` and ``meta["stopped_at_frame"]`` are set, and the
             final-state record is skipped.

@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from watchdog.dataset import write_split
-from watchdog.detector import BaseDetector
-from watchdog.episode import Episode
-from watchdog.synthetic import toy_dataset
+from watchdog.core.episode import Episode
+from watchdog.detectors.base import BaseDetector
+from watchdog.io.dataset import write_split
+from watchdog.testing.toy import toy_dataset
 
 
 class StepwiseNearestDetector(BaseDetector):

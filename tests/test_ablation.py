@@ -8,11 +8,11 @@ from conftest import write_toy_splits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from watchdog.ablation import METRICS, ablation_markdown, aggregate, load_runs
-from watchdog.benchmark import run_benchmark
 from watchdog.cli import main
-from watchdog.errors import ConfigError, DatasetError
-from watchdog.report import build_report
+from watchdog.core.errors import ConfigError, DatasetError
+from watchdog.evaluation.ablation import METRICS, ablation_markdown, aggregate, load_runs
+from watchdog.evaluation.benchmark import run_benchmark
+from watchdog.evaluation.report import build_report
 
 KEYS = [k for _, k in METRICS]
 
@@ -179,7 +179,7 @@ def test_cli_writes_table_and_report(toy_runs, tmp_path, capsys):
 
 
 def test_bold_marker_becomes_html_and_is_escaped():
-    from watchdog.report import markdown_table_to_html
+    from watchdog.evaluation.report import markdown_table_to_html
 
     t = markdown_table_to_html("| a | b |\n|---|---|\n| **9.0** ± 1.0 | <x> |")
     assert "<td><b>9.0</b> ± 1.0</td>" in t and "<td>&lt;x&gt;</td>" in t

@@ -15,12 +15,12 @@ from conftest import write_toy_splits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from watchdog.benchmark import run_benchmark
 from watchdog.cli import main
-from watchdog.online import OnlineMonitor
-from watchdog.pipeline import calibrate
-from watchdog.registry import make_detector
-from watchdog.report import build_report
+from watchdog.detectors.registry import make_detector
+from watchdog.evaluation.benchmark import run_benchmark
+from watchdog.evaluation.pipeline import calibrate
+from watchdog.evaluation.report import build_report
+from watchdog.online.monitor import OnlineMonitor
 
 CHROMIUM_FLAGS = [
     "--headless",
@@ -168,7 +168,7 @@ def test_report_renders_in_chromium(bench, tmp_path):
 
 
 def test_monitor_equals_batch(toy_dir):
-    from watchdog.dataset import load_episodes
+    from watchdog.formats import load_episodes
 
     train, calib, test = (load_episodes(toy_dir, s) for s in ("train", "calib", "test"))
     det = make_detector("tpc").fit(train)
@@ -186,12 +186,12 @@ POINTS = [("max", 1), ("max", 3), ("progress", 1), ("progress", 3)]  # the defau
 
 def test_operating_point_rows(bench, toy_dir):
     """One row per detector x band x k, each equal to an independent recalibration."""
-    from watchdog.calibration import ConformalCalibrator
-    from watchdog.dataset import load_episodes
-    from watchdog.fusion import out_of_fold_scores
-    from watchdog.metrics import episode_metrics
-    from watchdog.pipeline import read_calibration
-    from watchdog.registry import load_detector
+    from watchdog.calibration.conformal import ConformalCalibrator
+    from watchdog.detectors.fusion import out_of_fold_scores
+    from watchdog.detectors.registry import load_detector
+    from watchdog.evaluation.metrics import episode_metrics
+    from watchdog.evaluation.pipeline import read_calibration
+    from watchdog.formats import load_episodes
 
     out, results = bench
     rows = results["operating_points"]
@@ -317,9 +317,9 @@ def _score_sets(draw):
 @given(_score_sets())
 def test_alpha_sweep_monotone_and_exact(data):
     """Nominal FAR is non-decreasing in α and each α's row equals a calibrator refitted at α."""
-    from watchdog.calibration import ConformalCalibrator
-    from watchdog.metrics import episode_metrics
-    from watchdog.pipeline import ALPHA_GRID, alpha_sweep
+    from watchdog.calibration.conformal import ConformalCalibrator
+    from watchdog.evaluation.metrics import episode_metrics
+    from watchdog.evaluation.pipeline import ALPHA_GRID, alpha_sweep
 
     cal_scores, eps, scores, band, k = data
     rng = np.random.default_rng(0)
@@ -348,7 +348,7 @@ def test_alpha_sweep_monotone_and_exact(data):
 
 def test_alpha_sweep_recorded(bench):
     """The benchmark's sweep holds every detector and rule, on the α grid, with η monotone."""
-    from watchdog.pipeline import ALPHA_GRID
+    from watchdog.evaluation.pipeline import ALPHA_GRID
 
     _, results = bench
     sweep = results["alpha_sweep"]

@@ -9,14 +9,14 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.stats import binom
 
-from watchdog.calibration import (
+from watchdog.calibration.conformal import (
     ConformalCalibrator,
     calibration_peaks,
     kth_largest_windows,
     min_calibration_size,
     step_phases,
 )
-from watchdog.errors import ConfigError, DatasetError, NotFittedError
+from watchdog.core.errors import ConfigError, DatasetError, NotFittedError
 
 
 def test_rank_and_threshold_exact():
@@ -387,7 +387,7 @@ def test_step_phases_from_events():
 
 
 def test_calibration_peaks_records():
-    from watchdog.synthetic import toy_dataset
+    from watchdog.testing.toy import toy_dataset
 
     nom, _ = toy_dataset(6, 0, seed=1)
     eps = [ep.replace(meta={**ep.meta, "events": EVENTS}) for ep in nom]
@@ -412,8 +412,8 @@ sim_tasks = pytest.importorskip("sim_tasks")
 def sim_scores():
     """TPC (scene frame) on short conveyor rollouts: 10 train, 46 held-out nominal score traces,
     and out-of-fold training scores as the band's reference."""
-    from watchdog.fusion import out_of_fold_scores
-    from watchdog.registry import make_detector
+    from watchdog.detectors.fusion import out_of_fold_scores
+    from watchdog.detectors.registry import make_detector
 
     scene = sim_tasks.make_scene("conveyor_sorting")
     eps = [sim_tasks.rollout(scene, 500 + s, max_frames=90) for s in range(56)]
@@ -443,9 +443,9 @@ def test_false_alarm_rate_on_sim_scores(cfg, sim_scores):
 
 @pytest.mark.parametrize("cfg", CONFIGS[1:], ids=lambda c: "-".join(f"{v}" for v in c.values()))
 def test_online_monitor_alarms_with_the_calibrator_stream(cfg, toy_data):
-    from watchdog.fusion import out_of_fold_scores
-    from watchdog.online import OnlineMonitor
-    from watchdog.registry import make_detector
+    from watchdog.detectors.fusion import out_of_fold_scores
+    from watchdog.detectors.registry import make_detector
+    from watchdog.online.monitor import OnlineMonitor
 
     nom, fail = toy_data
     det = make_detector("tpc").fit(nom[:6])

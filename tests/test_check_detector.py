@@ -2,16 +2,16 @@ import numpy as np
 import pytest
 from conftest import StepwiseNearestDetector
 
-from watchdog.detector import CheckReport, check_detector, gap_variants, read_header
-from watchdog.episode import forward_fill
-from watchdog.errors import (
+from watchdog.core.episode import forward_fill
+from watchdog.core.errors import (
     CheckError,
     DatasetError,
     EntityMismatchError,
     NotAvailableError,
     NotFittedError,
 )
-from watchdog.registry import detector_names, make_detector
+from watchdog.detectors.base import CheckReport, check_detector, gap_variants, read_header
+from watchdog.detectors.registry import detector_names, make_detector
 
 
 class Masked(StepwiseNearestDetector):

@@ -297,11 +297,11 @@ def test_help_for_every_command(capsys):
 # ----------------------------------------------------------------------------- bands (issue 16)
 def test_calibrate_band_persist_round_trip(capsys, toy_dir, model_dir, tmp_path):
     """--band/--persist/--persist-window land in calibration.json; evaluate decides with them."""
-    from watchdog.calibration import ConformalCalibrator
-    from watchdog.dataset import load_episodes
-    from watchdog.fusion import out_of_fold_scores
-    from watchdog.metrics import episode_metrics
-    from watchdog.registry import load_detector
+    from watchdog.calibration.conformal import ConformalCalibrator
+    from watchdog.detectors.fusion import out_of_fold_scores
+    from watchdog.detectors.registry import load_detector
+    from watchdog.evaluation.metrics import episode_metrics
+    from watchdog.formats import load_episodes
 
     m = tmp_path / "tpc"
     shutil.copytree(model_dir, m)

@@ -1,6 +1,6 @@
 """Property: no command line and no ``--params`` value makes the CLI print a traceback.
 
-The CLI runs in-process through ``watchdog.cli.main``; any exception escaping it (other than
+The CLI runs in-process through ``watchdog.cli.app.main``; any exception escaping it (other than
 argparse's SystemExit) would be a traceback in a shell, so it fails the test. A run that
 exits non-zero must print exactly one line on stderr (warnings aside), starting with
 ``watchdog``. Every example works on its own copy of a small fitted dataset and model, so
@@ -23,9 +23,9 @@ from conftest import write_toy_splits
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from watchdog.cli import DELEGATED, build_parser, main
-from watchdog.errors import WatchdogError
-from watchdog.registry import build_detector, detector_class, detector_names
+from watchdog.cli.app import DELEGATED, build_parser, main
+from watchdog.core.errors import WatchdogError
+from watchdog.detectors.registry import build_detector, detector_class, detector_names
 
 FAST = ("tpc", "tpc-proj", "tpc-corr", "ap-rms", "ap-frechet", "soft-dtw")
 SETTINGS = settings(

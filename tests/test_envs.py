@@ -10,8 +10,9 @@ gym = pytest.importorskip("gymnasium")
 import sim_tasks  # noqa: E402
 import sim_tasks.envs as E  # noqa: E402
 from failure_injectors import make_episode  # noqa: E402
+from failure_injectors.wrappers import InjectFailure  # noqa: E402
 from sim_tasks import SimError  # noqa: E402
-from watchdog.dataset import load_split  # noqa: E402
+from watchdog.io.dataset import load_split  # noqa: E402
 
 TASKS = tuple(E.ENV_IDS)
 
@@ -116,7 +117,7 @@ def test_a_different_action_changes_the_episode() -> None:
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
-    from watchdog.generate import generate_dataset
+    from failure_injectors.generate import generate_dataset
 
     out = tmp_path_factory.mktemp("gen") / "ds"
     with pytest.warns(UserWarning, match="n_calib"):
@@ -143,7 +144,7 @@ def test_expert_reproduces_generated_digests(generated) -> None:
     for row in rows:
         gen_ep = eps[row["episode_id"]]
         attempt = gen_ep.meta["generation"]["attempt"]
-        env = E.InjectFailure(
+        env = InjectFailure(
             E.WatchdogEnv("table_setting"), row["failure"], benign=row["benign"], attempt=attempt
         )
         ep = E.run_episode(env, E.ExpertPolicy(), seed=row["seed"])
@@ -160,7 +161,7 @@ def test_expert_reproduces_generated_digests(generated) -> None:
 def test_inject_failure_labels_online_as_make_episode(task: str, mode: str) -> None:
     seed = 4
     ref = make_episode(task, seed, mode)
-    env = E.InjectFailure(E.WatchdogEnv(task), mode)
+    env = InjectFailure(E.WatchdogEnv(task), mode)
     expert = E.ExpertPolicy()
     obs, info = env.reset(seed=seed)
     labels = [info["label"]]
@@ -183,8 +184,8 @@ SIZE = (96, 128)
 @pytest.fixture(scope="module")
 def watch_model():
     """TPC-time fitted on a few nominal table-setting rollouts at a small image size."""
-    from watchdog.calibration import ConformalCalibrator
-    from watchdog.registry import make_detector
+    from watchdog.calibration.conformal import ConformalCalibrator
+    from watchdog.detectors.registry import make_detector
 
     train = [make_episode("table_setting", s, image_size=SIZE) for s in (20, 21, 22, 25, 26)]
     det = make_detector("tpc-time").fit(train)
@@ -205,7 +206,7 @@ def _run(env, seed, policy=None):
 
 
 def test_watchdog_wrapper_equals_the_online_monitor_and_safe_stops(watch_model) -> None:
-    from watchdog.online import OnlineMonitor
+    from watchdog.online.monitor import OnlineMonitor
 
     det, cal, _ = watch_model
     full = make_episode("table_setting", 4, "drop", image_size=SIZE)
@@ -215,7 +216,7 @@ def test_watchdog_wrapper_equals_the_online_monitor_and_safe_stops(watch_model) 
     assert offline.first_alarm is not None
 
     env = E.Watchdog(
-        E.InjectFailure(E.WatchdogEnv("table_setting", image_size=SIZE), "drop"), det, cal
+        InjectFailure(E.WatchdogEnv("table_setting", image_size=SIZE), "drop"), det, cal
     )
     ep, infos, term, trunc = _run(env, 4)
     frames = [i["watchdog"] for i in infos if i["recorded"]]
@@ -240,7 +241,7 @@ def test_record_episodes_writes_what_ran(tmp_path, fmt: str) -> None:
     from watchdog.formats import read_dataset
 
     out = tmp_path / "rec"
-    env = E.RecordEpisodes(E.InjectFailure(E.WatchdogEnv("conveyor_sorting"), "drop"), out, fmt)
+    env = E.RecordEpisodes(InjectFailure(E.WatchdogEnv("conveyor_sorting"), "drop"), out, fmt)
     ran = [E.run_episode(env, E.ExpertPolicy(), seed=s) for s in (1, 2)]
     env.close()
     got = read_dataset(out, "train", fmt=fmt)
@@ -266,7 +267,7 @@ def demos():
 def test_policy_training_is_deterministic_and_round_trips(tmp_path, demos, kind: str) -> None:
     pytest.importorskip("torch")
     pytest.importorskip("safetensors")
-    from watchdog.policy import (
+    from sim_tasks.policies import (
         BCPolicy,
         PolicyConfig,
         evaluate_policy,
@@ -303,7 +304,7 @@ def test_policy_training_is_deterministic_and_round_trips(tmp_path, demos, kind:
 
 def test_policy_features_match_what_the_env_observes(demos) -> None:
     """Training features of frame t == features the policy builds from the env at frame t."""
-    from watchdog.policy import frame_features
+    from sim_tasks.policies import frame_features
 
     ep = demos[0]
     env = E.WatchdogEnv("conveyor_sorting", image_size=SIZE)
@@ -328,7 +329,7 @@ def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
     import json
 
     from watchdog.cli import main
-    from watchdog.dataset import write_split
+    from watchdog.io.dataset import write_split
 
     data = tmp_path / "demos"
     write_split(
@@ -423,7 +424,7 @@ def test_policy_cli_train_and_eval(tmp_path, capsys) -> None:
 def test_learned_policy_runs_under_the_watchdog(watch_model) -> None:
     """A trained BC policy in the loop with the Watchdog wrapper: every frame is scored."""
     pytest.importorskip("torch")
-    from watchdog.policy import PolicyConfig, train_policy
+    from sim_tasks.policies import PolicyConfig, train_policy
 
     det, cal, train = watch_model
     policy = train_policy(train, PolicyConfig("table_setting", steps=5, hidden=16))

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 import sim_tasks
-from watchdog.detector import check_detector
-from watchdog.episode import Episode
-from watchdog.errors import ConfigError, DatasetError
-from watchdog.features import HistHogExtractor, make_extractor, patch_centres
-from watchdog.fidel import FIDeL, heatmap_overlay, read_frame, write_heatmap
-from watchdog.registry import make_detector
-from watchdog.video import read_video
+from watchdog.core.episode import Episode
+from watchdog.core.errors import ConfigError, DatasetError
+from watchdog.detectors.base import check_detector
+from watchdog.detectors.features import HistHogExtractor, make_extractor, patch_centres
+from watchdog.detectors.fidel import FIDeL, heatmap_overlay, read_frame, write_heatmap
+from watchdog.detectors.registry import make_detector
+from watchdog.io.video import read_video
 
 N_FRAMES = 30
 SIZE = (96, 96)
@@ -205,8 +205,8 @@ def test_push_frame_stream_equals_score(fitted, episodes):
 
 def test_online_monitor_replays_video(fitted, episodes):
     """OnlineMonitor (as in ``watchdog monitor`` replays) == batch scoring, alarms included."""
-    from watchdog.online import OnlineMonitor
-    from watchdog.pipeline import calibrate
+    from watchdog.evaluation.pipeline import calibrate
+    from watchdog.online.monitor import OnlineMonitor
 
     cal = calibrate(fitted, episodes["held_out"] + episodes["train"][:2], alpha=0.4)
     mon = OnlineMonitor(fitted, cal)

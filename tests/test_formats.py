@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from watchdog.cli import main as cli_main
-from watchdog.dataset import write_split
-from watchdog.episode import Episode
-from watchdog.errors import DatasetError, NotAvailableError, UnknownNameError
+from watchdog.core.episode import Episode
+from watchdog.core.errors import DatasetError, NotAvailableError, UnknownNameError
 from watchdog.formats import (
     FORMATS,
     Tracks,
@@ -24,7 +23,8 @@ from watchdog.formats import (
     write_dataset,
 )
 from watchdog.formats._common import Pending, resolve_splits
-from watchdog.synthetic import toy_dataset
+from watchdog.io.dataset import write_split
+from watchdog.testing.toy import toy_dataset
 
 
 def simlike(ep: Episode, k: int) -> Episode:
@@ -244,7 +244,7 @@ def test_convert_cli_round_trip(tmp_path, capsys, splits):
     nat = tmp_path / "nat"
     write_dataset(splits, nat, "native")
     lr, rm, back = tmp_path / "lr", tmp_path / "rm.hdf5", tmp_path / "back"
-    from watchdog.convert import main
+    from watchdog.formats.convert import main
 
     assert main(["--from", "native", "--to", "robomimic", str(nat), str(rm)]) == 0
     assert main(["--to", "lerobot", str(rm), str(lr)]) == 0

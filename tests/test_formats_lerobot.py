@@ -16,20 +16,20 @@ pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
 from watchdog.cli import main as cli_main  # noqa: E402
-from watchdog.dataset import load_episodes  # noqa: E402
-from watchdog.episode import Episode, forward_fill  # noqa: E402
-from watchdog.errors import DatasetError, NotAvailableError, WatchdogError  # noqa: E402
+from watchdog.core.episode import Episode, forward_fill  # noqa: E402
+from watchdog.core.errors import DatasetError, NotAvailableError, WatchdogError  # noqa: E402
 from watchdog.formats import (  # noqa: E402
     Tracks,
     detect_format,
     info_manifest,
+    load_episodes,
     read_dataset,
     read_splits,
     set_track_provider,
     write_dataset,
 )
 from watchdog.formats import lerobot as lr  # noqa: E402
-from watchdog.synthetic import toy_dataset  # noqa: E402
+from watchdog.testing.toy import toy_dataset  # noqa: E402
 
 FPS = 30
 JOINTS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]

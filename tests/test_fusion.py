@@ -8,10 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from watchdog.benchmark import parse_detector
-from watchdog.detector import check_detector
-from watchdog.errors import ConfigError, DatasetError, UnknownNameError
-from watchdog.fusion import (
+from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError
+from watchdog.detectors.base import check_detector
+from watchdog.detectors.fusion import (
     FusionDetector,
     fold_indices,
     out_of_fold_scores,
@@ -19,9 +18,10 @@ from watchdog.fusion import (
     parse_fusion_preset,
     reference_scores,
 )
-from watchdog.online import OnlineMonitor
-from watchdog.pipeline import calibrate
-from watchdog.registry import load_detector, make_detector
+from watchdog.detectors.registry import load_detector, make_detector
+from watchdog.evaluation.benchmark import parse_detector
+from watchdog.evaluation.pipeline import calibrate
+from watchdog.online.monitor import OnlineMonitor
 
 
 @pytest.fixture(scope="module")
@@ -230,7 +230,7 @@ def test_entity_scores_through_the_members(combine, data):
 
 
 def test_fusion_attributes_only_when_every_member_does(data):
-    from watchdog.errors import NotAvailableError
+    from watchdog.core.errors import NotAvailableError
 
     train, test = data
     assert make_detector("fuse", members=["tpc", "ap-rms"]).can_attribute()

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import failure_injectors as fi
-import watchdog.generate as gen
+import failure_injectors.generate as gen
 from watchdog.cli import main
-from watchdog.dataset import load_split
-from watchdog.errors import ConfigError, UnknownNameError
+from watchdog.core.errors import ConfigError, UnknownNameError
+from watchdog.io.dataset import load_split
 
 TASK = "conveyor_sorting"  # the shorter episodes
 SMALL = {"n_train": 2, "n_calib": 1, "n_test_per_mode": 1}

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 import failure_injectors as fi
-from watchdog.dataset import load_split
-from watchdog.generate import generate_dataset
+from failure_injectors.generate import generate_dataset
+from watchdog.io.dataset import load_split
 from watchdog.perception.groundtruth import read_ground_truth
 
 TASK = "conveyor_sorting"
@@ -140,8 +140,8 @@ def test_resume_regenerates_an_episode_without_ground_truth(video_ds, tmp_path) 
 
 def test_stored_truth_matches_an_independent_replay(distractor_ds) -> None:
     """OracleTracker / OracleInitialiser on the replayed segmentation reproduce the stored truth."""
+    from watchdog.evaluation.tracking import compare_episode
     from watchdog.perception import OracleInitialiser, OracleTracker
-    from watchdog.perception.compare import compare_episode
 
     eps, truths = (
         load_split(distractor_ds / "test.h5"),

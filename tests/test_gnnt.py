@@ -15,10 +15,10 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("torch_geometric")
 pytest.importorskip("zuko")
 
-from watchdog.detector import check_detector  # noqa: E402
-from watchdog.episode import Episode, forward_fill  # noqa: E402
-from watchdog.errors import ConfigError, DatasetError, EntityMismatchError  # noqa: E402
-from watchdog.gnnt import (  # noqa: E402
+from watchdog.core.episode import Episode, forward_fill  # noqa: E402
+from watchdog.core.errors import ConfigError, DatasetError, EntityMismatchError  # noqa: E402
+from watchdog.detectors.base import check_detector  # noqa: E402
+from watchdog.detectors.gnnt.detector import (  # noqa: E402
     GnnT,
     GnnTConfig,
     GnnTFlow,
@@ -29,15 +29,15 @@ from watchdog.gnnt import (  # noqa: E402
     GnnTTransformerOnly,
     prediction_scores,
 )
-from watchdog.nn.common import pick_device  # noqa: E402
-from watchdog.registry import make_detector  # noqa: E402
-from watchdog.synthetic import toy_dataset  # noqa: E402
-from watchdog.windows import (  # noqa: E402
+from watchdog.detectors.registry import make_detector  # noqa: E402
+from watchdog.detectors.torch_detector import pick_device  # noqa: E402
+from watchdog.detectors.windows import (  # noqa: E402
     FrameRing,
     build_windows,
     split_episodes,
     window_frame_index,
 )
+from watchdog.testing.toy import toy_dataset  # noqa: E402
 
 VARIANTS = [
     GnnT,
@@ -272,7 +272,7 @@ def test_pick_device(cuda, monkeypatch):
 
 def test_seeded_restores_determinism_state(monkeypatch):
     """Training switches deterministic algorithms and cuDNN flags on, and restores them."""
-    from watchdog.nn.common import CUBLAS_WORKSPACE, seeded
+    from watchdog.detectors.torch_detector import CUBLAS_WORKSPACE, seeded
 
     monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
     cudnn = torch.backends.cudnn
@@ -292,7 +292,7 @@ def test_seeded_restores_determinism_state(monkeypatch):
 
 
 def test_import_watchdog_does_not_load_torch():
-    code = "import sys, watchdog, watchdog.registry, watchdog.windows; assert 'torch' not in sys.modules"
+    code = "import sys, watchdog, watchdog.detectors.registry, watchdog.detectors.windows; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -331,7 +331,7 @@ def test_entity_scores_definition():
 
 
 def test_flow_head_does_not_attribute(data):
-    from watchdog.errors import NotAvailableError
+    from watchdog.core.errors import NotAvailableError
 
     train, tests = data
     det = GnnTFlow(preset="tiny", progress=False)

@@ -3,7 +3,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from watchdog.graph import build_graphs, edge_features, edge_index, node_features
+from watchdog.core.graph import build_graphs, edge_features, edge_index, node_features
 
 # Quarter-pixel grid: translations are exact, so the check is not about float round-off of
 # nearly coincident points (whose direction is then ill-defined).

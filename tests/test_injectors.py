@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import failure_injectors as fi
-from watchdog.errors import ConfigError, UnknownNameError
-from watchdog.generate import GenConfig, Job, run_job
+from failure_injectors.generate import GenConfig, Job, run_job
+from watchdog.core.errors import ConfigError, UnknownNameError
 
 FIELDS = ("positions", "valid", "world_positions", "actions", "proprio")
 CASES = [

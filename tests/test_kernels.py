@@ -1,4 +1,4 @@
-"""Kernels of watchdog.kernels against independent references (tslearn, similaritymeasures,
+"""Kernels of watchdog.detectors.kernels against independent references (tslearn, similaritymeasures,
 dense sampling, textbook double loops, np.corrcoef) and their batch/stream identities."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from tslearn.metrics import soft_dtw as tslearn_soft_dtw
 
-from watchdog import kernels as K
+from watchdog.detectors import kernels as K
 
 SETTINGS = settings(max_examples=40, deadline=None)
 

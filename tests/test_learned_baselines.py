@@ -7,13 +7,13 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from watchdog.detector import check_detector  # noqa: E402
-from watchdog.episode import forward_fill  # noqa: E402
-from watchdog.errors import ConfigError  # noqa: E402
-from watchdog.learned_baselines import AERecon, LogpZO, LopO, WindowFeatures  # noqa: E402
-from watchdog.registry import make_detector  # noqa: E402
-from watchdog.synthetic import toy_dataset  # noqa: E402
-from watchdog.windows import window_frame_index  # noqa: E402
+from watchdog.core.episode import forward_fill  # noqa: E402
+from watchdog.core.errors import ConfigError  # noqa: E402
+from watchdog.detectors.base import check_detector  # noqa: E402
+from watchdog.detectors.learned import AERecon, LogpZO, LopO, WindowFeatures  # noqa: E402
+from watchdog.detectors.registry import make_detector  # noqa: E402
+from watchdog.detectors.windows import window_frame_index  # noqa: E402
+from watchdog.testing.toy import toy_dataset  # noqa: E402
 
 # Batched (all windows stacked) vs streamed (one window) float32 passes differ by matmul
 # reassociation only (~1e-7 relative); lopO adds autograd vector-Jacobian products, same story.
@@ -150,7 +150,7 @@ def test_entity_scores_split_the_window_score(cls, data):
 
 
 def test_lopo_does_not_attribute(data):
-    from watchdog.errors import NotAvailableError
+    from watchdog.core.errors import NotAvailableError
 
     train, tests = data
     det = LopO(preset="tiny", progress=False).fit(train)

@@ -16,16 +16,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.metrics import confusion_matrix, top_k_accuracy_score
 
-from watchdog.episode import NOMINAL, Episode
-from watchdog.errors import ConfigError, EpisodeError, WatchdogError
-from watchdog.formats import read_splits, write_dataset
-from watchdog.localisation import (
+from watchdog.core.episode import NOMINAL, Episode
+from watchdog.core.errors import ConfigError, EpisodeError, WatchdogError
+from watchdog.evaluation.localisation import (
     first_alarm,
     localisation_metrics,
     localise,
     plot_confusion,
     rank_entities,
 )
+from watchdog.formats import read_splits, write_dataset
 
 T = 8
 ONSET = 3
@@ -337,7 +337,7 @@ def test_oracle_departure_localises_simulated_failures() -> None:
     # nominal twin at that step (causal), alarm = the first step an object departs by 1 mm.
     # The metric then finds the affected entity on top in every episode.
     fi = pytest.importorskip("failure_injectors")
-    from watchdog.generate import GenConfig, Job, run_job
+    from failure_injectors.generate import GenConfig, Job, run_job
 
     eps, traces, alarms = [], [], []
     for task, mode in SIM:
@@ -371,7 +371,7 @@ def sim_dir(tmp_path_factory):
     pytest.importorskip("failure_injectors")
     import warnings
 
-    from watchdog.generate import generate_dataset
+    from failure_injectors.generate import generate_dataset
 
     d = tmp_path_factory.mktemp("loc") / "data"
     with warnings.catch_warnings():
@@ -391,7 +391,7 @@ def sim_dir(tmp_path_factory):
 
 
 def _splits(d):
-    from watchdog.dataset import load_episodes
+    from watchdog.formats import load_episodes
 
     return [load_episodes(d, s) for s in ("train", "calib", "test")]
 
@@ -400,8 +400,8 @@ def test_tpc_localises_simulated_drops_and_misplacements(sim_dir) -> None:
     """TPC (scene frame) fitted on 8 generated nominal episodes names the dropped / misplaced
     object at its first calibrated alarm in every detected episode; the gripper, which often
     scores highest (it carries the object), is never ranked."""
-    from watchdog.pipeline import calibrate, evaluate
-    from watchdog.registry import make_detector
+    from watchdog.detectors.registry import make_detector
+    from watchdog.evaluation.pipeline import calibrate, evaluate
 
     train, calib, test = _splits(sim_dir)
     det = make_detector("tpc", preset="scene").fit(train)
@@ -457,8 +457,8 @@ def test_evaluate_json_carries_localisation(sim_dir, tmp_path, capsys) -> None:
 def test_non_attributing_detector_has_no_localisation(sim_dir) -> None:
     from conftest import StepwiseNearestDetector
 
-    from watchdog.pipeline import calibrate, evaluate
-    from watchdog.tables import overall_table, per_mode_table
+    from watchdog.evaluation.pipeline import calibrate, evaluate
+    from watchdog.evaluation.tables import overall_table, per_mode_table
 
     train, calib, test = _splits(sim_dir)
     det = StepwiseNearestDetector().fit(train)
@@ -471,8 +471,8 @@ def test_non_attributing_detector_has_no_localisation(sim_dir) -> None:
 
 
 def test_benchmark_writes_localisation_table_and_confusion(sim_dir, tmp_path) -> None:
-    from watchdog.benchmark import run_benchmark
-    from watchdog.report import build_report
+    from watchdog.evaluation.benchmark import run_benchmark
+    from watchdog.evaluation.report import build_report
 
     out = tmp_path / "bench"
     res = run_benchmark(
@@ -498,7 +498,7 @@ def test_benchmark_writes_localisation_table_and_confusion(sim_dir, tmp_path) ->
 
 
 def test_annotated_video_rings_the_top_entity_at_the_alarm() -> None:
-    from watchdog.video import annotate
+    from watchdog.io.video import annotate
 
     ep = _ep(("a", "b", "gripper"), "drop", ("b",), eid="v")
     pos = np.zeros((T, 3, 2))

@@ -9,16 +9,16 @@ from hypothesis import strategies as st
 from sklearn.metrics import average_precision_score, matthews_corrcoef
 
 from watchdog.cli import main
-from watchdog.dataset import write_split
-from watchdog.episode import NOMINAL
-from watchdog.metrics import (
+from watchdog.core.episode import NOMINAL
+from watchdog.evaluation.metrics import (
     average_precision,
     binary_metrics,
     episode_metrics,
     evaluate_scores,
     max_mcc,
 )
-from watchdog.synthetic import toy_dataset
+from watchdog.io.dataset import write_split
+from watchdog.testing.toy import toy_dataset
 
 
 @settings(max_examples=80, deadline=None)

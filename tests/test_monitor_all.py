@@ -7,11 +7,11 @@ tests/test_fidel.py.
 import numpy as np
 import pytest
 
-from watchdog.detector import gap_variants
-from watchdog.online import OnlineMonitor
-from watchdog.pipeline import calibrate
-from watchdog.registry import detector_class, detector_names, make_detector
-from watchdog.synthetic import toy_dataset
+from watchdog.detectors.base import gap_variants
+from watchdog.detectors.registry import detector_class, detector_names, make_detector
+from watchdog.evaluation.pipeline import calibrate
+from watchdog.online.monitor import OnlineMonitor
+from watchdog.testing.toy import toy_dataset
 
 TORCH = {n for n in detector_names() if n.startswith("gnnt") or n in ("ae-recon", "logpzo", "lopo")}
 TRACK_DETECTORS = [n for n in detector_names() if n != "fidel"]
@@ -105,7 +105,7 @@ def test_monitor_alarm_and_safe_stop(name, data):
 
 
 def test_monitor_rejects_bad_observations(data):
-    from watchdog.errors import EpisodeError
+    from watchdog.core.errors import EpisodeError
 
     train, calib, test = data
     det = make_detector("tpc").fit(train)
@@ -123,7 +123,7 @@ def test_monitor_rejects_bad_observations(data):
 
 def test_monitor_fill_is_the_one_rule():
     """OnlineMonitor's per-step fill == episode.forward_fill == CausalFill, on random gaps."""
-    from watchdog.episode import CausalFill, forward_fill
+    from watchdog.core.episode import CausalFill, forward_fill
 
     rng = np.random.default_rng(1)
     T, C = 40, 4
@@ -148,11 +148,11 @@ def test_monitor_fill_is_the_one_rule():
             self.echo = Echo()
             return self.echo
 
-    from watchdog.calibration import ConformalCalibrator
+    from watchdog.calibration.conformal import ConformalCalibrator
 
     cal = ConformalCalibrator(0.5).fit([np.array([1.0])])  # η = 1; the monitor uses its stream
 
-    from watchdog.synthetic import toy_dataset
+    from watchdog.testing.toy import toy_dataset
 
     (tpl,), _ = toy_dataset(1, 0, seed=0)
     tpl = tpl.replace(

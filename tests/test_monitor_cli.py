@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import failure_injectors as fi
-from watchdog.calibration import ConformalCalibrator
+from failure_injectors.generate import generate_dataset
+from watchdog.calibration.conformal import ConformalCalibrator
 from watchdog.cli import main
-from watchdog.generate import generate_dataset
-from watchdog.pipeline import load_model, save_calibration
+from watchdog.evaluation.pipeline import load_model, save_calibration
 
 TASK = "conveyor_sorting"  # the shorter episodes
 # Not the camera's default 256x256: the live rollout must use the model's image size, or every

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from watchdog.cli import main
-from watchdog.dataset import load_split, write_split
-from watchdog.episode import Episode
-from watchdog.errors import DatasetError
+from watchdog.core.episode import Episode
+from watchdog.core.errors import DatasetError
+from watchdog.evaluation.tracking import compare_episode
+from watchdog.io.dataset import load_split, write_split
 from watchdog.perception import OracleInitialiser, OracleTracker
-from watchdog.perception.compare import compare_episode
 from watchdog.perception.frames import read_frames
 from watchdog.perception.groundtruth import (
     GroundTruth,

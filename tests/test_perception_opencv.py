@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from watchdog.episode import forward_fill
-from watchdog.errors import ConfigError
+from watchdog.core.episode import forward_fill
+from watchdog.core.errors import ConfigError
+from watchdog.evaluation.tracking import compare_episode, identity_switches
 from watchdog.perception import OracleInitialiser, OracleTracker, make_tracker
-from watchdog.perception.compare import compare_episode, identity_switches
-from watchdog.perception.opencv_tracker import OpenCVTracker
 from watchdog.perception.synthetic import moving_shapes
+from watchdog.perception.trackers.opencv import OpenCVTracker
 
 pytest.importorskip("cv2")
 
@@ -77,7 +77,7 @@ def test_missing_entity_stays_invalid(scene) -> None:
 
 
 def test_compare_episode_on_tracker(scene) -> None:
-    from watchdog.episode import Episode
+    from watchdog.core.episode import Episode
 
     frames, ent, names, boxes, found = scene
     gt_pos, gt_val = _gt(ent, len(names))

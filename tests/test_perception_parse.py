@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from watchdog.errors import UnknownNameError
-from watchdog.perception.parse import ResponseError, extract_json, parse_response
-from watchdog.perception.prompts import PROMPTS, task_prompt
-from watchdog.perception.qwen3vl import MAX_ATTEMPTS, chat_text, temperature
+from watchdog.core.errors import UnknownNameError
+from watchdog.perception.initialisers.parse import ResponseError, extract_json, parse_response
+from watchdog.perception.initialisers.prompts import PROMPTS, task_prompt
+from watchdog.perception.initialisers.qwen3vl import MAX_ATTEMPTS, chat_text, temperature
 
 CASES = json.loads((Path(__file__).parent / "data" / "vlm_responses.json").read_text())["cases"]
 

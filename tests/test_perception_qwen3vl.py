@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from watchdog.errors import ConfigError, NotAvailableError
+from watchdog.core.errors import ConfigError, NotAvailableError
 from watchdog.perception import make_initialiser
-from watchdog.perception.qwen3vl import Qwen3VLInitialiser, temperature
+from watchdog.perception.initialisers.qwen3vl import Qwen3VLInitialiser, temperature
 from watchdog.perception.tiny import tiny_qwen3vl
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # nothing may be downloaded

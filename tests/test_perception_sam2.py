@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from watchdog.errors import ConfigError, NotAvailableError
+from watchdog.core.errors import ConfigError, NotAvailableError
 from watchdog.perception import OracleInitialiser, make_tracker
-from watchdog.perception.sam2_tracker import SAM2Tracker, build_predictor
 from watchdog.perception.synthetic import moving_shapes
 from watchdog.perception.tiny import tiny_sam2
+from watchdog.perception.trackers.sam2 import SAM2Tracker, build_predictor
 
 pytest.importorskip("sam2")
 pytest.importorskip("hydra")

@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import watchdog
-from watchdog.episode import forward_fill
-from watchdog.errors import ConfigError, UnknownNameError
+from watchdog.core.episode import forward_fill
+from watchdog.core.errors import ConfigError, UnknownNameError
+from watchdog.evaluation.tracking import compare_episode, identity_switches, select, summarise
 from watchdog.perception import (
     OracleInitialiser,
     OracleTracker,
@@ -18,7 +19,6 @@ from watchdog.perception import (
     make_tracker,
     mask_centroids,
 )
-from watchdog.perception.compare import compare_episode, identity_switches, select, summarise
 from watchdog.perception.synthetic import moving_shapes
 from watchdog.perception.tracks import check_boxes, entity_masks, finalize, interpolate_gaps
 
@@ -28,7 +28,7 @@ def test_import_watchdog_stays_light() -> None:
     import sys
 
     code = (
-        "import sys, watchdog, watchdog.perception, watchdog.track;"
+        "import sys, watchdog, watchdog.perception, watchdog.cli.track;"
         "bad=[m for m in ('torch','transformers','sam2','cv2','mujoco') if m in sys.modules];"
         "print(bad); sys.exit(1 if bad else 0)"
     )
@@ -164,7 +164,7 @@ def test_identity_switches_counts_swaps() -> None:
 
 
 def test_compare_and_summarise() -> None:
-    from watchdog.episode import Episode
+    from watchdog.core.episode import Episode
 
     T = 8
     pos = np.tile(np.array([[10.0, 10.0], [40.0, 40.0]]), (T, 1, 1))

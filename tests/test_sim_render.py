@@ -7,7 +7,7 @@ import pytest
 
 import sim_tasks
 from sim_tasks import Distractor, PinholeCamera, SceneVariation
-from watchdog.episode import PLACEHOLDER
+from watchdog.core.episode import PLACEHOLDER
 
 SCENE_NAMES = sorted(sim_tasks.SCENES)
 

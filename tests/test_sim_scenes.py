@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import sim_tasks
-from watchdog.episode import Episode
-from watchdog.errors import ConfigError, UnknownNameError, WatchdogError
+from watchdog.core.episode import Episode
+from watchdog.core.errors import ConfigError, UnknownNameError, WatchdogError
 
 SCENE_NAMES = sorted(sim_tasks.SCENES)
 

@@ -3,9 +3,10 @@ import json
 import h5py
 import pytest
 
-from watchdog.dataset import EpisodeFile, load_episodes, load_split, write_split
-from watchdog.errors import DatasetError
-from watchdog.synthetic import toy_dataset
+from watchdog.core.errors import DatasetError
+from watchdog.formats import load_episodes
+from watchdog.io.dataset import EpisodeFile, load_split, write_split
+from watchdog.testing.toy import toy_dataset
 
 
 @pytest.fixture(scope="module")

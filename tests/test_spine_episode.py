@@ -6,8 +6,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from watchdog import Episode, EpisodeError, forward_fill
-from watchdog.episode import PLACEHOLDER, CausalFill
-from watchdog.synthetic import toy_episode
+from watchdog.core.episode import PLACEHOLDER, CausalFill
+from watchdog.testing.toy import toy_episode
 
 
 def _ep(**kw):

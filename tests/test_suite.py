@@ -19,10 +19,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from watchdog import cli
-from watchdog.metrics import average_precision, episode_metrics, evaluate_scores, max_mcc
-from watchdog.registry import detector_names, make_detector
-from watchdog.suite import (
+from failure_injectors.generate import generate_dataset
+from watchdog.cli import app as cli
+from watchdog.detectors.registry import detector_names, make_detector
+from watchdog.detectors.tpc import TPC
+from watchdog.evaluation.metrics import average_precision, episode_metrics, evaluate_scores, max_mcc
+from watchdog.evaluation.suite import (
     DigestMismatchError,
     gate,
     list_suites,
@@ -31,22 +33,21 @@ from watchdog.suite import (
     run_suite,
     write_digests,
 )
-from watchdog.suite.bootstrap import (
+from watchdog.evaluation.suite.bootstrap import (
     BootstrapSpec,
     EpisodeTable,
     metric_reps,
     percentile_interval,
     resample_counts,
 )
-from watchdog.suite.definition import read_digests
-from watchdog.suite.gate import paired_deltas
-from watchdog.suite.leaderboard import best_marks, markdown, write_leaderboard
+from watchdog.evaluation.suite.definition import read_digests
+from watchdog.evaluation.suite.gate import paired_deltas
+from watchdog.evaluation.suite.leaderboard import best_marks, markdown, write_leaderboard
 from watchdog.testing import (
     assert_detector_not_worse,
     assert_no_regression,
     assert_not_worse_than,
 )
-from watchdog.tpc import TPC
 
 PLUGIN = Path(__file__).parent / "data" / "plugin_pkg"
 REGRESSION_LINE = re.compile(
@@ -97,7 +98,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     f = root / "suites" / "tiny.json"
     f.parent.mkdir()
     f.write_text(json.dumps(TINY))
-    write_digests(load_suite(f), root / "gen")
+    write_digests(load_suite(f), root / "gen", generate=generate_dataset)
     return f, root / "gen"
 
 
@@ -166,7 +167,7 @@ def test_tampered_episode_is_refused_naming_split_and_episode(
         d = h["episodes/000003/positions"]
         d[5, 0, 0] = d[5, 0, 0] + 1e-3  # one coordinate of one step of one episode
     with pytest.raises(DigestMismatchError) as e:
-        run_suite(load_suite(tiny[0]), out)
+        run_suite(load_suite(tiny[0]), out, generate=generate_dataset)
     msg = str(e.value)
     assert "\n" not in msg
     assert "conveyor_sorting test split" in msg and "index 3" in msg
@@ -308,9 +309,9 @@ def test_suite_run_point_values_match_evaluate_scores(
     tiny: tuple[Path, Path], tmp_path: Path
 ) -> None:
     out = _out(tiny, tmp_path, "run")
-    res = run_suite(load_suite(tiny[0]), out)
+    res = run_suite(load_suite(tiny[0]), out, generate=generate_dataset)
     run = load_results(out)
-    from watchdog.dataset import load_episodes
+    from watchdog.formats import load_episodes
 
     test = load_episodes(out / "data" / "conveyor_sorting", "test")
     rec = res["tasks"]["conveyor_sorting"]["detectors"]["tpc"]
@@ -360,9 +361,11 @@ def test_weakened_detector_fails_gate_and_itself_passes(
     tiny: tuple[Path, Path], tmp_path: Path
 ) -> None:
     suite = load_suite(tiny[0])
-    run_suite(suite, _out(tiny, tmp_path, "base"), ["tpc"])
-    run_suite(suite, _out(tiny, tmp_path, "same"), ["tpc"])
-    run_suite(suite, _out(tiny, tmp_path, "weak"), [("tpc", ShuffledTPC())])
+    run_suite(suite, _out(tiny, tmp_path, "base"), ["tpc"], generate=generate_dataset)
+    run_suite(suite, _out(tiny, tmp_path, "same"), ["tpc"], generate=generate_dataset)
+    run_suite(
+        suite, _out(tiny, tmp_path, "weak"), [("tpc", ShuffledTPC())], generate=generate_dataset
+    )
     base, same, worse = (load_results(tmp_path / n) for n in ("base", "same", "weak"))
     assert np.array_equal(  # determinism: same seed, identical scores
         base.scores("conveyor_sorting", "tpc"), same.scores("conveyor_sorting", "tpc")
@@ -390,7 +393,7 @@ def test_cli_gate_exits_nonzero_on_a_silently_degraded_detector(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from watchdog import tpc
+    from watchdog.detectors import tpc
 
     base = _out(tiny, tmp_path, "base")
     assert cli.main(["suite", "run", str(tiny[0]), "--out", str(base)]) == 0
@@ -413,7 +416,7 @@ def test_cli_gate_exits_nonzero_on_a_silently_degraded_detector(
 
 def test_baseline_on_other_episodes_is_refused(tiny: tuple[Path, Path], tmp_path: Path) -> None:
     out = _out(tiny, tmp_path, "run")
-    run_suite(load_suite(tiny[0]), out)
+    run_suite(load_suite(tiny[0]), out, generate=generate_dataset)
     res = json.loads((out / "results.json").read_text())
     res["tasks"]["conveyor_sorting"]["episodes"][2]["sha256"] = "0" * 64
     other = tmp_path / "other"
@@ -434,7 +437,7 @@ def test_leaderboard_marks_best_only_where_separated(
 
     out = _out(tiny, tmp_path, "run")
     dets = ["tpc", "demo-speed", ("twin", SpeedDetector()), ("noisy", ShuffledTPC())]
-    run_suite(load_suite(tiny[0]), out, dets)
+    run_suite(load_suite(tiny[0]), out, dets, generate=generate_dataset)
     run = load_results(out)
     md_path, html_path = write_leaderboard(run, tmp_path / "board")
     md = md_path.read_text()

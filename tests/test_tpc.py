@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from sklearn.metrics import average_precision_score
 
-from watchdog import kernels as K
-from watchdog.detector import check_detector
-from watchdog.errors import ConfigError, UnknownNameError
-from watchdog.registry import load_detector, make_detector
-from watchdog.synthetic import toy_dataset
-from watchdog.tpc import TPC, TPCCorrelation, TPCProjection
-from watchdog.trajectory_baselines import APRMS
+from watchdog.core.errors import ConfigError, UnknownNameError
+from watchdog.detectors import kernels as K
+from watchdog.detectors.base import check_detector
+from watchdog.detectors.registry import load_detector, make_detector
+from watchdog.detectors.tpc import TPC, TPCCorrelation, TPCProjection
+from watchdog.detectors.trajectory import APRMS
+from watchdog.testing.toy import toy_dataset
 
 
 def with_gaps(ep, seed=0):
@@ -211,8 +211,8 @@ def test_entity_scores_sum_to_score_and_split_pairs(det, toy_data):
 def test_entity_scores_point_at_the_misplaced_object(toy_data):
     """On toy misplacements the offset object outranks the other one at the first step past
     the nominal peak (the gripper, which carries both, is left out as in evaluate)."""
-    from watchdog.localisation import rank_entities
-    from watchdog.synthetic import toy_episode
+    from watchdog.core.entities import rank_entities
+    from watchdog.testing.toy import toy_episode
 
     nom, _ = toy_data
     det = TPCProjection().fit(nom[:8])

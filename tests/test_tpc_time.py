@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from watchdog import kernels as K
-from watchdog.detector import check_detector
-from watchdog.errors import ConfigError
-from watchdog.registry import load_detector, make_detector
-from watchdog.tpc import TPCProjection
-from watchdog.tpc_time import TPCTime
+from watchdog.core.errors import ConfigError
+from watchdog.detectors import kernels as K
+from watchdog.detectors.base import check_detector
+from watchdog.detectors.registry import load_detector, make_detector
+from watchdog.detectors.tpc import TPCProjection
+from watchdog.detectors.tpc_time import TPCTime
 
 
 def with_gaps(ep, seed=0):

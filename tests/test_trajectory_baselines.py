@@ -8,11 +8,11 @@ import pytest
 import similaritymeasures
 from tslearn.metrics import soft_dtw as tslearn_soft_dtw
 
-from watchdog import kernels as K
-from watchdog.detector import check_detector
-from watchdog.errors import ConfigError
-from watchdog.registry import make_detector
-from watchdog.trajectory_baselines import APRMS, APFrechet, SoftDTW
+from watchdog.core.errors import ConfigError
+from watchdog.detectors import kernels as K
+from watchdog.detectors.base import check_detector
+from watchdog.detectors.registry import make_detector
+from watchdog.detectors.trajectory import APRMS, APFrechet, SoftDTW
 
 
 def with_gaps(ep, seed=0):

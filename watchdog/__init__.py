@@ -4,8 +4,8 @@ The data flow is scene -> episode -> graph -> detector -> calibrator -> monitor 
 ``import watchdog`` stays light: numpy, scipy and h5py only; torch and mujoco load where used.
 """
 
-from .episode import Episode, check_same_entities, forward_fill
-from .errors import (
+from watchdog.core.episode import Episode, check_same_entities, forward_fill
+from watchdog.core.errors import (
     CheckError,
     ConfigError,
     DatasetError,

@@ -4,7 +4,7 @@
 ``watchdog/ConveyorSorting-v0`` (:class:`WatchdogEnv`; keyword arguments: ``embodiment``,
 ``camera``, ``image_size``, ``fps``, ``perception``, ``images``, ``variation``, ``max_frames``,
 ``render_mode``). :class:`ExpertPolicy` is the scripted controller as a policy; the wrappers
-inject failures (:class:`InjectFailure`), watch the episode with a calibrated detector
+inject failures (:class:`failure_injectors.wrappers.InjectFailure`), watch the episode with a calibrated detector
 (:class:`Watchdog`) and write what ran (:class:`RecordEpisodes`). See docs/gym.md.
 """
 
@@ -15,7 +15,7 @@ import gymnasium as gym
 from .env import EMBODIMENTS, WatchdogEnv
 from .expert import ExpertPolicy, run_episode
 from .natural import NATURAL_MODES, natural_failure
-from .wrappers import InjectFailure, RecordEpisodes, Watchdog
+from .wrappers import RecordEpisodes, Watchdog
 
 ENV_IDS = {
     "table_setting": "watchdog/TableSetting-v0",
@@ -31,7 +31,6 @@ __all__ = [
     "ENV_IDS",
     "NATURAL_MODES",
     "ExpertPolicy",
-    "InjectFailure",
     "RecordEpisodes",
     "Watchdog",
     "WatchdogEnv",

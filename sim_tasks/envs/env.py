@@ -36,7 +36,7 @@ the last step when every object reached its goal, else 0.
 ``obj``, ``name``, ``step``, ``holding``), ``expert_action`` (the expert's (5,) command for the
 next step), ``world_positions`` (C, 3) and ``quaternions`` (C, 4) (ground-truth poses, wxyz),
 ``success_breakdown`` and ``success`` (the task check of the current state). On the last step
-:attr:`WatchdogEnv.episode` holds the recorded Episode. :class:`~sim_tasks.envs.InjectFailure`
+:attr:`WatchdogEnv.episode` holds the recorded Episode. :class:`~failure_injectors.wrappers.InjectFailure`
 adds ``label``, ``onset_step`` and ``failure``.
 """
 
@@ -53,7 +53,7 @@ from gymnasium import spaces
 from .. import make_scene
 from ..controller import GRASP_CLOSE_BELOW
 from ..errors import SimError
-from ..mjcf import SceneVariation
+from ..mjcf import SceneVariation, merge_variations
 from ..rollout import PlanHook, Simulation, StepCallback, _renderer
 from ..scene import Scene
 
@@ -161,7 +161,7 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         step_callbacks: Sequence[StepCallback] = (),
         variation: SceneVariation | None = None,
     ) -> None:
-        """Rollout hooks for the next :meth:`reset` (how :class:`InjectFailure` injects)."""
+        """Rollout hooks for the next :meth:`reset` (how :class:`failure_injectors.wrappers.InjectFailure` injects)."""
         self._plan_hook = plan_hook
         self._callbacks = tuple(step_callbacks)
         self._hook_variation = variation
@@ -178,8 +178,6 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             return self.base_scene
         if len(variations) == 1:
             return self.base_scene.with_variation(variations[0])
-        from failure_injectors.edits import merge_variations
-
         return self.base_scene.with_variation(merge_variations(variations))
 
     # ----------------------------------------------------------------- gymnasium API

@@ -91,7 +91,7 @@ def natural_failure(episode: Any, nominal_plan: Any, outcome: Mapping[str, Any])
     Args:
         episode: The Episode (``proprio`` (T, 6), ``world_positions`` (T, C, 3), ``meta``).
         nominal_plan: The scene's nominal :class:`~sim_tasks.plan.Plan` (targets and order).
-        outcome: The task check (``failure_injectors.outcome``).
+        outcome: The task check (:func:`sim_tasks.outcome.outcome`).
 
     Returns:
         ``{"mode", "onset_step", "events": [{"rule", "obj", "frame"}, ...]}``; ``mode`` is

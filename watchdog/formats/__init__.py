@@ -1,6 +1,6 @@
 """Dataset formats: native HDF5 splits, LeRobot (v3.0 / v2.x, BotFails layout) and robomimic.
 
-Every format reads into and writes from :class:`~watchdog.episode.Episode`, so the same
+Every format reads into and writes from :class:`~watchdog.core.episode.Episode`, so the same
 pipeline trains and scores on real recordings as on simulation::
 
     detect_format(path)                  -> "native" | "lerobot" | "robomimic"
@@ -22,10 +22,17 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..episode import Episode
-from ..errors import DatasetError, UnknownNameError
-from ._common import SPLITS, Pending, check_split, normalise_splits, resolve_splits
-from .tracks import TrackRequest, Tracks, VideoRef, set_track_provider, tracks_from_perception
+from watchdog.core.episode import Episode
+from watchdog.core.errors import DatasetError, UnknownNameError
+from watchdog.formats._common import SPLITS, Pending, check_split, normalise_splits, resolve_splits
+from watchdog.formats.tracks import (
+    TrackRequest,
+    Tracks,
+    VideoRef,
+    set_track_provider,
+    tracks_from_perception,
+)
+from watchdog.io.dataset import is_native, load_split, resolve_split
 
 __all__ = [
     "FORMATS",
@@ -67,31 +74,31 @@ class Format:
 
 
 def _native_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from . import native
+    from watchdog.formats import native
 
     return native.scan(path, task=task)
 
 
 def _native_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    from . import native
+    from watchdog.formats import native
 
     return native.write(splits, dst, **kw)
 
 
 def _lerobot_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from . import lerobot
+    from watchdog.formats import lerobot
 
     return lerobot.scan(path, task=task)
 
 
 def _lerobot_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    from . import lerobot
+    from watchdog.formats import lerobot
 
     return lerobot.write(splits, dst, **kw)
 
 
 def _robomimic_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from . import robomimic
+    from watchdog.formats import robomimic
 
     return robomimic.scan(path, task=task)
 
@@ -99,7 +106,7 @@ def _robomimic_scan(path: Path, task: str | None = None) -> list[Pending]:
 def _robomimic_write(
     splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any
 ) -> dict[str, Any]:
-    from . import robomimic
+    from watchdog.formats import robomimic
 
     return robomimic.write(splits, dst, **kw)
 
@@ -145,8 +152,8 @@ def detect_format(path: PathLike) -> str:
     Raises:
         DatasetError: ``path`` does not exist or is in none of the formats.
     """
-    from ..dataset import is_native
-    from . import botfails
+    from watchdog.formats import botfails
+    from watchdog.io.dataset import is_native
 
     p = Path(path)
     if not p.exists():
@@ -160,7 +167,7 @@ def detect_format(path: PathLike) -> str:
             f"{p}: not a dataset directory (no train/calib/test .h5, no LeRobot meta/info.json, "
             "no BotFails normal_train/ or test/)"
         )
-    from .robomimic import is_robomimic_file
+    from watchdog.formats.robomimic import is_robomimic_file
 
     if is_robomimic_file(p):
         return "robomimic"
@@ -214,6 +221,18 @@ def read_dataset(
     return [p.build() for p in resolved[s]]
 
 
+def load_episodes(path: str | os.PathLike[str], split: str) -> list[Episode]:
+    """Episodes of ``split`` from a dataset directory, or all episodes of a single file.
+
+    Native datasets (:mod:`watchdog.io.dataset`) are read directly; a path in another supported
+    format (LeRobot, robomimic) is detected and read through that format's reader.
+    """
+    p = Path(path)
+    if p.exists() and not is_native(p):
+        return read_dataset(p, split)
+    return load_split(resolve_split(path, split))
+
+
 def write_dataset(
     episodes: Mapping[str, Sequence[Episode]] | Sequence[Episode],
     dst: PathLike,
@@ -249,8 +268,8 @@ def info_manifest(path: PathLike, *, task: str | None = None) -> dict[str, Any]:
     fmt = detect_format(p)
     manifest: dict[str, Any] = {"path": str(p), "format": fmt, "splits": {}}
     if fmt == "native" and task is None:
-        from ..dataset import EpisodeFile
-        from .native import files
+        from watchdog.formats.native import files
+        from watchdog.io.dataset import EpisodeFile
 
         for split, f in files(p):
             with EpisodeFile(f) as ef:

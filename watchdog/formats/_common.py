@@ -6,19 +6,16 @@ Nothing here imports pyarrow; it stays importable with the core dependencies onl
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
 import hashlib
-import os
-import shutil
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..episode import NOMINAL, Episode
-from ..errors import DatasetError
+from watchdog.core.episode import NOMINAL, Episode
+from watchdog.core.errors import DatasetError
 
 SPLITS = ("train", "calib", "test")
 _SPLIT_ALIASES = {
@@ -217,43 +214,6 @@ def failure_name(name: object, default: str) -> str:
 
 
 # ----------------------------------------------------------------------------- output
-def _remove(p: Path) -> None:
-    if p.is_dir() and not p.is_symlink():
-        shutil.rmtree(p, ignore_errors=True)
-    else:
-        p.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def atomic_output(dst: Path, *, overwrite: bool, directory: bool) -> Iterator[Path]:
-    """Yield a temporary path beside ``dst``; on success it is renamed to ``dst``.
-
-    Nothing with the final name exists until the output is complete. An existing ``dst`` is
-    refused unless ``overwrite``; then it is replaced by two renames (old aside, new in).
-    """
-    dst = Path(dst)
-    if dst.exists() and not overwrite:
-        raise DatasetError(f"{dst}: already exists; pass --overwrite to replace it")
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
-    _remove(tmp)
-    if directory:
-        tmp.mkdir()
-    try:
-        yield tmp
-        if dst.exists():
-            old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
-            _remove(old)
-            os.replace(dst, old)
-            os.replace(tmp, dst)
-            _remove(old)
-        else:
-            os.replace(tmp, dst)
-    finally:
-        if tmp.exists():
-            _remove(tmp)
-
-
 def json_default(o: Any) -> Any:
     if isinstance(o, np.integer):
         return int(o)

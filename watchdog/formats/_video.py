@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DatasetError, NotAvailableError
-from .tracks import VideoRef
+from watchdog.core.errors import DatasetError, NotAvailableError
+from watchdog.formats.tracks import VideoRef
 
 _CODECS = {
     "fmp4": "mpeg4",

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from watchdog.core.errors import DatasetError
 
 #: Folder names of the layout and the split (or train pool) each maps to.
 GROUPS = {"normal_train": "train-pool", "train": "train-pool", "test": "test", "calib": "calib"}

@@ -35,20 +35,20 @@ from typing import Any
 
 import numpy as np
 
-from ..episode import NOMINAL, Episode, EpisodeError, forward_fill
-from ..errors import DatasetError, NotAvailableError
-from . import botfails
-from ._common import (
+from watchdog.core.episode import NOMINAL, Episode, EpisodeError, forward_fill
+from watchdog.core.errors import DatasetError, NotAvailableError
+from watchdog.formats import botfails
+from watchdog.formats._common import (
     SPLITS,
     Pending,
-    atomic_output,
     canonical_split,
     failure_name,
     json_default,
     labels_from_steps,
     onset_labels,
 )
-from .tracks import TrackRequest, VideoRef, tracks_from_perception
+from watchdog.formats.tracks import TrackRequest, VideoRef, tracks_from_perception
+from watchdog.io.atomic import atomic_path
 
 CODEBASE_VERSION = "v3.0"
 READABLE_VERSIONS = ("v2.0", "v2.1", "v3.0")
@@ -971,7 +971,7 @@ def write(
         "splits": {s: len(splits.get(s, ())) for s in SPLITS if splits.get(s)},
         "videos": video_keys,
     }
-    with atomic_output(dst, overwrite=overwrite, directory=True) as tmp:
+    with atomic_path(dst, overwrite=overwrite, directory=True) as tmp:
         # -- data files: whole episodes, about DATA_FILE_MB each
         row_bytes = 8 * sum(1 if a[0].ndim == 1 else a[0].shape[1] for a in arrays.values()) + 40
         per_file = max(1, DATA_FILE_MB * 2**20 // row_bytes)
@@ -1042,7 +1042,7 @@ def write(
                 vf = tmp / VIDEO_PATH.format(
                     video_key=key, chunk_index=i // CHUNKS_SIZE, file_index=i % CHUNKS_SIZE
                 )
-                from . import _video
+                from watchdog.formats import _video
 
                 vinfo = _video.export(ref, vf, ep.T, fps, ep.image_size)
                 row[f"videos/{key}/chunk_index"] = i // CHUNKS_SIZE

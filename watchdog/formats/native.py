@@ -1,4 +1,4 @@
-"""The native format (:mod:`watchdog.dataset`) seen through the formats interface.
+"""The native format (:mod:`watchdog.io.dataset`) seen through the formats interface.
 
 A native dataset is a directory of ``train.h5``/``calib.h5``/``test.h5`` or one such file. A
 single file's split is its root ``meta["split"]``, else its name if that is a split name, else
@@ -11,10 +11,16 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..dataset import EpisodeFile, write_split
-from ..episode import Episode
-from ..errors import DatasetError
-from ._common import SPLITS, Pending, atomic_output, canonical_split, episodes_to_pending
+from watchdog.core.episode import Episode
+from watchdog.core.errors import DatasetError
+from watchdog.formats._common import (
+    SPLITS,
+    Pending,
+    canonical_split,
+    episodes_to_pending,
+)
+from watchdog.io.atomic import atomic_path
+from watchdog.io.dataset import EpisodeFile, write_split
 
 
 def files(path: Path) -> list[tuple[str | None, Path]]:
@@ -57,7 +63,7 @@ def write(
     """Write a native dataset directory (one .h5 per non-empty split), atomically as a whole."""
     dst = Path(dst)
     counts: dict[str, int] = {}
-    with atomic_output(dst, overwrite=overwrite, directory=True) as tmp:
+    with atomic_path(dst, overwrite=overwrite, directory=True) as tmp:
         for s in SPLITS:
             eps = list(splits.get(s, ()))
             if eps:

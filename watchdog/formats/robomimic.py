@@ -35,19 +35,19 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..episode import NOMINAL, Episode, EpisodeError, forward_fill
-from ..errors import DatasetError
-from ._common import (
+from watchdog.core.episode import NOMINAL, Episode, EpisodeError, forward_fill
+from watchdog.core.errors import DatasetError
+from watchdog.formats._common import (
     SPLITS,
     Pending,
-    atomic_output,
     canonical_split,
     failure_name,
     json_default,
     labels_from_steps,
     onset_labels,
 )
-from .tracks import TrackRequest, tracks_from_perception
+from watchdog.formats.tracks import TrackRequest, tracks_from_perception
+from watchdog.io.atomic import atomic_path
 
 SCHEMA = "robot-watchdog/robomimic"
 SCHEMA_VERSION = 1
@@ -361,7 +361,7 @@ def write(
             "type": "robot-watchdog/sim_tasks",
             "env_kwargs": dict(first.meta.get("env_kwargs") or {}),
         }
-    with atomic_output(dst, overwrite=overwrite, directory=False) as tmp:
+    with atomic_path(dst, overwrite=overwrite, directory=False) as tmp:
         with h5py.File(tmp, "w") as f:
             data = f.create_group("data")
             data.attrs["watchdog_schema"] = SCHEMA

@@ -3,7 +3,7 @@
 A LeRobot or robomimic dataset recorded on a real robot has videos, not the (T, C, 2) entity
 centroids the detectors need. Those come from the perception pipeline (a later feature). Until a
 provider is registered, :func:`tracks_from_perception` raises a one-line
-:class:`~watchdog.errors.NotAvailableError` that names the dataset and says what to run.
+:class:`~watchdog.core.errors.NotAvailableError` that names the dataset and says what to run.
 
 A perception module registers itself with::
 
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DatasetError, NotAvailableError
+from watchdog.core.errors import DatasetError, NotAvailableError
 
 
 @dataclasses.dataclass(frozen=True)

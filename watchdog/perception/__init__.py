@@ -2,9 +2,9 @@
 
 Two small protocols keep the backends interchangeable:
 
-* :class:`~watchdog.perception.initialiser.Initialiser`: frame 0 + task -> one box and labels
+* :class:`~watchdog.perception.initialisers.base.Initialiser`: frame 0 + task -> one box and labels
   per expected entity (``oracle``, ``qwen3vl``).
-* :class:`~watchdog.perception.tracker.Tracker`: frames + initial boxes -> centroids (T, C, 2)
+* :class:`~watchdog.perception.trackers.base.Tracker`: frames + initial boxes -> centroids (T, C, 2)
   and validity (T, C) (``oracle``, ``opencv``, ``sam2``).
 
 Importing this package is light (NumPy only); OpenCV, torch, transformers and sam2 load inside
@@ -13,15 +13,11 @@ the backends that need them.
 
 from __future__ import annotations
 
-from .initialiser import (
-    INITIALISERS,
-    Initialisation,
-    Initialiser,
-    OracleInitialiser,
-    make_initialiser,
-)
-from .tracker import TRACKERS, OracleTracker, Tracker, make_tracker
-from .tracks import Tracks, fill_tracks, finalize, mask_centroids
+from watchdog.perception.initialisers import INITIALISERS, make_initialiser
+from watchdog.perception.initialisers.base import Initialisation, Initialiser, OracleInitialiser
+from watchdog.perception.trackers import TRACKERS, make_tracker
+from watchdog.perception.trackers.base import OracleTracker, Tracker
+from watchdog.perception.tracks import Tracks, fill_tracks, finalize, mask_centroids
 
 __all__ = [
     "INITIALISERS",

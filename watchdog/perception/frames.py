@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from watchdog.core.errors import DatasetError
 
 
 def read_frames(

@@ -5,7 +5,7 @@ truth next to the episode's arrays, so ``watchdog track --data D --compare`` rea
 dataset (video + this group) and never replays the simulator (a replay cannot rebuild every
 benign variation, e.g. a distractor that edits the model).
 
-Layout, inside a native split file (:mod:`watchdog.dataset`), one optional group per episode::
+Layout, inside a native split file (:mod:`watchdog.io.dataset`), one optional group per episode::
 
     /episodes/<NNNNNN>/ground_truth/      attrs: schema="robot-watchdog/ground-truth",
                                                  version=1, source, image_size (H, W),
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DatasetError
+from watchdog.core.errors import DatasetError
 
 GROUP = "ground_truth"
 SCHEMA = "robot-watchdog/ground-truth"
@@ -123,7 +123,7 @@ class MaskRecorder:
     Per frame it reduces the entity image to per-entity pixel counts and centroids (three
     ``bincount`` calls, the same pixel-index convention as the renderer's, so a valid centroid
     equals the episode's mask position); at frame 0 it also takes each mask's bounding box, the
-    oracle initialisation (:class:`~watchdog.perception.initialiser.OracleInitialiser`).
+    oracle initialisation (:class:`~watchdog.perception.initialisers.base.OracleInitialiser`).
 
     Args:
         n_entities: C, entities with an index in the entity image (-1 = none).
@@ -139,7 +139,7 @@ class MaskRecorder:
         self._size: tuple[int, int] | None = None
 
     def __call__(self, frame: int, rgb: np.ndarray, entity_image: np.ndarray) -> None:
-        from .tracks import entity_masks, mask_centroids
+        from watchdog.perception.tracks import entity_masks, mask_centroids
 
         if frame != len(self._counts):
             raise DatasetError(f"mask recorder: frame {frame} out of order")
@@ -216,10 +216,10 @@ def write_ground_truth(path: str | os.PathLike[str], truths: Sequence[GroundTrut
     """Add (or replace) the ground-truth groups of a native split file, in episode order.
 
     Writes in place; to keep a final file atomic, call it on the file under its temporary
-    name before the rename (as :mod:`watchdog.generate` does).
+    name before the rename (as :mod:`failure_injectors.generate` does).
 
     Args:
-        path: A split file written by :func:`watchdog.dataset.write_split`.
+        path: A split file written by :func:`watchdog.io.dataset.write_split`.
         truths: One entry per episode of the file (None: leave that episode without one).
 
     Raises:

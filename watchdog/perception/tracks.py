@@ -9,7 +9,7 @@ Conventions (all backends)::
     valid      (T, C)       bool, False where the mask degenerated
 
 Fill rule, in :func:`fill_tracks`: the project's one causal rule
-(:func:`watchdog.episode.forward_fill`). When an entity's mask degenerates (empty support) its
+(:func:`watchdog.core.episode.forward_fill`). When an entity's mask degenerates (empty support) its
 last valid centroid is carried forward with validity 0; before its first valid step (and
 throughout for an entity never seen) it is zeros with validity 0.
 
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..episode import forward_fill
-from ..errors import ConfigError
+from watchdog.core.episode import forward_fill
+from watchdog.core.errors import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,7 +64,7 @@ class Tracks:
 
 
 def fill_tracks(raw: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """The causal fill rule (:func:`watchdog.episode.forward_fill`) with input checks.
+    """The causal fill rule (:func:`watchdog.core.episode.forward_fill`) with input checks.
 
     Args:
         raw: (T, C, 2) centroids; entries where ``valid`` is False (or non-finite) are ignored.

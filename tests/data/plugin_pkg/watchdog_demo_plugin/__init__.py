@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from watchdog.detector import BaseDetector
+from watchdog.detectors.base import BaseDetector
 
 
 class SpeedDetector(BaseDetector):

@@ -1,0 +1,464 @@
+"""Behaviour-cloning policies over (tracks, proprioception) -> action chunks (issue #19 item 4).
+
+Two policy families, trained on the nominal demonstrations of a dataset (its ``train`` split,
+the scripted expert's episodes) and run in the loop of :mod:`sim_tasks.envs`:
+
+* ``mlp``: a plain MLP regressing the next ``chunk`` frame-rate actions (mean squared error on
+  standardised actions), the cheap option;
+* ``flow``: a conditional flow-matching policy over the same action chunks (Lipman et al.,
+  rectified-flow path x_t = (1 - t) x_0 + t x_1 with x_0 ~ N(0, I), velocity target x_1 - x_0,
+  10 Euler steps at inference), the generative family FAIL-Detect and Sentinel monitor.
+
+Input features of frame ``t`` (:func:`frame_features`): the C entity tracks divided by the image
+size (W, H), their validity, the proprioception (palm xyz, yaw, opening, holding) and the time
+``t / fps`` in seconds; standardised with the training mean and standard deviation. Targets:
+``actions[t + 1 : t + 1 + chunk]`` (the Episode's ``actions`` at frame t is the command applied
+just before it, so frame t's observation is followed by ``actions[t + 1]``), padded with the last
+action, standardised per dimension (absolute world commands).
+
+In the loop (:class:`BCPolicy` as ``policy(obs, info)``) the policy re-plans at every recorded
+frame (receding horizon: the first action of the chunk) and moves the command linearly from the
+last one to it over the frame's control steps; the gripper's grasp rule turns the commanded
+opening into grasps (``sim_tasks.controller.apply_command``).
+
+Training runs on the CPU, deterministically from ``seed`` (a private torch RNG, a fixed batch
+order from numpy's ``default_rng(seed)``; no global seeding). A policy is saved as
+``policy.json`` (configuration, normalisation statistics, training record) and
+``weights.safetensors`` (no pickle).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from watchdog.core.episode import Episode
+from watchdog.core.errors import ConfigError, DatasetError
+from watchdog.io.atomic import atomic_path, atomic_write_json
+
+KINDS = ("mlp", "flow")
+SCHEMA = "robot-watchdog/bc-policy"
+FLOW_STEPS = 10  # Euler steps of the flow-matching sampler
+
+__all__ = [
+    "KINDS",
+    "BCPolicy",
+    "PolicyConfig",
+    "evaluate_policy",
+    "frame_features",
+    "generate_natural",
+    "train_policy",
+]
+
+
+def frame_features(
+    tracks: np.ndarray, valid: np.ndarray, proprio: np.ndarray, t_s: np.ndarray, size: Sequence[int]
+) -> np.ndarray:
+    """Raw (unstandardised) policy inputs.
+
+    Shapes:
+        tracks (..., C, 2) pixels, valid (..., C), proprio (..., 6), t_s (...,) seconds
+        -> (..., 3C + 7)
+    """
+    H, W = size
+    xy = np.asarray(tracks, np.float64) / np.array([W, H], np.float64)
+    lead = xy.shape[:-2]
+    return np.concatenate(
+        [
+            xy.reshape(*lead, -1),
+            np.asarray(valid, np.float64).reshape(*lead, -1),
+            np.asarray(proprio, np.float64),
+            np.asarray(t_s, np.float64)[..., None],
+        ],
+        axis=-1,
+    )
+
+
+def _targets(actions: np.ndarray, chunk: int) -> np.ndarray:
+    """(T, 5) actions -> (T, chunk, 5): actions[t+1 : t+1+chunk], padded with the last one."""
+    T = len(actions)
+    idx = np.minimum(np.arange(T)[:, None] + 1 + np.arange(chunk)[None], T - 1)  # (T, chunk)
+    return actions[idx]
+
+
+@dataclasses.dataclass
+class PolicyConfig:
+    """What a policy is (saved in ``policy.json``)."""
+
+    task: str
+    kind: str = "mlp"
+    chunk: int = 4
+    hidden: int = 256
+    layers: int = 3
+    steps: int = 3000
+    batch: int = 256
+    lr: float = 1e-3
+    seed: int = 0
+    image_size: tuple[int, int] = (256, 256)
+    fps: float = 15.0
+    n_entities: int = 0
+
+    def check(self) -> None:
+        if self.kind not in KINDS:
+            raise ConfigError(f"policy kind {self.kind!r}: choose one of {', '.join(KINDS)}")
+        for name in ("chunk", "hidden", "layers", "steps", "batch"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"policy {name} must be an integer >= 1, got {v!r}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"policy lr must be > 0, got {self.lr!r}")
+
+
+def _net(cfg: PolicyConfig, n_in: int) -> Any:
+    import torch.nn as nn
+
+    n_out = cfg.chunk * 5
+    extra = n_out + 1 if cfg.kind == "flow" else 0  # flow: (features, x_t, t) -> velocity
+    dims = [n_in + extra] + [cfg.hidden] * (cfg.layers - 1)
+    mods: list[Any] = []
+    for a, b in itertools.pairwise(dims):
+        mods += [nn.Linear(a, b), nn.SiLU()]
+    mods.append(nn.Linear(dims[-1], n_out))
+    return nn.Sequential(*mods).double()
+
+
+class BCPolicy:
+    """A trained behaviour-cloning policy (see module docstring).
+
+    Attributes:
+        config: Its :class:`PolicyConfig`.
+        stats: ``x_mean``, ``x_std`` (3C + 7,), ``y_mean``, ``y_std`` (5,).
+        record: The training record (demos, samples, seconds, final loss, data path).
+    """
+
+    def __init__(
+        self, config: PolicyConfig, net: Any, stats: dict[str, np.ndarray], record: dict[str, Any]
+    ) -> None:
+        self.config, self.net, self.stats, self.record = config, net, stats, record
+        self.reset()
+
+    # ----------------------------------------------------------------- inference
+    def reset(self, seed: int = 0) -> None:
+        """Start an episode (the flow sampler's noise is drawn from ``seed``)."""
+        self._rng = np.random.default_rng([int(self.config.seed), int(seed)])
+        self._prev: np.ndarray | None = None
+        self._goal: np.ndarray | None = None
+        self._k = 0
+        self._n = 1
+
+    def predict_chunk(self, features: np.ndarray) -> np.ndarray:
+        """(chunk, 5) actions from raw (3C + 7,) features."""
+        import torch
+
+        cfg, s = self.config, self.stats
+        x = (np.asarray(features, np.float64) - s["x_mean"]) / s["x_std"]
+        xt = torch.from_numpy(x[None])
+        with torch.no_grad():
+            if cfg.kind == "mlp":
+                y = self.net(xt)[0].numpy()
+            else:
+                z = torch.from_numpy(self._rng.standard_normal((1, cfg.chunk * 5)))
+                for i in range(FLOW_STEPS):
+                    t = torch.full((1, 1), i / FLOW_STEPS, dtype=torch.float64)
+                    z = z + self.net(torch.cat([xt, z, t], dim=1)) / FLOW_STEPS
+                y = z[0].numpy()
+        # absolute targets: palm-relative ones were tried and integrate their errors into a
+        # runaway drift in closed loop (the hand trails the mocap target)
+        return y.reshape(cfg.chunk, 5) * s["y_std"] + s["y_mean"]
+
+    def __call__(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
+        """(5,) the command for this control step."""
+        if self._prev is None:
+            self._prev = np.asarray(obs["proprio"][:5], np.float64).copy()
+            self._prev[4] = 0.0  # start like the expert: fingers commanded closed at home
+        if info["recorded"] or self._goal is None:
+            f = frame_features(
+                obs["tracks"], obs["valid"], obs["proprio"], info["frame"] / self.config.fps,
+                self.config.image_size,
+            )  # fmt: skip
+            self._start = self._prev
+            self._goal = self.predict_chunk(f)[0]
+            self._k = 0
+            self._n = max(1, round(1.0 / (self.config.fps * info.get("control_dt", 1 / 60))))
+        self._k = min(self._k + 1, self._n)
+        a = self._start + (self._goal - self._start) * (self._k / self._n)
+        self._prev = a
+        return a
+
+    # ----------------------------------------------------------------- persistence
+    def save(self, out: str | Path) -> Path:
+        """Write ``policy.json`` and ``weights.safetensors`` under ``out``."""
+        from safetensors.torch import save_file
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().contiguous() for k, v in self.net.state_dict().items()}
+        with atomic_path(out / "weights.safetensors") as tmp:
+            save_file(state, str(tmp))
+        cfg = dataclasses.asdict(self.config)
+        cfg["image_size"] = list(self.config.image_size)
+        atomic_write_json(
+            out / "policy.json",
+            {
+                "schema": SCHEMA,
+                "config": cfg,
+                "stats": {k: v.tolist() for k, v in self.stats.items()},
+                "record": self.record,
+            },
+        )
+        return out
+
+    @classmethod
+    def load(cls, path: str | Path) -> BCPolicy:
+        """Read a saved policy; a bad directory raises one DatasetError naming it."""
+        from safetensors.torch import load_file
+
+        p = Path(path)
+        try:
+            d = json.loads((p / "policy.json").read_text())
+            if d.get("schema") != SCHEMA:
+                raise DatasetError(f"{p}: not a robot-watchdog policy (schema {d.get('schema')!r})")
+            c = dict(d["config"])
+            c["image_size"] = tuple(c["image_size"])
+            cfg = PolicyConfig(**c)
+            stats = {k: np.asarray(v, np.float64) for k, v in d["stats"].items()}
+            net = _net(cfg, len(stats["x_mean"]))
+            net.load_state_dict(load_file(str(p / "weights.safetensors")))
+        except DatasetError:
+            raise
+        except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise DatasetError(
+                f"{p}: cannot read the policy ({type(exc).__name__}: {exc})"
+            ) from None
+        return cls(cfg, net, stats, d.get("record", {}))
+
+
+# ----------------------------------------------------------------------------- training
+def _dataset(episodes: Sequence[Episode], chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    xs, ys = [], []
+    for ep in episodes:
+        if ep.actions is None or ep.proprio is None:
+            raise DatasetError(f"episode {ep.episode_id}: no actions/proprio to imitate")
+        t_s = np.arange(ep.T) / ep.fps
+        xs.append(frame_features(ep.positions, ep.valid, ep.proprio, t_s, ep.image_size))
+        ys.append(_targets(np.asarray(ep.actions, np.float64), chunk).reshape(ep.T, -1))
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def _scale(std: np.ndarray) -> np.ndarray:
+    """Standardisation scale: a (near) constant feature keeps scale 1. A validity flag that is
+    always 1 in the demonstrations would otherwise turn one missed detection in the loop into a
+    feature of -1e6."""
+    return np.where(std < 1e-3, 1.0, std)
+
+
+def train_policy(
+    episodes: Sequence[Episode], config: PolicyConfig, data: str | None = None
+) -> BCPolicy:
+    """Fit a BC policy on nominal demonstrations (deterministic given ``config.seed``).
+
+    Shapes:
+        samples: one per frame of every episode; x (N, 3C + 7), y (N, chunk * 5).
+    """
+    import torch
+
+    config.check()
+    eps = [ep for ep in episodes if ep.failure in (None, "nominal")]
+    if not eps:
+        raise DatasetError(f"{data or 'episodes'}: no nominal demonstrations to imitate")
+    if any(ep.task != config.task for ep in eps):
+        raise DatasetError(
+            f"{data or 'episodes'}: demonstrations of another task than {config.task!r}"
+        )
+    config.image_size = tuple(int(v) for v in eps[0].image_size)  # type: ignore[assignment]
+    config.fps = float(eps[0].fps)
+    config.n_entities = eps[0].C
+    if any(ep.image_size != eps[0].image_size or ep.fps != eps[0].fps for ep in eps):
+        raise DatasetError(f"{data or 'episodes'}: demonstrations differ in image size or fps")
+    t0 = time.perf_counter()
+    x, y = _dataset(eps, config.chunk)
+    y5 = y.reshape(len(y), config.chunk, 5)
+    stats = {
+        "x_mean": x.mean(0),
+        "x_std": _scale(x.std(0)),
+        "y_mean": y5.reshape(-1, 5).mean(0),
+        "y_std": _scale(y5.reshape(-1, 5).std(0)),
+    }
+    xn = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
+    yn = torch.from_numpy(((y5 - stats["y_mean"]) / stats["y_std"]).reshape(len(y), -1))
+    rng = np.random.default_rng(config.seed)
+    with torch.random.fork_rng(devices=[]):  # private init RNG: no global seeding leaks out
+        torch.manual_seed(config.seed)
+        net = _net(config, x.shape[1])
+        gen = torch.Generator().manual_seed(config.seed)
+        opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.steps)
+        losses: list[float] = []
+        for _ in range(config.steps):
+            idx = torch.from_numpy(rng.integers(0, len(xn), size=min(config.batch, len(xn))))
+            xb, yb = xn[idx], yn[idx]
+            if config.kind == "mlp":
+                loss = ((net(xb) - yb) ** 2).mean()
+            else:
+                z0 = torch.randn(yb.shape, generator=gen, dtype=torch.float64)
+                t = torch.rand((len(yb), 1), generator=gen, dtype=torch.float64)
+                zt = (1 - t) * z0 + t * yb
+                loss = ((net(torch.cat([xb, zt, t], 1)) - (yb - z0)) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+    record = {
+        "data": data,
+        "demos": len(eps),
+        "samples": len(x),
+        "seconds": time.perf_counter() - t0,
+        "final_loss": float(np.mean(losses[-50:])),
+        "torch_threads": torch.get_num_threads(),
+    }
+    return BCPolicy(config, net.eval(), stats, record)
+
+
+# ----------------------------------------------------------------------------- evaluation
+def evaluate_policy(
+    policy: Any,
+    task: str,
+    seeds: Sequence[int],
+    *,
+    image_size: Sequence[int],
+    fps: float,
+    keep: list[Episode] | None = None,
+) -> dict[str, Any]:
+    """Roll ``policy(obs, info)`` out on scene seeds; success = the generator's task check.
+
+    Args:
+        keep: If given, each rollout's Episode is appended here, labelled with its natural
+            failure (``failure`` = the mode, ``onset_step``, labels 1 from the onset on).
+
+    Returns:
+        ``success_rate``, ``objects_placed_rate`` (mean fraction of objects at their goal),
+        ``grasps_per_episode``, ``natural_failures`` (episodes per natural failure mode,
+        :func:`sim_tasks.envs.natural_failure`), ``episodes``, per-episode ``results`` (seed,
+        success, final-state and order checks, frames, grasps, natural failure mode and onset)
+        and ``seconds``.
+    """
+    from collections import Counter
+
+    import sim_tasks.envs as envs
+    from sim_tasks.outcome import outcome
+
+    env = envs.WatchdogEnv(task, image_size=tuple(image_size), fps=fps)
+    results = []
+    t0 = time.perf_counter()
+    for s in seeds:
+        if hasattr(policy, "reset"):
+            policy.reset(int(s))
+        obs, info = env.reset(seed=int(s))
+        while True:
+            obs, _, term, trunc, info = env.step(policy(obs, info))
+            if term or trunc:
+                break
+        ep = env.episode
+        assert env.sim is not None
+        out = outcome(env.scene, ep, env.sim.plan)
+        natural = envs.natural_failure(ep, env.sim.plan, out)
+        results.append(
+            {
+                "seed": int(s),
+                "success": bool(out["task_success"]),
+                "final_state_ok": bool(out["final_state_ok"]),
+                "order_ok": out["order_ok"],
+                "breakdown": out["breakdown"],
+                "frames": ep.T,
+                "grasps": sum(e["event"] == "grasp" for e in ep.meta["events"]),
+                "natural_failure": natural["mode"],
+                "onset_step": natural["onset_step"],
+            }
+        )
+        if keep is not None:
+            keep.append(_labelled(ep, out, natural))
+    env.close()
+    n = len(results)
+    return {
+        "task": task,
+        "episodes": n,
+        "success_rate": sum(r["success"] for r in results) / n if n else 0.0,
+        "objects_placed_rate": (
+            float(np.mean([np.mean(list(r["breakdown"].values())) for r in results])) if n else 0.0
+        ),
+        "natural_failures": dict(Counter(r["natural_failure"] for r in results)),
+        "grasps_per_episode": float(np.mean([r["grasps"] for r in results])) if n else 0.0,
+        "seconds": time.perf_counter() - t0,
+        "results": results,
+    }
+
+
+def _labelled(ep: Episode, out: dict[str, Any], natural: dict[str, Any]) -> Episode:
+    meta = dict(ep.meta)
+    meta["outcome"] = out
+    meta["natural"] = natural
+    meta["injection"] = None
+    onset = natural["onset_step"]
+    if onset is None:
+        return ep.replace(meta=meta)
+    labels = (np.arange(ep.T) >= onset).astype(np.int8)
+    return ep.replace(meta=meta, failure=natural["mode"], onset_step=int(onset), labels=labels)
+
+
+def generate_natural(
+    policy: BCPolicy, out: str | Path, seeds: Sequence[int], *, overwrite: bool = False
+) -> dict[str, Any]:
+    """A natural-failure dataset: the policy's rollouts, labelled by the event rules.
+
+    Writes ``out/test.h5`` (every rollout; ``failure`` = its natural mode, labels from the
+    onset) and ``out/manifest.json`` (per-mode counts, one row per episode with mode, onset,
+    seed and digest, the policy and its evaluation summary).
+    """
+    from watchdog.io.dataset import write_split
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise ConfigError(f"{out}: output directory exists and is not empty; pass --overwrite")
+    cfg = policy.config
+    eps: list[Episode] = []
+    res = evaluate_policy(policy, cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps, keep=eps)
+    eps = [ep.replace(episode_id=f"test-{i:04d}-{ep.failure}") for i, ep in enumerate(eps)]
+    write_split(
+        out / "test.h5",
+        eps,
+        meta={"task": cfg.task, "split": "test", "generator": "watchdog policy generate"},
+    )
+    rows = [
+        {
+            "split": "test",
+            "index": i,
+            "episode_id": ep.episode_id,
+            "mode": ep.failure,
+            "onset_step": ep.onset_step,
+            "seed": ep.seed,
+            "T": ep.T,
+            "sha256": ep.digest(),
+            "natural_events": ep.meta["natural"]["events"],
+        }
+        for i, ep in enumerate(eps)
+    ]
+    summary = {k: v for k, v in res.items() if k != "results"}
+    manifest = {
+        "schema": "robot-watchdog/natural-manifest",
+        "task": cfg.task,
+        "policy": dataclasses.asdict(cfg) | {"image_size": list(cfg.image_size)},
+        "modes": summary["natural_failures"],
+        "evaluation": summary,
+        "episodes": rows,
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    return {"out": str(out), **summary}

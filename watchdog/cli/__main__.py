@@ -1,0 +1,5 @@
+"""``python -m watchdog.cli``."""
+
+from watchdog.cli.app import main
+
+raise SystemExit(main())

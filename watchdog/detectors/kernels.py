@@ -1,0 +1,684 @@
+"""Distance kernels shared by TPC (paper B.3) and the trajectory-matching baselines (C.2).
+
+Everything here is plain NumPy (plus ``scipy.spatial.cKDTree``), vectorised over experts, and
+written so that a batch computation and its incremental (one step at a time) counterpart perform
+the same floating-point operations in the same order; the detectors rely on that to make
+``stream()`` reproduce ``score()``.
+
+Kernels:
+
+* causal translation normalisation (:class:`SceneFrame`, :func:`to_frame`);
+* causal static-segment filter (:class:`StaticFilter`, :func:`static_filter`), B.3;
+* arc-length resampling, offline (:func:`arc_length_resample`, Eq. 11) and causal
+  (:class:`ArcLengthResampler`), C.2.1;
+* orthogonal point-to-polyline distance: brute force vectorised over experts
+  (:func:`point_polyline_distance`) and an exact KD-tree index over many polylines
+  (:class:`PolylineIndex`), B.3 Eq. 5;
+* discrete Fréchet dynamic programming, one DP row at a time (:func:`frechet_row`), C.2.2 Eq. 15;
+* soft-DTW dynamic programming, one DP row at a time (:func:`soft_dtw_row`), C.2.3 Eq. 18-19;
+* pairwise Pearson correlation matrices from running sums (:func:`prefix_correlations`,
+  :class:`RunningCorrelation`), B.3 Eq. 8, and their upper-triangle ℓ1 distance (Eq. 9).
+
+All coordinates are 2D; callers pass image-normalised positions (``Episode.normalized_positions``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "FRAMES",
+    "ArcLengthResampler",
+    "PolylineIndex",
+    "RunningCorrelation",
+    "SceneFrame",
+    "StaticFilter",
+    "arc_length_resample",
+    "correlation_l1",
+    "correlation_l1_entities",
+    "discrete_frechet",
+    "discrete_frechet_matrix",
+    "end_effector_mask",
+    "frechet_row",
+    "pad_last",
+    "point_polyline_distance",
+    "prefix_correlations",
+    "segment_distance",
+    "soft_dtw",
+    "soft_dtw_matrix",
+    "soft_dtw_row",
+    "softmin",
+    "static_filter",
+    "to_frame",
+]
+
+
+# ----------------------------------------------------------------------------- frames
+FRAMES = ("image", "scene", "objects")
+
+#: Entities whose name contains this are end effectors (as :mod:`watchdog.evaluation.localisation`).
+END_EFFECTOR = "gripper"
+
+
+def end_effector_mask(names: Sequence[str]) -> np.ndarray:
+    """(C,) True for the end effectors among entity ``names`` (the ``"objects"`` frame)."""
+    return np.array([END_EFFECTOR in n for n in names], dtype=bool)
+
+
+class SceneFrame:
+    """Causal coordinate frame for the C entities of one episode.
+
+    ``"image"`` leaves positions as they are (the paper's absolute image coordinates).
+    ``"scene"`` subtracts the centroid of the entities valid at the first step where any entity
+    is valid, fixed from then on: a global workspace shift between episodes cancels, while the
+    placement of each entity relative to the initial scene is kept. Steps before that origin is
+    known have no valid entity and are passed through unchanged.
+    ``"objects"`` (issue #17) takes that origin over the manipulated objects only (the entities
+    not in ``end_effector``, valid at the first step where one is) and subtracts it from them
+    only; the end effectors stay in image coordinates. Why: the end effector's reference is the
+    robot base, which is fixed to the camera in the nominal data, while the objects' is the
+    table. With ``"scene"`` the end effector is measured from the centroid of randomly placed
+    objects (noise), and under a camera shift it moves by a different parallax than the table
+    plane, since it works above it: both showed as false alarms on camera-shift episodes of
+    table setting (docs/sensitivity.md).
+
+    Args:
+        frame: One of :data:`FRAMES`.
+        end_effector: (C,) bool, the entities the ``"objects"`` frame leaves in image
+            coordinates (required for it; :func:`end_effector_mask`).
+
+    Shapes::
+
+        push: positions (C, 2), valid (C,) -> (C, 2)
+    """
+
+    def __init__(self, frame: str, end_effector: np.ndarray | None = None) -> None:
+        if frame not in FRAMES:
+            raise ValueError(f"unknown frame {frame!r}; known: {', '.join(FRAMES)}")
+        if frame == "objects" and end_effector is None:
+            raise ValueError("frame 'objects' needs the end-effector mask")
+        self.frame = frame
+        self.moved = None if frame != "objects" else ~np.asarray(end_effector, dtype=bool)
+        self.origin: np.ndarray | None = None
+
+    def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        if self.frame == "image":
+            return positions
+        anchor = valid if self.moved is None else valid & self.moved
+        if self.origin is None and anchor.any():
+            self.origin = positions[anchor].mean(axis=0)
+        if self.origin is None:
+            return positions
+        if self.moved is None:
+            return positions - self.origin
+        out = np.array(positions, dtype=np.float64)
+        out[self.moved] -= self.origin
+        return out
+
+
+def to_frame(
+    positions: np.ndarray, valid: np.ndarray, frame: str, end_effector: np.ndarray | None = None
+) -> np.ndarray:
+    """Batch form of :class:`SceneFrame`: (T, C, 2), (T, C) -> (T, C, 2)."""
+    f = SceneFrame(frame, end_effector)
+    if frame == "image":
+        return positions
+    out = np.array(positions, dtype=np.float64)
+    anchor = valid if f.moved is None else valid & f.moved[None, :]
+    rows = np.flatnonzero(anchor.any(axis=1))
+    if rows.size:
+        t0 = int(rows[0])
+        f.push(out[t0], valid[t0])
+        assert f.origin is not None
+        if f.moved is None:
+            out[t0:] -= f.origin
+        else:
+            out[t0:, f.moved] -= f.origin
+    return out
+
+
+# ----------------------------------------------------------------------------- static filter
+class StaticFilter:
+    """Causal static-segment filter for C entities (paper B.3, "filtered to remove static segments").
+
+    Step t of entity c is *kept* (moving) when the entity is valid and either it is its first valid
+    step, or its position moved at least ``eps`` away from the last kept position (the anchor).
+    The decision uses steps <= t only. Anchoring on the last kept point (instead of comparing
+    consecutive steps) makes slow drifts register once they add up to ``eps``, while tracker
+    jitter of amplitude < ``eps`` never does. Invalid (forward-filled) steps are never kept and do
+    not move the anchor.
+
+    Shapes::
+
+        push: positions (C, 2), valid (C,) -> keep (C,) bool
+    """
+
+    def __init__(self, n_entities: int, eps: float) -> None:
+        self.eps = float(eps)
+        self.anchor = np.zeros((n_entities, 2))  # (C, 2)
+        self.started = np.zeros(n_entities, dtype=bool)  # (C,)
+
+    def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        diff = positions - self.anchor  # (C, 2)
+        dist = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # (C,)
+        keep = valid & (~self.started | (dist >= self.eps))
+        self.anchor[keep] = positions[keep]
+        self.started |= keep
+        return keep
+
+
+def static_filter(positions: np.ndarray, valid: np.ndarray, eps: float) -> np.ndarray:
+    """Batch form of :class:`StaticFilter`: (T, C, 2), (T, C) -> keep mask (T, C)."""
+    T, C = valid.shape
+    filt = StaticFilter(C, eps)
+    keep = np.zeros((T, C), dtype=bool)
+    for t in range(T):
+        keep[t] = filt.push(positions[t], valid[t])
+    return keep
+
+
+# ----------------------------------------------------------------------------- arc length
+def _norms(d: np.ndarray) -> np.ndarray:
+    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+
+
+def arc_length_resample(points: np.ndarray, n: int) -> np.ndarray:
+    """Resample a polyline uniformly in normalised arc length (paper C.2.1, Eq. 11).
+
+    ``s_i = sum_{j<=i} |p_j - p_{j-1}|``, ``s̄ = s / s_N``, ``p̃_τ = f((τ-1)/(n-1))`` with ``f`` the
+    linear interpolant. A polyline of zero length (or a single point) resamples to ``n`` copies
+    of its first point.
+
+    Shapes::
+
+        points (N, 2), N >= 1  ->  (n, 2)
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if len(points) == 0:
+        raise ValueError("cannot resample an empty polyline")
+    seg = _norms(np.diff(points, axis=0))  # (N-1,)
+    # Zero-length segments (repeated points) would give np.interp repeated abscissae; drop them.
+    points = points[np.r_[True, seg > 0]]
+    s = np.concatenate([[0.0], np.cumsum(seg[seg > 0])])  # (N',)
+    if s[-1] <= 0.0:
+        return np.repeat(points[:1], n, axis=0)
+    u = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    sbar = s / s[-1]
+    return np.stack([np.interp(u, sbar, points[:, 0]), np.interp(u, sbar, points[:, 1])], axis=1)
+
+
+class ArcLengthResampler:
+    """Causal arc-length resampler: emits the point at arc length ``k * spacing``, k = 0, 1, ...
+
+    Fed the kept (moving) points of one entity one at a time, it returns the resampled points
+    that became known, i.e. whose arc length is at most the arc length travelled so far. An
+    emitted point never changes afterwards, so the resampled sequence of a prefix is a prefix of
+    the resampled sequence (what makes AP-RMS / AP-Fréchet prefix invariant). The first pushed
+    point is emitted as the point at arc length 0.
+
+    Shapes::
+
+        push: point (2,) -> emitted (m, 2), m >= 0
+    """
+
+    def __init__(self, spacing: float) -> None:
+        if not spacing > 0:
+            raise ValueError(f"spacing must be > 0, got {spacing}")
+        self.spacing = float(spacing)
+        self.last: np.ndarray | None = None
+        self.s = 0.0
+        self.next_k = 0
+
+    def push(self, point: np.ndarray) -> np.ndarray:
+        point = np.asarray(point, dtype=np.float64)
+        if self.last is None:
+            self.last = point.copy()
+            self.next_k = 1
+            return point[None].copy()
+        d = point - self.last
+        seg = float(np.sqrt(d[0] * d[0] + d[1] * d[1]))
+        s_new = self.s + seg
+        out = []
+        while self.next_k * self.spacing <= s_new and seg > 0.0:
+            u = (self.next_k * self.spacing - self.s) / seg
+            out.append(self.last + u * d)
+            self.next_k += 1
+        self.last = point.copy()
+        self.s = s_new
+        return np.array(out).reshape(-1, 2)
+
+
+# ----------------------------------------------------------------------------- polylines
+def pad_last(seqs: Sequence[np.ndarray], length: int | None = None) -> np.ndarray:
+    """Stack (L_k, 2) sequences into (K, L, 2), padding each with copies of its last point.
+
+    Repeating the last vertex adds zero-length segments, which change no point-to-polyline
+    distance, and repeating the last point of a curve changes no discrete Fréchet distance.
+    """
+    L = max(len(s) for s in seqs) if length is None else length
+    out = np.empty((len(seqs), L, 2))
+    for k, s in enumerate(seqs):
+        n = min(len(s), L)
+        out[k, :n] = s[:n]
+        out[k, n:] = s[n - 1]
+    return out
+
+
+def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance from points ``p`` to segments [a, b] (broadcasting, last axis = 2).
+
+    The orthogonal projection onto the segment's line is clamped to the segment; a degenerate
+    segment (a == b) gives the point distance.
+    """
+    ab = b - a
+    ap = p - a
+    den = ab[..., 0] * ab[..., 0] + ab[..., 1] * ab[..., 1]
+    num = ap[..., 0] * ab[..., 0] + ap[..., 1] * ab[..., 1]
+    t = np.clip(
+        np.divide(num, den, out=np.zeros(np.broadcast(num, den).shape), where=den > 0), 0, 1
+    )
+    dx = ap[..., 0] - t * ab[..., 0]
+    dy = ap[..., 1] - t * ab[..., 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def point_polyline_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Orthogonal point-to-polyline distance ``d(p, V)`` of every point to every polyline (Eq. 5).
+
+    Brute force, vectorised over experts: the reference the exact index is tested against.
+    Polylines of different lengths are padded with :func:`pad_last`.
+
+    Shapes::
+
+        points (N, 2), vertices (K, L, 2)  ->  (N, K)
+    """
+    points = np.asarray(points, dtype=np.float64)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.shape[1] == 1:
+        a = b = vertices  # (K, 1, 2): single points
+    else:
+        a, b = vertices[:, :-1], vertices[:, 1:]  # (K, L-1, 2)
+    d = segment_distance(points[:, None, None, :], a[None], b[None])  # (N, K, L-1)
+    return d.min(axis=-1)
+
+
+class PolylineIndex:
+    """Exact nearest-segment distance over many polylines, grouped by entity.
+
+    Segments are indexed by their midpoints in a KD-tree; for a query point ``p`` the ``k``
+    nearest midpoints give candidate segments and an upper bound ``U`` on the distance. Every
+    other segment s has ``d(p, s) >= |p - m_s| - h_s >= d_k - h_max`` (``d_k`` the k-th midpoint
+    distance, ``h_max`` the largest half-length), so ``U <= d_k - h_max`` certifies ``U`` as the
+    exact minimum; uncertified points are re-queried with 4x more neighbours, up to all segments.
+    Long segments are split (collinearly, so the polyline is unchanged) to keep ``h_max`` small.
+
+    Groups (one per entity) share one tree: group g is shifted by ``g * GROUP_SPACING`` in x, so
+    one query serves all entities of a step; candidates of another group are masked out, so the
+    result stays exact even for points far outside the image. ``owner`` (expert id) lets the
+    leave-one-out statistics exclude a query point's own expert.
+
+    Shapes::
+
+        a, b (S, 2) segment end points; group, owner (S,) int
+        query: points (N, 2), group (N,), exclude (N,) | None  ->  (N,) distances (inf if no
+            admissible segment exists)
+    """
+
+    GROUP_SPACING = 100.0
+
+    def __init__(
+        self,
+        a: np.ndarray,
+        b: np.ndarray,
+        group: np.ndarray,
+        owner: np.ndarray | None = None,
+        k: int = 8,
+    ) -> None:
+        self.a = np.ascontiguousarray(a, dtype=np.float64)
+        self.b = np.ascontiguousarray(b, dtype=np.float64)
+        self.group = np.asarray(group, dtype=np.int64)
+        self.owner = (
+            np.full(len(self.a), -1, np.int64) if owner is None else np.asarray(owner, np.int64)
+        )
+        if len(self.a) == 0:
+            raise ValueError("PolylineIndex needs at least one segment")
+        self.k = int(k)
+        mid = 0.5 * (self.a + self.b)  # (S, 2)
+        self.h_max = float(0.5 * _norms(self.b - self.a).max())
+        mid[:, 0] += self.group * self.GROUP_SPACING
+        self._tree = cKDTree(mid, leafsize=16, balanced_tree=False, compact_nodes=False)
+
+    @classmethod
+    def from_polylines(
+        cls,
+        polylines: Sequence[np.ndarray],
+        group: Sequence[int],
+        owner: Sequence[int] | None = None,
+        max_segment: float | None = None,
+        k: int = 8,
+    ) -> PolylineIndex:
+        """Build from (L_i, 2) vertex arrays (L_i >= 1; a single vertex is a point).
+
+        ``max_segment`` splits longer segments into equal collinear pieces; by default twice the
+        median non-zero segment length.
+        """
+        owner = list(range(len(polylines))) if owner is None else list(owner)
+        segs_a, segs_b, lens = [], [], []
+        for v in polylines:
+            v = np.asarray(v, dtype=np.float64).reshape(-1, 2)
+            if len(v) == 1:
+                segs_a.append(v)
+                segs_b.append(v)
+            else:
+                segs_a.append(v[:-1])
+                segs_b.append(v[1:])
+            lens.append(_norms(segs_b[-1] - segs_a[-1]))
+        all_len = np.concatenate(lens)
+        if max_segment is None:
+            nz = all_len[all_len > 0]
+            max_segment = 2.0 * float(np.median(nz)) if nz.size else 1.0
+        A, B, G, W = [], [], [], []
+        for a, b, ln, g, o in zip(segs_a, segs_b, lens, group, owner, strict=True):
+            n_piece = np.maximum(1, np.ceil(ln / max_segment)).astype(np.int64)  # (L,)
+            rep = np.repeat(np.arange(len(a)), n_piece)
+            j = np.arange(len(rep)) - np.repeat(np.cumsum(n_piece) - n_piece, n_piece)
+            f0 = (j / n_piece[rep])[:, None]
+            f1 = ((j + 1) / n_piece[rep])[:, None]
+            d = b[rep] - a[rep]
+            A.append(a[rep] + f0 * d)
+            B.append(np.where(f1 >= 1.0, b[rep], a[rep] + f1 * d))
+            G.append(np.full(len(rep), g))
+            W.append(np.full(len(rep), o))
+        return cls(np.concatenate(A), np.concatenate(B), np.concatenate(G), np.concatenate(W), k)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.a)
+
+    def query(
+        self, points: np.ndarray, group: np.ndarray, exclude: np.ndarray | None = None
+    ) -> np.ndarray:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        group = np.asarray(group, dtype=np.int64).reshape(-1)
+        out = np.full(len(points), np.inf)
+        for lo in range(0, len(points), self.CHUNK):
+            sl = slice(lo, lo + self.CHUNK)
+            ex = None if exclude is None else np.asarray(exclude, np.int64).reshape(-1)[sl]
+            out[sl] = self._query_chunk(points[sl], group[sl], ex)
+        return out
+
+    CHUNK = 4096
+
+    def _candidates(
+        self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, rows: np.ndarray, idx: np.ndarray
+    ) -> np.ndarray:
+        """Exact distances of points p[rows] to segments idx, inf where not admissible."""
+        d = segment_distance(p[rows], self.a[idx], self.b[idx])
+        bad = self.group[idx] != g[rows]
+        if ex is not None:
+            bad |= self.owner[idx] == ex[rows]
+        d[bad] = np.inf
+        return d
+
+    def _query_chunk(self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None) -> np.ndarray:
+        n, S = len(p), self.n_segments
+        q = p.copy()
+        q[:, 0] += g * self.GROUP_SPACING
+        out = np.full(n, np.inf)
+        todo = np.arange(n)
+        k = min(self.k, S)
+        while todo.size:
+            # 1. k nearest midpoints: an upper bound U, exact when U <= d_k - h_max.
+            dmid, idx = self._tree.query(q[todo], k=k)
+            dmid, idx = dmid.reshape(len(todo), k), idx.reshape(len(todo), k)
+            rows = np.repeat(np.arange(len(todo)), k)
+            d = self._candidates(
+                p[todo], g[todo], None if ex is None else ex[todo], rows, idx.ravel()
+            )
+            U = d.reshape(len(todo), k).min(axis=1)
+            done = np.ones(len(todo), bool) if k >= S else U <= dmid[:, -1] - self.h_max
+            out[todo[done]] = U[done]
+            # 2. finite but uncertified U: every segment closer than U has its midpoint within
+            # U + h_max, so one ball query gives the exact candidate set.
+            ball = ~done & np.isfinite(U)
+            if ball.any():
+                sub = todo[ball]
+                lists = self._tree.query_ball_point(q[sub], U[ball] + self.h_max + 1e-9)
+                lens = np.fromiter((len(x) for x in lists), np.int64, count=len(sub))
+                flat = np.fromiter((i for x in lists for i in x), np.int64, count=int(lens.sum()))
+                rows = np.repeat(np.arange(len(sub)), lens)
+                d = self._candidates(p[sub], g[sub], None if ex is None else ex[sub], rows, flat)
+                best = np.full(len(sub), np.inf)
+                np.minimum.at(best, rows, d)
+                out[sub] = best
+            # 3. no admissible candidate among the k (all of another owner): widen k.
+            todo = todo[~done & ~np.isfinite(U)]
+            k = min(4 * k, S)
+        return out
+
+
+# ----------------------------------------------------------------------------- Fréchet
+def _clamp(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def frechet_row(prev: np.ndarray | None, d: np.ndarray) -> np.ndarray:
+    """One row of the discrete Fréchet DP (paper C.2.2, Eq. 15), vectorised over the batch axis.
+
+    ``ca[i, j] = max(d[i, j], min(ca[i-1, j], ca[i-1, j-1], ca[i, j-1]))``. Within a row the
+    recurrence ``x_j = max(d_j, min(a_j, x_{j-1}))`` with ``a_j = min(ca[i-1, j], ca[i-1, j-1])``
+    is a composition of clamps ``x -> clamp(x, d_j, max(d_j, a_j))``, and clamps compose into
+    clamps; the row is an associative (Hillis-Steele) scan in log2(m) vectorised steps. Only min
+    and max are used, so the result is bit-identical to the textbook double loop.
+
+    Shapes::
+
+        prev (B, m) row i-1 or None for i = 0, d (B, m) distances of point i to Q  ->  (B, m)
+    """
+    if prev is None:
+        return np.maximum.accumulate(d, axis=-1)
+    a = prev.copy()
+    a[..., 1:] = np.minimum(prev[..., 1:], prev[..., :-1])
+    lo = d.copy()
+    hi = np.maximum(d, a)
+    m = d.shape[-1]
+    off = 1
+    while off < m:
+        plo, phi = lo[..., :-off], hi[..., :-off]
+        clo, chi = lo[..., off:], hi[..., off:]
+        new_lo = _clamp(plo, clo, chi)
+        new_hi = _clamp(phi, clo, chi)
+        lo[..., off:] = new_lo
+        hi[..., off:] = new_hi
+        off *= 2
+    return hi
+
+
+def _pairwise_dist(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(B, n, 2) x (B, m, 2) -> (B, n, m) Euclidean distances."""
+    return _norms(P[:, :, None, :] - Q[:, None, :, :])
+
+
+def discrete_frechet_matrix(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The full discrete Fréchet DP matrix: ``ca[b, i, j] = d_F(P_b[:i+1], Q_b[:j+1])``.
+
+    Shapes::
+
+        P (B, n, 2) or (n, 2) broadcast over B, Q (B, m, 2)  ->  (B, n, m)
+    """
+    Q = np.asarray(Q, dtype=np.float64)
+    P = np.broadcast_to(np.asarray(P, dtype=np.float64), (Q.shape[0], *np.shape(P)[-2:]))
+    D = _pairwise_dist(P, Q)  # (B, n, m)
+    out = np.empty_like(D)
+    row = None
+    for i in range(D.shape[1]):
+        row = frechet_row(row, D[:, i])
+        out[:, i] = row
+    return out
+
+
+def discrete_frechet(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Discrete Fréchet distance of whole curves, O(B m) memory. P (B, n, 2) | (n, 2), Q (B, m, 2) -> (B,)."""
+    Q = np.asarray(Q, dtype=np.float64)
+    P = np.broadcast_to(np.asarray(P, dtype=np.float64), (Q.shape[0], *np.shape(P)[-2:]))
+    row = None
+    for i in range(P.shape[1]):
+        row = frechet_row(row, _norms(P[:, i, None, :] - Q))
+    assert row is not None
+    return row[:, -1]
+
+
+# ----------------------------------------------------------------------------- soft-DTW
+def softmin(x: np.ndarray, gamma: float, axis: int = -1) -> np.ndarray:
+    """``min^γ(x) = -γ log Σ exp(-x_i / γ)`` (paper Eq. 18), stable; +inf entries are ignored."""
+    z = -np.asarray(x, dtype=np.float64) / gamma
+    zmax = np.max(z, axis=axis, keepdims=True)
+    zmax = np.where(np.isfinite(zmax), zmax, 0.0)
+    with np.errstate(divide="ignore"):
+        lse = np.log(np.sum(np.exp(z - zmax), axis=axis)) + np.squeeze(zmax, axis)
+    return -gamma * lse
+
+
+def soft_dtw_row(prev: np.ndarray | None, delta: np.ndarray, gamma: float) -> np.ndarray:
+    """One row of the soft-DTW DP (Cuturi & Blondel; paper C.2.3, Eq. 18-19), vectorised.
+
+    ``R[i, j] = Δ[i, j] + min^γ(R[i-1, j-1], R[i-1, j], R[i, j-1])``, ``R[-1, -1] = 0``. With
+    ``a_j = min^γ(R[i-1, j-1], R[i-1, j])`` the row recurrence ``R_j = Δ_j + min^γ(a_j, R_{j-1})``
+    is linear in ``exp(-R/γ)``, so with ``D = cumsum(Δ)``::
+
+        R_j = D_j - γ · logcumsumexp_{l <= j}((D_{l-1} - a_l) / γ)
+
+    computed with ``np.logaddexp.accumulate``: one vectorised pass per row, no loop over j.
+
+    Shapes::
+
+        prev (B, m) row i-1 or None for i = 0, delta (B, m) costs of point i  ->  (B, m)
+    """
+    D = np.cumsum(delta, axis=-1)
+    if prev is None:
+        return D
+    a = prev.copy()
+    with np.errstate(invalid="ignore"):
+        a[..., 1:] = -gamma * np.logaddexp(-prev[..., 1:] / gamma, -prev[..., :-1] / gamma)
+    Dm1 = np.zeros_like(D)
+    Dm1[..., 1:] = D[..., :-1]
+    lcse = np.logaddexp.accumulate((Dm1 - a) / gamma, axis=-1)
+    return D - gamma * lcse
+
+
+def soft_dtw_matrix(P: np.ndarray, Q: np.ndarray, gamma: float) -> np.ndarray:
+    """Full soft-DTW matrix with squared Euclidean cost. P (n, 2), Q (B, m, 2) -> (B, n, m)."""
+    P = np.asarray(P, dtype=np.float64)
+    Q = np.asarray(Q, dtype=np.float64)
+    out = np.empty((Q.shape[0], P.shape[0], Q.shape[1]))
+    row = None
+    for i in range(P.shape[0]):
+        diff = P[i] - Q  # (B, m, 2)
+        row = soft_dtw_row(row, diff[..., 0] ** 2 + diff[..., 1] ** 2, gamma)
+        out[:, i] = row
+    return out
+
+
+def soft_dtw(P: np.ndarray, Q: np.ndarray, gamma: float) -> np.ndarray:
+    """Soft-DTW value ``R[n-1, m-1]`` of P (n, 2) against each Q (B, m, 2) -> (B,)."""
+    return soft_dtw_matrix(P, Q, gamma)[:, -1, -1]
+
+
+# ----------------------------------------------------------------------------- correlation
+def _corr_from_sums(
+    n: np.ndarray, si: np.ndarray, sii: np.ndarray, sij: np.ndarray, reg: float
+) -> np.ndarray:
+    """Pairwise regularised Pearson correlation averaged over x, y (Eq. 8) from masked sums.
+
+    ``n[..., i, j]`` counts the steps where both i and j are valid, ``si[..., i, j, :]`` sums x_i
+    over them, ``sii`` sums x_i², ``sij`` sums x_i x_j (population moments)::
+
+        ρ_ij = cov_ij / sqrt((var_i + reg) (var_j + reg))
+
+    ``reg`` (a variance floor) keeps ρ finite and sends it to 0 when either entity is static
+    (zero variance), instead of the undefined 0/0; pairs never co-observed get ρ = 0.
+    """
+    nn = np.maximum(n, 1)[..., None]  # (..., C, C, 1)
+    mi = si / nn
+    mj = np.swapaxes(si, -2, -3) / nn  # mean of x_j over the same steps
+    vi = np.maximum(sii / nn - mi * mi, 0.0)
+    vj = np.maximum(np.swapaxes(sii, -2, -3) / nn - mj * mj, 0.0)
+    cov = sij / nn - mi * mj
+    rho = cov / np.sqrt((vi + reg) * (vj + reg))  # (..., C, C, 2)
+    rho = np.clip(rho, -1.0, 1.0)
+    rho = np.where((n > 0)[..., None], rho, 0.0)
+    return 0.5 * (rho[..., 0] + rho[..., 1])
+
+
+# Positions are centred on the image centre before forming sums of squares, which keeps the
+# moment formula's cancellation error well below the variance floor.
+_CENTRE = 0.5
+
+
+def _step_terms(
+    x: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step masked sum terms. x (..., C, 2) centred, v (..., C) -> n, si, sii, sij."""
+    w = (v[..., :, None] & v[..., None, :]).astype(np.float64)  # (..., C, C)
+    xi = x[..., :, None, :]  # (..., C, 1, 2)
+    xj = x[..., None, :, :]  # (..., 1, C, 2)
+    wi = w[..., None]
+    return w, wi * xi, wi * (xi * xi), wi * (xi * xj)
+
+
+def prefix_correlations(positions: np.ndarray, valid: np.ndarray, reg: float) -> np.ndarray:
+    """Correlation matrix (Eq. 8) of every prefix ``0..t``, with pairwise validity masking.
+
+    Shapes::
+
+        positions (T, C, 2), valid (T, C)  ->  (T, C, C), symmetric, diagonal meaningless
+    """
+    x = np.asarray(positions, dtype=np.float64) - _CENTRE
+    terms = _step_terms(x, np.asarray(valid, dtype=bool))
+    n, si, sii, sij = (np.cumsum(a, axis=0) for a in terms)  # sequential sums, as the stream
+    return _corr_from_sums(n, si, sii, sij, reg)
+
+
+class RunningCorrelation:
+    """Incremental :func:`prefix_correlations`: O(C²) per step, same operations in the same order.
+
+    Shapes::
+
+        push: positions (C, 2), valid (C,)  ->  (C, C)
+    """
+
+    def __init__(self, n_entities: int, reg: float) -> None:
+        C = n_entities
+        self.reg = float(reg)
+        self.n = np.zeros((C, C))
+        self.si = np.zeros((C, C, 2))
+        self.sii = np.zeros((C, C, 2))
+        self.sij = np.zeros((C, C, 2))
+
+    def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        w, si, sii, sij = _step_terms(positions - _CENTRE, valid)
+        self.n += w
+        self.si += si
+        self.sii += sii
+        self.sij += sij
+        return _corr_from_sums(self.n, self.si, self.sii, self.sij, self.reg)
+
+
+def correlation_l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``Σ_{i<j} |a_ij - b_ij|`` (paper Eq. 9) over the last two axes. (..., C, C) -> (...)."""
+    C = a.shape[-1]
+    iu, ju = np.triu_indices(C, k=1)
+    return np.abs(a[..., iu, ju] - b[..., iu, ju]).sum(axis=-1)
+
+
+def correlation_l1_entities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Each entity's half share of :func:`correlation_l1`: ``½ Σ_{j≠c} |a_cj - b_cj|`` over the
+    upper triangle (pair i<j gives half its term to i and half to j), so the shares sum to
+    ``correlation_l1(a, b)``. (..., C, C) -> (..., C)."""
+    d = np.triu(np.abs(a - b), k=1)
+    return 0.5 * (d.sum(axis=-1) + d.sum(axis=-2))
