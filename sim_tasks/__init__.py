@@ -35,7 +35,9 @@ Hooks for failure injectors and benign variations (no scene edits needed):
 
 from __future__ import annotations
 
-from . import _gl  # noqa: F401  (must come first: sets MUJOCO_GL before mujoco is imported)
+from watchdog.core.errors import UnknownNameError
+
+from . import _gl  # noqa: F401  (before anything imports mujoco: it sets MUJOCO_GL)
 from .camera import PinholeCamera
 from .controller import PhaseInfo, ScriptedController
 from .conveyor_sorting import ConveyorSorting
@@ -58,8 +60,6 @@ def make_scene(name: str, variation: SceneVariation | None = None) -> Scene:
     Raises:
         watchdog.core.errors.UnknownNameError: ``name`` is not in :data:`SCENES`.
     """
-    from watchdog.core.errors import UnknownNameError
-
     try:
         cls = SCENES[name]
     except (KeyError, TypeError):

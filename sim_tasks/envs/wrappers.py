@@ -15,12 +15,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from watchdog.core.episode import Episode
+from watchdog.formats import write_dataset
+from watchdog.online.monitor import OnlineMonitor
+
 from ..errors import SimError
+from .env import WatchdogEnv
 
 
 def _base(env: gym.Env[Any, Any]) -> Any:
-    from .env import WatchdogEnv
-
     u = env.unwrapped
     if not isinstance(u, WatchdogEnv):
         raise SimError(f"{type(u).__name__} is not a WatchdogEnv")
@@ -54,16 +57,12 @@ class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
         stop_on_alarm: bool = True,
     ) -> None:
         super().__init__(env)
-        from watchdog.online.monitor import OnlineMonitor
-
         self.monitor = OnlineMonitor(detector, calibrator)
         self.stop_on_alarm = bool(stop_on_alarm)
         self._state: dict[str, Any] = {}
         self._stopped = False
 
     def _template(self) -> Any:
-        from watchdog.core.episode import Episode
-
         u = _base(self.env)
         C = len(u.entity_names)
         return Episode(
@@ -158,8 +157,6 @@ class RecordEpisodes(gym.Wrapper[Any, Any, Any, Any]):
         """Write the episodes collected so far; the summary of the writer."""
         if not self.episodes:
             return None
-        from watchdog.formats import write_dataset
-
         return write_dataset({self.split: self.episodes}, self.path, self.format, overwrite=True)
 
     def close(self) -> None:

@@ -43,6 +43,9 @@ import numpy as np
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError
 from watchdog.io.atomic import atomic_path, atomic_write_json
+from watchdog.io.dataset import write_split
+
+from ..outcome import outcome
 
 KINDS = ("mlp", "flow")
 SCHEMA = "robot-watchdog/bc-policy"
@@ -353,8 +356,7 @@ def evaluate_policy(
     """
     from collections import Counter
 
-    import sim_tasks.envs as envs
-    from sim_tasks.outcome import outcome
+    import sim_tasks.envs as envs  # gymnasium, only for rollouts
 
     env = envs.WatchdogEnv(task, image_size=tuple(image_size), fps=fps)
     results = []
@@ -423,8 +425,6 @@ def generate_natural(
     onset) and ``out/manifest.json`` (per-mode counts, one row per episode with mode, onset,
     seed and digest, the policy and its evaluation summary).
     """
-    from watchdog.io.dataset import write_split
-
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise ConfigError(f"{out}: output directory exists and is not empty; pass --overwrite")

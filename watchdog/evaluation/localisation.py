@@ -53,6 +53,7 @@ import numpy as np
 from watchdog.core.entities import end_effectors, rank_entities
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, EpisodeError
+from watchdog.io.atomic import atomic_write_bytes
 
 #: How a failure episode counts (module docstring).
 STATUSES = ("scored", "early", "missed", "no_affected")
@@ -287,8 +288,6 @@ def plot_confusion(
     if not conf:
         raise ConfigError(f"{path}: no scored episode, so no confusion matrix to plot")
     import matplotlib
-
-    from watchdog.io.atomic import atomic_write_bytes
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

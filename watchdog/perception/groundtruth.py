@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from watchdog.core.errors import DatasetError
+from watchdog.perception.tracks import entity_masks, mask_centroids
 
 GROUP = "ground_truth"
 SCHEMA = "robot-watchdog/ground-truth"
@@ -139,8 +140,6 @@ class MaskRecorder:
         self._size: tuple[int, int] | None = None
 
     def __call__(self, frame: int, rgb: np.ndarray, entity_image: np.ndarray) -> None:
-        from watchdog.perception.tracks import entity_masks, mask_centroids
-
         if frame != len(self._counts):
             raise DatasetError(f"mask recorder: frame {frame} out of order")
         ent = np.asarray(entity_image)

@@ -13,6 +13,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from watchdog.perception.trackers.sam2 import build_predictor
+
 SPECIAL_TOKENS = (
     "<|im_end|>",
     "<|endoftext|>",
@@ -125,6 +127,4 @@ def tiny_qwen3vl(
 
 def tiny_sam2(image_size: int = 128, device: str = "cpu") -> Any:
     """A random-weight sam2.1 hiera-tiny video predictor at ``image_size``."""
-    from watchdog.perception.trackers.sam2 import build_predictor
-
     return build_predictor("tiny", None, device=device, image_size=image_size)

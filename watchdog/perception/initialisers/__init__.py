@@ -1,7 +1,8 @@
 """Frame-0 initialisers (paper B.1): one box and label per expected entity (``oracle``, ``qwen3vl``).
 
 The name -> backend table lives here, above the backends, so each backend imports only
-:mod:`.base` and none is imported back (import-linter ``acyclic_siblings``).
+:mod:`.base` and none is imported back (import-linter ``acyclic_siblings``); importing the
+Qwen3-VL backend is light (transformers loads when it is built).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from typing import Any
 
 from watchdog.core.errors import UnknownNameError
 from watchdog.perception.initialisers.base import Initialiser, OracleInitialiser
+from watchdog.perception.initialisers.qwen3vl import Qwen3VLInitialiser
 
 INITIALISERS = ("oracle", "qwen3vl")
 
@@ -24,7 +26,5 @@ def make_initialiser(name: str, **kwargs: Any) -> Initialiser:
     if name == "oracle":
         return OracleInitialiser(**kwargs)
     if name == "qwen3vl":
-        from watchdog.perception.initialisers.qwen3vl import Qwen3VLInitialiser
-
         return Qwen3VLInitialiser(**kwargs)
     raise UnknownNameError(f"unknown initialiser {name!r}; known: {', '.join(INITIALISERS)}")

@@ -1,8 +1,8 @@
 """Video trackers (paper B.1): frames and initial boxes in, centroids and validity out
 (``oracle``, ``opencv``, ``sam2``).
 
-The name -> backend table lives here, above the backends; the heavy ones (OpenCV, sam2 and torch)
-are imported only when named.
+The name -> backend table lives here, above the backends. Importing a backend module is light: each
+loads its heavy dependency (OpenCV, sam2 and torch) only when built.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from typing import Any
 
 from watchdog.core.errors import UnknownNameError
 from watchdog.perception.trackers.base import OracleTracker, Tracker
+from watchdog.perception.trackers.opencv import OpenCVTracker
+from watchdog.perception.trackers.sam2 import SAM2Tracker
 
 TRACKERS = ("oracle", "opencv", "sam2")
 
@@ -25,11 +27,7 @@ def make_tracker(name: str, **kwargs: Any) -> Tracker:
     if name == "oracle":
         return OracleTracker(**kwargs)
     if name == "opencv":
-        from watchdog.perception.trackers.opencv import OpenCVTracker
-
         return OpenCVTracker(**kwargs)
     if name == "sam2":
-        from watchdog.perception.trackers.sam2 import SAM2Tracker
-
         return SAM2Tracker(**kwargs)
     raise UnknownNameError(f"unknown tracker {name!r}; known: {', '.join(TRACKERS)}")
