@@ -68,7 +68,6 @@ Global progress ``t / T_max`` uses the fitted T_max (the longest training episod
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -77,7 +76,8 @@ import torch
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError
-from watchdog.detectors.gnnt.model import GnnTNet, random_edge_index
+from watchdog.core.graph import edge_set, entity_pairs
+from watchdog.detectors.gnnt.model import GnnTNet
 from watchdog.detectors.kernels import SceneFrame, end_effector_mask
 from watchdog.detectors.torch_detector import TorchDetector, TrainConfig, WindowTensors, chunks
 from watchdog.detectors.windows import FrameRing, progress, window_frame_index
@@ -233,15 +233,6 @@ PRESETS |= {
 }
 
 
-@functools.lru_cache(maxsize=64)
-def _pair_index(C: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unordered entity pairs i < j (read-only arrays, cached)."""
-    i, j = np.triu_indices(C, k=1)
-    i.setflags(write=False)
-    j.setflags(write=False)
-    return i, j
-
-
 def _errors_at(
     pred: np.ndarray, pos: np.ndarray, scale: np.ndarray, edge_scale: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -250,7 +241,7 @@ def _errors_at(
     node = np.linalg.norm(pred - pos, axis=-1) / scale
     if edge_scale is None:
         return node, None
-    i, j = _pair_index(pos.shape[-2])
+    i, j = entity_pairs(pos.shape[-2])
     dh = np.linalg.norm(pred[..., i, :] - pred[..., j, :], axis=-1)
     do = np.linalg.norm(pos[..., i, :] - pos[..., j, :], axis=-1)
     return node, np.abs(dh - do) / edge_scale
@@ -278,7 +269,7 @@ def _reduce(
         s = np.where(use, e, 0.0).sum(-1) / np.maximum(use.sum(-1), 1)
     s = np.where(use.any(-1), s, 0.0)
     if edge is not None and ne is not None and cfg.score_edge_weight > 0:
-        i, j = _pair_index(valid.shape[-1])
+        i, j = entity_pairs(valid.shape[-1])
         pv = valid[..., i] & valid[..., j] & (ne > 0)
         pe = np.where(pv, edge / np.maximum(ne, 1), 0.0).sum(-1) / np.maximum(pv.sum(-1), 1)
         s = s + cfg.score_edge_weight * pe
@@ -304,7 +295,7 @@ def _entity_reduce(
     if cfg.score_reduce != "max":
         out = out / np.maximum(use.sum(-1, keepdims=True), 1)
     if edge is not None and ne is not None and cfg.score_edge_weight > 0:
-        i, j = _pair_index(valid.shape[-1])
+        i, j = entity_pairs(valid.shape[-1])
         pv = valid[..., i] & valid[..., j] & (ne > 0)
         share = np.where(pv, edge / np.maximum(ne, 1), 0.0) / np.maximum(
             pv.sum(-1, keepdims=True), 1
@@ -330,7 +321,7 @@ def _accumulate(
     node = np.where(src_valid, e, 0.0)
     if pe is None:
         return node, src_valid, None, None
-    i, j = _pair_index(src_valid.shape[-1])
+    i, j = entity_pairs(src_valid.shape[-1])
     pv = src_valid[..., i] & src_valid[..., j]
     return node, src_valid, np.where(pv, pe, 0.0), pv
 
@@ -470,8 +461,8 @@ class GnnT(TorchDetector):
         return cfg.window, cfg.horizon
 
     def _build_model(self, cfg: Any, C: int, train: WindowTensors | None) -> GnnTNet:
-        rand = random_edge_index(C, self.seed) if cfg.edges == "random" else None
-        return GnnTNet(cfg, torch.tensor(self.entity_classes_), self.n_classes_, rand)
+        edges = torch.as_tensor(edge_set(C, cfg.edges, seed=self.seed))  # graph stage (§3.1, A.2)
+        return GnnTNet(cfg, torch.tensor(self.entity_classes_), self.n_classes_, edges)
 
     def _loss(
         self, model: Any, batch: dict[str, torch.Tensor], gen: torch.Generator | None
@@ -498,7 +489,7 @@ class GnnT(TorchDetector):
             return
         sq, cnt = np.zeros((L, C)), np.zeros((L, C))
         esq, ecnt = np.zeros(L), np.zeros(L)
-        i, j = _pair_index(C)
+        i, j = entity_pairs(C)
         with torch.inference_mode():
             for sl in chunks(held_out.n, 1024):
                 b = held_out.batch(torch.arange(sl.start, sl.stop))
@@ -606,7 +597,7 @@ def _position_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> tor
 def _edge_loss(yhat: torch.Tensor, y: torch.Tensor, yv: torch.Tensor) -> torch.Tensor:
     """L_edge: predicted vs observed pairwise offsets and distances over valid pairs."""
     C = y.shape[2]
-    i, j = (torch.tensor(a, device=y.device) for a in _pair_index(C))
+    i, j = (torch.tensor(a, device=y.device) for a in entity_pairs(C))
     oh, o = yhat[:, :, j] - yhat[:, :, i], y[:, :, j] - y[:, :, i]
     dh = torch.sqrt((oh**2).sum(-1) + 1e-12)
     d = torch.sqrt((o**2).sum(-1) + 1e-12)

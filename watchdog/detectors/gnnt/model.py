@@ -13,6 +13,10 @@ Pipeline per window of m graphs over C entities::
     head: last step's C tokens -> 2-layer ReLU MLP -> L future positions            B.2
           (+ a zuko normalizing flow over the mean last-step token, A.4)
 
+The graph (nodes ``[x·v ‖ v]``, the edge set, the 5-d edge attributes, the mask of relations
+to missing entities) is built by the graph stage, :mod:`watchdog.core.graph`, on the batch's
+tensors: this module holds no copy of its formulas.
+
 (*) Departure from B.2: validity v is an explicit input and the position of an unobserved
 entity is zeroed, so the causal placeholder (:func:`~watchdog.core.episode.forward_fill`) of an
 entity not yet seen, or held over a gap, never reaches the network as if it were observed.
@@ -33,30 +37,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from watchdog.core.graph import edge_index as full_edge_index
+from watchdog.core.graph import EDGE_DIM, batch_edges, node_features
 from watchdog.detectors.torch_detector import mlp, sinusoid
 
 PROGRESS_SCALE = 1000.0  # PE_global(p) = sinusoid(p · 1000): fine steps of the episode progress
-
-
-def edge_attr(pos: torch.Tensor, src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
-    """(G, C, 2) positions -> (G, E, 5) ``[o^x, o^y, d, cos θ, sin θ]``, ``o = p_src - p_dst``.
-
-    The torch twin of :func:`watchdog.core.graph.edge_features` (paper §3.1), with ``θ = 0`` for
-    coincident points.
-    """
-    o = pos[:, src] - pos[:, dst]
-    d = torch.linalg.vector_norm(o, dim=-1)
-    pos_d = d > 0
-    safe = torch.where(pos_d, d, torch.ones_like(d))
-    cos = torch.where(pos_d, o[..., 0] / safe, torch.ones_like(d))
-    sin = torch.where(pos_d, o[..., 1] / safe, torch.zeros_like(d))
-    return torch.cat([o, d[..., None], cos[..., None], sin[..., None]], dim=-1)
 
 
 class GnnTNet(nn.Module):
@@ -66,7 +54,8 @@ class GnnTNet(nn.Module):
         cfg: A ``watchdog.detectors.gnnt.detector.GnnTConfig``.
         classes: (C,) int64 entity class indices (for the 16-d class embedding).
         n_classes: Size of the class embedding table.
-        random_edges: (2, E) fixed random edge list for the random-edges ablation (A.2).
+        edges: (2, E) the edge set of the graph stage (:func:`watchdog.core.graph.edge_set`:
+            all ordered pairs, or the fixed random pairs of the random-edges ablation, A.2).
     """
 
     classes: torch.Tensor
@@ -74,7 +63,7 @@ class GnnTNet(nn.Module):
     pe_time: torch.Tensor
 
     def __init__(
-        self, cfg: Any, classes: torch.Tensor, n_classes: int, random_edges: torch.Tensor | None
+        self, cfg: Any, classes: torch.Tensor, n_classes: int, edges: torch.Tensor
     ) -> None:
         super().__init__()
         self.cfg = cfg
@@ -82,12 +71,7 @@ class GnnTNet(nn.Module):
         self.C = C
         d = cfg.hidden
         self.register_buffer("classes", classes.to(torch.int64).clone())
-        if cfg.edges == "random":
-            assert random_edges is not None
-            ei = random_edges.to(torch.int64).clone()
-        else:
-            ei = torch.as_tensor(full_edge_index(C))
-        self.register_buffer("edge_index", ei)
+        self.register_buffer("edge_index", edges.to(torch.int64).clone())
         self.class_emb = nn.Embedding(n_classes, cfg.class_dim) if cfg.spatial != "raw" else None
         in_dim = 3 + cfg.class_dim  # [x·v ‖ v ‖ e]
         self.convs = nn.ModuleList()
@@ -95,7 +79,7 @@ class GnnTNet(nn.Module):
         if cfg.spatial == "gat":
             from torch_geometric.nn import GATv2Conv
 
-            edge_dim = 5 if cfg.edge_features else None
+            edge_dim = EDGE_DIM if cfg.edge_features else None
             for k in range(cfg.gat_layers):
                 self.convs.append(
                     GATv2Conv(
@@ -143,8 +127,7 @@ class GnnTNet(nn.Module):
     def spatial(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Per-frame encoder: (G, C, 2), (G, C) -> (G, C, d_h) (or (G, C, 3) for "raw")."""
         cfg = self.cfg
-        v = valid[..., None].to(pos.dtype)  # (G, C, 1)
-        xv = torch.cat([torch.where(valid[..., None], pos, 0.0), v], dim=-1)  # [x·v ‖ v]
+        xv = node_features(pos, valid)  # [x·v ‖ v], the graph stage (watchdog.core.graph)
         if cfg.spatial == "raw":
             return xv
         G, C = pos.shape[:2]
@@ -153,14 +136,8 @@ class GnnTNet(nn.Module):
         x = torch.cat([xv, emb.expand(G, C, -1)], dim=-1)  # v0 = [x·v ‖ v ‖ e] (B.2*)
         if self.proj is not None:
             return self.proj(x)
-        src, dst = self.edge_index
-        offs = torch.arange(G, device=pos.device)[:, None] * C
-        ei = torch.stack([(src[None] + offs).reshape(-1), (dst[None] + offs).reshape(-1)])
-        ea = edge_attr(pos, src, dst).reshape(-1, 5) if cfg.edge_features else None
-        emask = (valid[:, src] & valid[:, dst]).reshape(-1)  # drop relations to missing entities
-        if not bool(emask.all()):
-            ei = ei[:, emask]
-            ea = ea[emask] if ea is not None else None
+        # The G frames as one graph, relations to missing entities dropped (watchdog.core.graph)
+        ei, ea = batch_edges(pos, valid, self.edge_index, attributes=cfg.edge_features)
         h = x.reshape(G * C, -1)
         for conv in self.convs:
             h = F.elu(conv(h, ei, ea))  # v^(l+1) = ELU(EGAT(v^(l), E_t))
@@ -232,10 +209,3 @@ class GnnTNet(nn.Module):
         h = self.spatial(fpos, fvalid)
         tokens = self.temporal(h[inv], progress, fvalid[inv])
         return self.predict(tokens, fpos[inv[:, -1]]), tokens
-
-
-def random_edge_index(C: int, seed: int) -> torch.Tensor:
-    """(2, C (C-1)) pairs drawn uniformly from V × V (paper A.2), fixed by ``seed``."""
-    rng = np.random.default_rng([seed, 11])
-    E = C * (C - 1)
-    return torch.as_tensor(rng.integers(0, C, size=(2, max(E, 1))), dtype=torch.int64)
