@@ -1,3 +1,5 @@
+from typing import ClassVar
+
 import numpy as np
 import pytest
 from conftest import StepwiseNearestDetector
@@ -251,3 +253,121 @@ NOT_ATTRIBUTING = {"gnnt-flow", "lopo", "fidel"}
 def test_which_registered_detectors_attribute(name):
     kw = dict(preset="tiny") if name.startswith(TORCH) else {}
     assert make_detector(name, **kw).can_attribute() == (name not in NOT_ATTRIBUTING)
+
+
+# ---------------------------------------------------------------------------- the protocol
+class _PlainStream:
+    def __init__(self, det, template):
+        self.det, self.wh = det, np.array(template.image_size[::-1], float)
+
+    def update(self, positions, valid):
+        return float(self.det._step(np.asarray(positions) / self.wh, np.asarray(valid, bool)))
+
+
+class PlainZScore:
+    """A detector written against the ``Detector`` protocol alone (no BaseDetector): the
+    largest per-entity z-score of the current normalised position over the valid entities
+    (0 where none is valid); causal and placeholder-free by construction."""
+
+    name: ClassVar[str] = "test-plain-z"
+
+    def __init__(self, floor: float = 1e-3) -> None:
+        self.floor = floor
+
+    def get_params(self):
+        return {"floor": self.floor}
+
+    def set_params(self, **params):
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
+
+    def clone(self):
+        return type(self)(**self.get_params())
+
+    def fit(self, episodes):
+        p = np.concatenate([ep.normalized_positions for ep in episodes])  # (ΣT, C, 2)
+        v = np.concatenate([ep.valid for ep in episodes])[..., None]
+        n = np.maximum(v.sum(0), 1)
+        self.mean_ = np.where(v, p, 0).sum(0) / n
+        var = np.where(v, (p - self.mean_) ** 2, 0).sum(0) / n
+        self.std_ = np.maximum(np.sqrt(var), self.floor)
+        ep = episodes[0]
+        self.task_, self.entity_names_, self.image_size_ = ep.task, ep.entity_names, ep.image_size
+        return self
+
+    def _check(self, episode):
+        if not hasattr(self, "task_"):
+            raise NotFittedError(f"{self.name} is not fitted")
+        if (episode.task, episode.entity_names) != (self.task_, self.entity_names_):
+            raise EntityMismatchError(f"{episode.episode_id}: other task or entities")
+
+    def _step(self, p, v):
+        z = np.abs(p - self.mean_) / self.std_  # (..., C, 2)
+        z = np.where(v[..., None], z, 0.0).max(-1)  # a placeholder is never read
+        return np.where(v, z, -np.inf).max(-1, initial=-np.inf).clip(min=0.0)
+
+    def score(self, episode):
+        self._check(episode)
+        return self._step(episode.normalized_positions, episode.valid)
+
+    def stream(self, template):
+        self._check(template)
+        return _PlainStream(self, template)
+
+    def can_attribute(self):
+        return False
+
+    def entity_scores(self, episode):
+        raise NotAvailableError(f"{self.name} does not attribute")
+
+    def save(self, path):
+        import json
+        from pathlib import Path
+
+        Path(path).mkdir(parents=True)
+        state = {
+            "params": self.get_params(), "task": self.task_, "names": list(self.entity_names_),
+            "size": list(self.image_size_), "mean": self.mean_.tolist(), "std": self.std_.tolist(),
+        }  # fmt: skip
+        (Path(path) / "plain.json").write_text(json.dumps(state))
+
+    @classmethod
+    def load(cls, path):
+        import json
+        from pathlib import Path
+
+        s = json.loads((Path(path) / "plain.json").read_text())
+        det = cls(**s["params"])
+        det.task_, det.entity_names_, det.image_size_ = (
+            s["task"],
+            tuple(s["names"]),
+            tuple(s["size"]),
+        )
+        det.mean_, det.std_ = np.array(s["mean"]), np.array(s["std"])
+        return det
+
+
+def test_plain_protocol_detector_runs_everywhere(toy_data, tmp_path):
+    """A class that only satisfies the Detector protocol passes check_detector, is calibrated by
+    the pipeline and monitored online, exactly like a BaseDetector subclass."""
+    from watchdog.detectors.base import BaseDetector, Detector
+    from watchdog.evaluation.pipeline import calibrate, evaluate
+    from watchdog.online.monitor import OnlineMonitor
+
+    nom, fail = toy_data
+    det: Detector = PlainZScore()
+    assert not isinstance(det, BaseDetector)
+    check_detector(det, nom[:6], test_episodes=[fail[0], nom[6]], tmp_dir=tmp_path)
+    assert isinstance(det, Detector)  # fitted: the fitted attributes are protocol members too
+    cal = calibrate(det.fit(nom[:6]), nom[6:], alpha=0.2)
+    mon = OnlineMonitor(det, cal)
+    for ep in fail[:3]:
+        log = mon.run(ep)
+        batch = det.score(ep)
+        np.testing.assert_array_equal(log.scores, batch)
+        assert log.alarms == cal.decide(batch, ep.fps).tolist()
+        assert log.entity_scores == []  # does not attribute
+    record, _ = evaluate(det, cal, fail + nom[6:])
+    assert (record["detector"], record["task"]) == ("test-plain-z", "toy_pick_place")
+    assert record["localisation"] is None

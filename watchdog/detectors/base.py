@@ -37,7 +37,7 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -73,15 +73,44 @@ class StreamScorer(Protocol):
 
 @runtime_checkable
 class Detector(Protocol):
-    """What every detector implements."""
+    """What the consumers of a detector call: the type they take.
+
+    :func:`check_detector`, the calibration and evaluation pipeline
+    (:mod:`watchdog.evaluation.pipeline`), the suite runner, :class:`~watchdog.online.OnlineMonitor`
+    and the fusion's members are typed with this protocol, not with :class:`BaseDetector`
+    (the implementation base of the built-in detectors): any class with these members runs
+    through them, subclass or not.
+
+    * ``fit`` / ``score`` / ``stream``: the contract of the module docstring (causal scores,
+      a stream equal to ``score``);
+    * ``can_attribute`` / ``entity_scores``: attribution, or :class:`NotAvailableError`;
+    * ``clone`` / ``get_params`` / ``set_params``: refits (out-of-fold traces, same-seed
+      determinism in :func:`check_detector`, the suite's model seed);
+    * ``save`` / ``load``: the model directory round trip;
+    * ``name`` and the fitted ``task_``, ``entity_names_``, ``image_size_`` (what it was fitted
+      on): the evaluation records, the live monitor's scene check and template.
+    """
 
     name: ClassVar[str]
+    task_: str
+    entity_names_: tuple[str, ...]
+    image_size_: tuple[int, int]
 
     def fit(self, episodes: Sequence[Episode]) -> Self: ...
 
     def score(self, episode: Episode) -> np.ndarray: ...
 
     def stream(self, template: Episode) -> StreamScorer: ...
+
+    def can_attribute(self) -> bool: ...
+
+    def entity_scores(self, episode: Episode) -> np.ndarray: ...
+
+    def clone(self) -> Self: ...
+
+    def get_params(self) -> dict[str, Any]: ...
+
+    def set_params(self, **params: Any) -> Self: ...
 
     def save(self, path: str | os.PathLike[str]) -> None: ...
 
@@ -104,7 +133,7 @@ class _PrefixRescoreStream:
     ``entity_scores_`` rescores the prefix's attribution on demand (only when read).
     """
 
-    def __init__(self, detector: BaseDetector, template: Episode) -> None:
+    def __init__(self, detector: Detector, template: Episode) -> None:
         self._det = detector
         self._tpl = template
         self._pos: list[np.ndarray] = []
@@ -317,6 +346,12 @@ class BaseDetector:
         return det
 
 
+if TYPE_CHECKING:  # mypy checks that the implementation base implements the protocol
+
+    def _implements_detector(detector: BaseDetector) -> Detector:
+        return detector
+
+
 def save_model_dir(
     path: Path, header: dict[str, Any], write_payload: Callable[[Path], None]
 ) -> None:
@@ -396,7 +431,7 @@ def _scramble_invalid(ep: Episode, valid: np.ndarray, rng: np.random.Generator) 
 
 
 def check_detector(
-    detector: BaseDetector,
+    detector: Detector,
     episodes: Sequence[Episode],
     *,
     test_episodes: Sequence[Episode] | None = None,
@@ -407,6 +442,9 @@ def check_detector(
     atol: float = 1e-9,
 ) -> CheckReport:
     """Check that an unfitted ``detector`` honours the Detector contract; raise CheckError if not.
+
+    ``detector`` is any :class:`Detector` (a :class:`BaseDetector` subclass or not): the checks
+    call the protocol's members only.
 
     Checks: scoring before fit raises :class:`NotFittedError`; ``fit`` returns self; scores are
     finite with shape (T,); two fits from the same hyperparameters (and so the same seed) give
@@ -505,8 +543,8 @@ def check_detector(
 
 
 def _check_episode(
-    detector: BaseDetector,
-    twin: BaseDetector,
+    detector: Detector,
+    twin: Detector,
     ep: Episode,
     rng: np.random.Generator,
     n_prefix: int,
@@ -598,7 +636,7 @@ def _check_episode(
                 )
 
 
-def _entity_trace(detector: BaseDetector, ep: Episode, name: str, what: str) -> np.ndarray:
+def _entity_trace(detector: Detector, ep: Episode, name: str, what: str) -> np.ndarray:
     """``detector.entity_scores(ep)``, checked for shape (T, C) and finiteness."""
     E = detector.entity_scores(ep)
     if E.shape != (ep.T, ep.C):

@@ -58,7 +58,7 @@ import numpy as np
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
-from watchdog.detectors.base import BaseDetector, StreamScorer, stream_entity_scores
+from watchdog.detectors.base import BaseDetector, Detector, StreamScorer, stream_entity_scores
 
 COMBINES = ("max", "sum")
 Combine = Literal["max", "sum"]
@@ -111,7 +111,7 @@ def parse_detector_spec(spec: str) -> tuple[str, str | None]:
     return name, preset or None
 
 
-def _make_member(spec: str, params: dict[str, Any] | None) -> BaseDetector:
+def _make_member(spec: str, params: dict[str, Any] | None) -> Detector:
     from watchdog.detectors.registry import make_detector
 
     name, preset = parse_member(spec)
@@ -125,7 +125,7 @@ def fold_indices(n: int, n_folds: int) -> list[np.ndarray]:
 
 
 def out_of_fold_scores(
-    detector: BaseDetector, episodes: Sequence[Episode], n_folds: int = 3
+    detector: Detector, episodes: Sequence[Episode], n_folds: int = 3
 ) -> list[np.ndarray]:
     """(T_i,) score of each episode by a clone of ``detector`` fitted on the other folds.
 
@@ -152,7 +152,7 @@ def out_of_fold_scores(
 
 
 def reference_scores(
-    detector: BaseDetector, episodes: Sequence[Episode], n_folds: int = 3
+    detector: Detector, episodes: Sequence[Episode], n_folds: int = 3
 ) -> list[np.ndarray]:
     """Nominal reference traces for ``band="progress"``, from the training episodes.
 
@@ -219,7 +219,7 @@ class FusionDetector(BaseDetector):
 
     name: ClassVar[str] = FUSION_NAME
 
-    members_: list[BaseDetector]
+    members_: list[Detector]
     location_: np.ndarray
     scale_: np.ndarray
     oof_scores_: list[np.ndarray]
@@ -279,7 +279,7 @@ class FusionDetector(BaseDetector):
             raise ConfigError(f"fuse: scale_floor must be > 0, got {self.scale_floor!r}")
         return specs
 
-    def _new_member(self, spec: str) -> BaseDetector:
+    def _new_member(self, spec: str) -> Detector:
         return _make_member(spec, (self.member_params or {}).get(spec))
 
     # ------------------------------------------------------------ fit / score
@@ -377,7 +377,7 @@ class FusionDetector(BaseDetector):
 
         super()._read_payload(directory)
         specs = self._validate()
-        members = []
+        members: list[Detector] = []
         for i, spec in enumerate(specs):
             sub = directory / f"member_{i}"
             m = load_detector(sub)

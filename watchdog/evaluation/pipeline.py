@@ -15,7 +15,7 @@ from watchdog.calibration.conformal import ConformalCalibrator, conformal_rank, 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError, WatchdogError
 from watchdog.core.params import CalibrationRecord, validate
-from watchdog.detectors.base import BaseDetector
+from watchdog.detectors.base import Detector
 from watchdog.detectors.registry import load_detector
 from watchdog.evaluation.localisation import evaluate_localisation
 from watchdog.evaluation.metrics import episode_metrics, evaluate_scores
@@ -25,7 +25,7 @@ CALIBRATION_FILE = "calibration.json"
 
 
 def score_all(
-    detector: BaseDetector, episodes: Sequence[Episode], desc: str | None = None
+    detector: Detector, episodes: Sequence[Episode], desc: str | None = None
 ) -> list[np.ndarray]:
     """Score each episode, with a progress bar on stderr when ``desc`` is given."""
     it = tqdm(
@@ -74,7 +74,7 @@ def check_rule(
 
 
 def reference_traces(
-    detector: BaseDetector,
+    detector: Detector,
     train: Sequence[Episode],
     n_folds: int = REFERENCE_FOLDS,
     calibration: Sequence[Episode] | None = None,
@@ -114,7 +114,7 @@ def reference_traces(
 
 
 def calibrate(
-    detector: BaseDetector,
+    detector: Detector,
     episodes: Sequence[Episode],
     alpha: float = 0.05,
     *,
@@ -169,7 +169,7 @@ def save_calibration(
 
 def load_model(
     model_dir: str | os.PathLike[str],
-) -> tuple[BaseDetector, ConformalCalibrator | None]:
+) -> tuple[Detector, ConformalCalibrator | None]:
     """A saved detector and its calibration (None if not calibrated yet)."""
     det = load_detector(model_dir)
     f = Path(model_dir) / CALIBRATION_FILE
@@ -230,7 +230,7 @@ def evaluate_at(
 
 
 def evaluate(
-    detector: BaseDetector,
+    detector: Detector,
     calibrator: ConformalCalibrator,
     episodes: Sequence[Episode],
     scores: Sequence[np.ndarray] | None = None,

@@ -26,7 +26,7 @@ from watchdog.calibration.conformal import ConformalCalibrator
 from watchdog.core.entities import end_effectors, rank_entities
 from watchdog.core.episode import CausalFill, Episode
 from watchdog.core.errors import EpisodeError, NotFittedError
-from watchdog.detectors.base import BaseDetector, StreamScorer, stream_entity_scores
+from watchdog.detectors.base import Detector, StreamScorer, stream_entity_scores
 
 
 @dataclass
@@ -66,7 +66,7 @@ class OnlineMonitor:
             if alarm: break  # the paper's safe-stop
     """
 
-    def __init__(self, detector: BaseDetector, calibrator: ConformalCalibrator) -> None:
+    def __init__(self, detector: Detector, calibrator: ConformalCalibrator) -> None:
         self.detector = detector
         self.calibrator = calibrator
         self._stream: StreamScorer | None = None

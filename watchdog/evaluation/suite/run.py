@@ -31,7 +31,7 @@ import numpy as np
 
 from watchdog.calibration.conformal import ConformalCalibrator
 from watchdog.core.errors import ConfigError, DatasetError
-from watchdog.detectors.base import BaseDetector
+from watchdog.detectors.base import Detector
 from watchdog.evaluation.benchmark import DatasetGenerator
 from watchdog.evaluation.pipeline import jsonable, score_all
 from watchdog.evaluation.suite.bootstrap import metric_reps, resample_counts, summarise
@@ -57,7 +57,7 @@ from watchdog.io.dataset import SPLITS
 
 #: A detector of a run: a registered spec (``name`` or ``name:preset``), or a label with an
 #: unfitted detector instance (a user's test of an unregistered detector).
-DetectorSpec = str | tuple[str, BaseDetector]
+DetectorSpec = str | tuple[str, Detector]
 
 
 def machine() -> dict[str, Any]:
@@ -118,7 +118,7 @@ def _data(
     return data_dir
 
 
-def _make(spec: DetectorSpec, model_seed: int | None) -> tuple[str, BaseDetector]:
+def _make(spec: DetectorSpec, model_seed: int | None) -> tuple[str, Detector]:
     if isinstance(spec, tuple):
         label, det = spec
         det = det.clone()
