@@ -275,23 +275,80 @@ def test_bad_command_lines_one_line(capsys, argv, needle):
     assert needle in line and "(see 'watchdog" in line
 
 
+VERB_NAMES = (
+    "generate",
+    "info",
+    "fit",
+    "calibrate",
+    "evaluate",
+    "benchmark",
+    "report",
+    "ablation",
+    "track",
+    "monitor",
+    "convert",
+    "suite",
+    "policy",
+)
+
+
 def test_help_for_every_command(capsys):
-    for cmd in (
-        "generate",
-        "info",
-        "fit",
-        "calibrate",
-        "evaluate",
-        "benchmark",
-        "report",
-        "track",
-        "monitor",
-        "convert",
-    ):
+    for cmd in [*VERB_NAMES, "suite list", "suite run", "policy train", "policy eval"]:
         with pytest.raises(SystemExit) as e:
-            main([cmd, "--help"])
+            main([*cmd.split(), "--help"])
         assert e.value.code == 0
-    capsys.readouterr()
+        assert capsys.readouterr().out.startswith(f"usage: watchdog {cmd} [-h]")
+
+
+def test_root_help_lists_every_verb(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0
+    listed = [ln.split()[0] for ln in out.splitlines() if ln[:4] == "    " and ln[4:5] != " "]
+    assert tuple(listed) == VERB_NAMES  # help lines wrapped onto the next line are deeper
+    assert "versioned benchmark suites: run, regression gate, leaderboard" in out
+
+
+def test_one_tree_one_module_per_verb():
+    """Every verb is ``watchdog.cli.<verb>`` (add_parser + run) and its parser dispatches to it."""
+    import argparse
+    import importlib
+
+    from watchdog.cli.app import VERBS, build_parser
+
+    assert tuple(v.__name__ for v in VERBS) == tuple(f"watchdog.cli.{n}" for n in VERB_NAMES)
+    tree = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert tuple(tree.choices) == VERB_NAMES
+    for name, parser in tree.choices.items():
+        module = importlib.import_module(f"watchdog.cli.{name}")
+        assert callable(module.add_parser) and callable(module.run)
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        leaves = list(nested[0].choices.values()) if nested else [parser]
+        for leaf in leaves:  # suite's and policy's verbs too
+            assert leaf.get_default("func") is module.run, leaf.prog
+
+
+@pytest.mark.parametrize(
+    "argv, line",
+    [  # as before the one tree: the verbs that parsed their own argv report these themselves
+        (["suite", "list", "x"], "watchdog suite: error: unrecognized arguments: x"),
+        (["report", "--results", "r", "x"], "watchdog report: error: unrecognized arguments: x"),
+        (["policy", "eval", "--policy", "p", "x"], "watchdog policy: error: unrecognized"),
+        (["info", "p", "x"], "watchdog: error: unrecognized arguments: x (see 'watchdog --help')"),
+    ],
+)
+def test_unrecognized_arguments_name_the_parser_they_did(capsys, argv, line):
+    assert _usage_error(argv) == 2
+    assert _one_line(capsys.readouterr().err).startswith(line)
+
+
+def test_a_separator_after_convert_or_track_is_ignored(capsys, tmp_path):
+    # without the rule argparse would take every later token as a positional (exit 2)
+    code, _, err = _run(capsys, "track", "--", "--video", tmp_path / "v.mp4")
+    assert code == 1 and _one_line(err) == "watchdog: error: --video needs --task"
+    code, _, err = _run(capsys, "convert", "--", "--to", "native", tmp_path / "a", tmp_path / "b")
+    assert code == 1 and "a: no such dataset file or directory" in _one_line(err)
 
 
 # ----------------------------------------------------------------------------- bands (issue 16)

@@ -23,7 +23,7 @@ from conftest import write_toy_splits
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from watchdog.cli.app import DELEGATED, build_parser, main
+from watchdog.cli.app import VERBS, build_parser, main
 from watchdog.core.errors import WatchdogError
 from watchdog.detectors.registry import build_detector, detector_class, detector_names
 
@@ -157,30 +157,55 @@ def test_build_detector_raises_only_watchdog_errors(name, params):
 
 
 # ----------------------------------------------------------------------------- argv
-def _flags(parser: argparse.ArgumentParser) -> dict[str, list[str]]:
-    """Option strings of each subcommand of the watchdog parser."""
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {
-        name: [o for a in p._actions for o in a.option_strings if o not in ("-h", "--help")]
-        for name, p in sub.choices.items()
-        if name not in DELEGATED
+def _flags(
+    parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()
+) -> dict[tuple[str, ...], list[str]]:
+    """Option strings of every verb of the tree, nested ones (``suite run``) included."""
+    sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+    if sub is None:
+        return {
+            prefix: [
+                o for a in parser._actions for o in a.option_strings if o not in ("-h", "--help")
+            ]
+        }
+    out: dict[tuple[str, ...], list[str]] = {}
+    for name, p in sub.choices.items():
+        out |= _flags(p, (*prefix, name))
+    return out
+
+
+FLAGS = _flags(build_parser())
+
+
+def test_every_verb_is_fuzzed():
+    """The command lines below come from the tree itself: every verb and all of its flags."""
+    verbs = {v.__name__.rsplit(".", 1)[1] for v in VERBS}
+    assert {cmd[0] for cmd in FLAGS} == verbs and len(verbs) == 13
+    assert {cmd[1] for cmd in FLAGS if cmd[0] in ("suite", "policy")} == {
+        "list", "run", "report", "digests", "train", "eval", "generate",
+    }  # fmt: skip
+    assert {"--from", "--no-videos", "--compare", "--no-stop", "--kind"} <= {
+        o for opts in FLAGS.values() for o in opts
     }
 
 
-FLAGS = _flags(build_parser()) | {
-    "convert": ["--from", "--to", "--task", "--overwrite", "--no-videos"],
-    "report": ["--results"],
-    "ablation": ["--out"],
-    "track": ["--video", "--data", "--tracker", "--compare", "--json", "--initialiser"],
-    "monitor": ["--task", "--model", "--inject", "--seed", "--json", "--no-stop"],
-}
+@pytest.mark.parametrize("cmd", sorted(FLAGS), ids=" ".join)
+def test_every_verb_has_help_and_refuses_an_unknown_flag(cmd):
+    code, err = _invoke([*cmd, "--help"])
+    assert code == 0 and err == ""
+    argv = [*cmd, "--no-such-flag"]
+    code, err = _invoke(argv)
+    _assert_clean(argv, code, err)
+    assert code == 2  # the verb's required arguments, or the unknown flag, in one line
+
+
 # Symbolic paths, resolved in each example's own copy of the world (no valid task name is in
 # the pool, so generate and monitor never start a simulation).
 PATHS = ["<data>", "<data>/test.h5", "<model>", "<missing>", "<garbage.h5>", "<notes.json>"]
 PATHS += ["<empty>", "<model>/detector.json", "<out>", "<out>/x.json"]
 VALUES = ["-1", "0", "0.5", "2", "nan", "1e999", "x", "", "tpc", "nope", "native", "robomimic"]
 VALUES += ["{bad", "[1]", '{"decay": 0.5}', '{"zz": 1}', "5,10", "a,b", "--", "-"]
-commands = st.sampled_from([*FLAGS, "nope", "--help"])
+commands = st.sampled_from([*FLAGS, ("nope",), ("--help",)])
 
 
 @st.composite
@@ -188,11 +213,11 @@ def command_lines(draw: st.DrawFn) -> list[str]:
     cmd = draw(commands)
     tokens = draw(
         st.lists(
-            st.sampled_from(FLAGS.get(cmd, ["--x"])) | st.sampled_from(PATHS + VALUES),
+            st.sampled_from(FLAGS.get(cmd) or ["--x"]) | st.sampled_from(PATHS + VALUES),
             max_size=8,
         )
     )
-    return [cmd, *tokens]
+    return [*cmd, *tokens]
 
 
 def _resolve(token: str, root: Path) -> str:

@@ -244,7 +244,7 @@ def test_convert_cli_round_trip(tmp_path, capsys, splits):
     nat = tmp_path / "nat"
     write_dataset(splits, nat, "native")
     lr, rm, back = tmp_path / "lr", tmp_path / "rm.hdf5", tmp_path / "back"
-    from watchdog.formats.convert import main
+    from watchdog.cli.convert import main
 
     assert main(["--from", "native", "--to", "robomimic", str(nat), str(rm)]) == 0
     assert main(["--to", "lerobot", str(rm), str(lr)]) == 0

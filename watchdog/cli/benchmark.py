@@ -10,11 +10,103 @@ import argparse
 import sys
 from pathlib import Path
 
-from failure_injectors.generate import generate_dataset
-from watchdog.evaluation.benchmark import EXIT_BELOW_FLOOR, run_benchmark
+from watchdog.calibration.conformal import BANDS
+from watchdog.cli._args import Subparsers, csv_list, folds
+from watchdog.core.params import count, finite_float, int_list, positive_int, probability
+from watchdog.evaluation.pipeline import DEFAULT_BANDS, DEFAULT_PERSIST
 
 
-def main(a: argparse.Namespace) -> int:
+def _bands(text: str) -> list[str]:
+    items = csv_list(text)
+    bad = [b for b in items if b not in BANDS]
+    if not items or bad:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated bands from {', '.join(BANDS)}, got {text!r}"
+        )
+    return list(dict.fromkeys(items))
+
+
+def _persist_list(text: str) -> list[int]:
+    return list(dict.fromkeys(int(x) for x in int_list(text).split(",") if x.strip()))
+
+
+def add_parser(sub: Subparsers) -> None:
+    b = sub.add_parser("benchmark", help="generate, fit, calibrate and evaluate several detectors")
+    b.add_argument("--task", required=True)
+    b.add_argument("--data", default=None)
+    b.add_argument("--detectors", required=True)
+    b.add_argument("--out", required=True)
+    b.add_argument(
+        "--alpha",
+        type=probability,
+        default=0.1,
+        help="episode false-alarm rate (default 0.1: with the default calibration size the "
+        "threshold is the 3rd largest calibration maximum, not the largest)",
+    )
+    b.add_argument(
+        "--bands",
+        type=_bands,
+        default=list(DEFAULT_BANDS),
+        help="comma-separated calibration bands, each evaluated without rescoring "
+        f"(default {','.join(DEFAULT_BANDS)}; the first band and persistence give the "
+        "per-detector tables)",
+    )
+    b.add_argument(
+        "--persist",
+        type=_persist_list,
+        default=list(DEFAULT_PERSIST),
+        help="comma-separated k: steps above the band an alarm needs "
+        f"(default {','.join(map(str, DEFAULT_PERSIST))}); every band x k is a row",
+    )
+    b.add_argument(
+        "--persist-window",
+        type=positive_int,
+        default=None,
+        help="n >= every k: k of the last n steps (default n = k, consecutive)",
+    )
+    b.add_argument(
+        "--folds",
+        type=folds,
+        default=3,
+        help="band progress: K of the out-of-fold reference scores (K extra fits per "
+        "detector; a fusion reuses its stored out-of-fold traces)",
+    )
+    b.add_argument("--seed", type=count, default=0, help="dataset seed (when it is generated)")
+    b.add_argument(
+        "--model-seed",
+        type=count,
+        default=None,
+        help="seed of the learned detectors (their default when omitted); one run per seed "
+        "feeds 'watchdog ablation'",
+    )
+    b.add_argument("--min-aupr", type=finite_float, default=None)
+    b.add_argument("--min-mcc", type=finite_float, default=None)
+    b.add_argument(
+        "--train-sizes",
+        type=int_list,
+        default=None,
+        help="e.g. 5,10,25,50,100: few-shot curve (Fig. 8)",
+    )
+    b.add_argument(
+        "--train", type=count, default=100, help="sizes used when the dataset is generated"
+    )
+    b.add_argument(
+        "--calib",
+        type=count,
+        default=None,
+        help="calibration episodes when generated (default: max(30, the size at which α's "
+        "threshold leaves 2 calibration maxima above it), 30 at α = 0.1, 59 at α = 0.05)",
+    )
+    b.add_argument("--test-per-mode", type=count, default=10)
+    b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
+    b.add_argument("--workers", type=positive_int, default=1)
+    b.set_defaults(func=run)
+
+
+def run(a: argparse.Namespace) -> int:
+    from failure_injectors.generate import generate_dataset  # MuJoCo: only when benchmarking
+    from watchdog.evaluation.benchmark import EXIT_BELOW_FLOOR, run_benchmark
+
     dets = [d.strip() for d in a.detectors.split(",") if d.strip()]
     train_sizes = [int(x) for x in a.train_sizes.split(",")] if a.train_sizes else None
     results = run_benchmark(

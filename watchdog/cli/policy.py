@@ -20,50 +20,82 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
+from watchdog.cli._args import Subparsers
 from watchdog.core.errors import UnknownNameError
-from watchdog.core.params import ArgumentParser, count, positive_int
-from watchdog.formats import load_episodes
-from watchdog.io.atomic import atomic_write_json
+from watchdog.core.params import count, positive_int
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from sim_tasks.policies import KINDS
+class _Kinds(Sequence[str]):
+    """``sim_tasks.policies.KINDS`` as ``--kind``'s choices, read when argparse first uses them.
 
-    p = ArgumentParser(prog="watchdog policy", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="verb", required=True)
-    t = sub.add_parser("train", help="behaviour cloning on nominal demonstrations")
+    Importing :mod:`sim_tasks` loads MuJoCo; the tree of every verb is built on each call of
+    ``watchdog``, and only ``watchdog policy`` should pay for it.
+    """
+
+    @staticmethod
+    def _kinds() -> tuple[str, ...]:
+        from sim_tasks.policies import KINDS
+
+        return tuple(KINDS)
+
+    @overload
+    def __getitem__(self, i: int) -> str: ...
+    @overload
+    def __getitem__(self, i: slice) -> Sequence[str]: ...
+    def __getitem__(self, i: int | slice) -> str | Sequence[str]:
+        return self._kinds()[i]
+
+    def __len__(self) -> int:
+        return len(self._kinds())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._kinds())
+
+
+def add_parser(sub: Subparsers) -> None:
+    p = sub.add_parser(
+        "policy",
+        help="train / evaluate a behaviour-cloning policy (sim loop)",
+        description=__doc__.split("\n\n")[0],
+    )
+    verbs = p.add_subparsers(dest="verb", required=True)
+    t = verbs.add_parser("train", help="behaviour cloning on nominal demonstrations")
     t.add_argument("--task", required=True)
     t.add_argument("--data", required=True, type=Path, help="dataset directory (train split)")
     t.add_argument("--out", required=True, type=Path, help="policy directory to write")
-    t.add_argument("--kind", choices=KINDS, default="mlp")
+    # choices set on the action, not passed: add_argument would format them (import) at once
+    t.add_argument("--kind", default="mlp").choices = _Kinds()
     t.add_argument("--chunk", type=positive_int, default=4, help="actions per predicted chunk")
     t.add_argument("--hidden", type=positive_int, default=256)
     t.add_argument("--layers", type=positive_int, default=3)
     t.add_argument("--steps", type=positive_int, default=3000, help="optimiser steps")
     t.add_argument("--batch", type=positive_int, default=256)
     t.add_argument("--seed", type=count, default=0)
-    e = sub.add_parser("eval", help="success rate of a policy over scene seeds")
+    t.set_defaults(func=run, step=_train)
+    e = verbs.add_parser("eval", help="success rate of a policy over scene seeds")
     e.add_argument("--policy", required=True, type=Path)
     e.add_argument("--episodes", type=positive_int, default=20)
     e.add_argument("--seed", type=count, default=100000, help="first scene seed")
     e.add_argument("--expert", action="store_true", help="also roll out the scripted expert")
     e.add_argument("--json", type=Path, default=None, help="write the full result here")
-    g = sub.add_parser("generate", help="natural-failure dataset of the policy's rollouts")
+    e.set_defaults(func=run, step=_eval)
+    g = verbs.add_parser("generate", help="natural-failure dataset of the policy's rollouts")
     g.add_argument("--policy", required=True, type=Path)
     g.add_argument("--out", required=True, type=Path)
     g.add_argument("--episodes", type=positive_int, default=20)
     g.add_argument("--seed", type=count, default=200000, help="first scene seed")
     g.add_argument("--overwrite", action="store_true")
-    return p
+    g.set_defaults(func=run, step=_generate)
 
 
 def _train(ns: argparse.Namespace) -> dict[str, Any]:
     from sim_tasks import SCENES
     from sim_tasks.policies import PolicyConfig, train_policy
+    from watchdog.formats import load_episodes
 
     if ns.task not in SCENES:
         raise UnknownNameError(f"unknown task {ns.task!r}; known tasks: {', '.join(SCENES)}")
@@ -95,18 +127,19 @@ def _eval(ns: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
-def main(a: argparse.Namespace | Sequence[str]) -> int:
-    """Entry point of ``watchdog policy`` (``a.args``: the remaining argv strings)."""
-    argv = list(a.args) if isinstance(a, argparse.Namespace) else list(a)
-    ns = build_parser().parse_args(argv)
-    if ns.verb == "generate":
-        from sim_tasks.policies import BCPolicy, generate_natural
+def _generate(ns: argparse.Namespace) -> dict[str, Any]:
+    from sim_tasks.policies import BCPolicy, generate_natural
 
-        policy = BCPolicy.load(ns.policy)
-        seeds = range(ns.seed, ns.seed + ns.episodes)
-        out = generate_natural(policy, ns.out, seeds, overwrite=ns.overwrite)
-    else:
-        out = _train(ns) if ns.verb == "train" else _eval(ns)
+    policy = BCPolicy.load(ns.policy)
+    seeds = range(ns.seed, ns.seed + ns.episodes)
+    return generate_natural(policy, ns.out, seeds, overwrite=ns.overwrite)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the verb's step (train, eval, generate); print its record, the rollouts left out."""
+    from watchdog.io.atomic import atomic_write_json
+
+    out = ns.step(ns)
     if getattr(ns, "json", None) is not None:
         atomic_write_json(ns.json, out)
     brief = {k: v for k, v in out.items() if k != "results"}

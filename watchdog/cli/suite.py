@@ -19,41 +19,47 @@ import shlex
 import sys
 from pathlib import Path
 
-from failure_injectors.generate import generate_dataset
-from watchdog.core.params import ArgumentParser, positive_int
-from watchdog.evaluation.suite.definition import list_suites, load_suite
+from watchdog.cli._args import Subparsers
+from watchdog.core.params import positive_int
 
 EXIT_REGRESSION = 3
 
 
-def _parser() -> ArgumentParser:
-    p = ArgumentParser(prog="watchdog suite", description="Versioned benchmark suites.")
-    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
-    sub.add_parser("list", help="the shipped suites")
-    r = sub.add_parser("run", help="run a suite (and gate it against a baseline)")
+def add_parser(sub: Subparsers) -> None:
+    p = sub.add_parser(
+        "suite",
+        help="versioned benchmark suites: run, regression gate, leaderboard",
+        description="Versioned benchmark suites.",
+    )
+    verbs = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+    ls = verbs.add_parser("list", help="the shipped suites")
+    ls.set_defaults(func=run, step=_list)
+    r = verbs.add_parser("run", help="run a suite (and gate it against a baseline)")
     r.add_argument("suite", help="a shipped suite name (see 'list') or a suite .json path")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--baseline", help="results.json (or its directory) of an earlier run")
     r.add_argument("--detectors", help="comma-separated subset or replacement of the suite's")
     r.add_argument("--workers", type=positive_int, default=1, help="generation workers")
-    rep = sub.add_parser("report", help="Markdown and HTML leaderboard of a run")
+    r.set_defaults(func=run, step=_run)
+    rep = verbs.add_parser("report", help="Markdown and HTML leaderboard of a run")
     rep.add_argument("results", help="results.json of a run, or its directory")
     rep.add_argument("--out", required=True, help="directory for leaderboard.md and .html")
-    d = sub.add_parser("digests", help="generate a suite's data and rewrite its digests file")
+    rep.set_defaults(func=run, step=_report)
+    d = verbs.add_parser("digests", help="generate a suite's data and rewrite its digests file")
     d.add_argument("suite")
     d.add_argument("--out", required=True, help="where the data is generated")
     d.add_argument("--workers", type=positive_int, default=1)
-    return p
+    d.set_defaults(func=run, step=_digests)
 
 
-def main(a: argparse.Namespace) -> int:
-    args = _parser().parse_args(a.args)
-    return int(
-        {"list": _list, "run": _run, "report": _report, "digests": _digests}[args.verb](args)
-    )
+def run(args: argparse.Namespace) -> int:
+    """Run the suite verb's step (list, run, report, digests)."""
+    return int(args.step(args))
 
 
 def _list(args: argparse.Namespace) -> int:
+    from watchdog.evaluation.suite.definition import list_suites
+
     for s in list_suites():
         dets = ", ".join(s.detectors)
         print(f"{s.name}: {s.description}")
@@ -70,6 +76,8 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from failure_injectors.generate import generate_dataset  # MuJoCo: only when generating
+    from watchdog.evaluation.suite.definition import load_suite
     from watchdog.evaluation.suite.gate import gate
     from watchdog.evaluation.suite.leaderboard import summary_table, write_leaderboard
     from watchdog.evaluation.suite.results import load_results
@@ -119,6 +127,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _digests(args: argparse.Namespace) -> int:
+    from failure_injectors.generate import generate_dataset  # MuJoCo: only when generating
+    from watchdog.evaluation.suite.definition import load_suite
     from watchdog.evaluation.suite.run import write_digests
 
     f = write_digests(

@@ -23,13 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from watchdog.cli._args import Subparsers
 from watchdog.core.errors import ConfigError, DatasetError
-from watchdog.core.params import ArgumentParser
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = ArgumentParser(
-        prog="watchdog track",
+def add_parser(sub: Subparsers) -> None:
+    p = sub.add_parser(
+        "track",
+        help="track entities in a video, or compare a tracker with ground truth",
         description="Track task entities in a video (paper B.1) or compare a tracker on a dataset.",
     )
     src = p.add_mutually_exclusive_group(required=True)
@@ -78,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     # opencv
     p.add_argument("--opencv-method", default="color", choices=("color", "mil"))
     p.add_argument("--centroid", default="mask", choices=("mask", "box"))
-    return p
+    p.set_defaults(func=run)
 
 
 def _tracker_kwargs(a: argparse.Namespace) -> dict[str, Any]:
@@ -312,12 +313,6 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(a: argparse.Namespace) -> int:
-    """Entry point from ``watchdog.cli.app`` (``a.args`` holds the remaining argv)."""
-    argv = list(getattr(a, "args", []) or [])
-    if argv and argv[0] == "--":
-        argv = argv[1:]
-    ns = build_parser().parse_args(argv)
-    if ns.video:
-        return run_video(ns)
-    return run_compare(ns)
+def run(a: argparse.Namespace) -> int:
+    """``--video``: write a track file; ``--data``: the compare report."""
+    return run_video(a) if a.video else run_compare(a)

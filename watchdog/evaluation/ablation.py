@@ -1,4 +1,4 @@
-"""``watchdog ablation``: the paper's Table 3 from several benchmark runs.
+"""The paper's Table 3 from several benchmark runs (the library of ``watchdog ablation``).
 
 Table 3 (appendix A.3) reports, per task, step-level TPR, TNR, AUPR and MCC of GnnT and its
 architecture ablations (Transformer only, GNN only, MLP) as mean ± standard deviation over
@@ -9,7 +9,8 @@ pools the ``results.json`` of several runs, groups them by (task, detector) and 
   (Tables 1, 2, 4) and every other detector present, in percent, best mean per column in bold;
 - ``ablation.json``: the per-seed values and their mean and standard deviation.
 
-``watchdog report --results DIR`` renders ``ablation.md`` with the rest of DIR.
+``watchdog report --results DIR`` renders the same tables from ``ablation.json``
+(:func:`ablation_sections` of its ``cells``).
 
 TPR, TNR and MCC are at the conformal threshold of each run (§3.4), AUPR is threshold-free,
 as in the paper's Table 3. The standard deviation is the sample one (ddof = 1); a cell with a
@@ -19,7 +20,6 @@ shows the mean alone. Equal printed means are all bold.
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,10 +28,17 @@ from typing import Any
 import numpy as np
 
 from watchdog.core.errors import ConfigError, DatasetError
-from watchdog.core.params import ArgumentParser
 from watchdog.io.atomic import atomic_write_bytes, atomic_write_json, read_json
 
-__all__ = ["METRICS", "TABLE3_ROWS", "ablation_markdown", "aggregate", "load_runs", "main"]
+__all__ = [
+    "METRICS",
+    "TABLE3_ROWS",
+    "ablation_markdown",
+    "ablation_sections",
+    "aggregate",
+    "load_runs",
+    "write_ablation",
+]
 
 #: (column label, key in a record's "step" block), the four columns of Table 3.
 METRICS: tuple[tuple[str, str], ...] = (
@@ -179,9 +186,15 @@ def _seeds_line(agg: Mapping[str, Mapping[str, Mapping[str, Any]]], tasks: Seque
     return "; ".join(parts)
 
 
-def ablation_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
-    """The markdown of ``ablation.md`` (see the module docstring)."""
-    agg = aggregate(runs)
+def ablation_sections(
+    agg: Mapping[str, Mapping[str, Mapping[str, Any]]], alpha: float
+) -> tuple[str, list[tuple[str, str]]]:
+    """The caption line and the ``(heading, Markdown table)`` sections of ``ablation.md``.
+
+    Args:
+        agg: :func:`aggregate` of the runs (or the ``cells`` of ``ablation.json``).
+        alpha: The runs' α (one for all, :func:`load_runs` checks it).
+    """
     tasks = [t for t in TASK_ORDER if t in agg] + sorted(t for t in agg if t not in TASK_ORDER)
     present = sorted({d for t in tasks for d in agg[t]})
 
@@ -191,34 +204,35 @@ def ablation_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
 
     t3 = order(TABLE3_ROWS, [d for d in present if _base(d)[0] in TABLE3_ROWS])
     rest = order(OTHER_ROWS, [d for d in present if _base(d)[0] not in TABLE3_ROWS])
-    alpha = runs[0]["alpha"]
-    md = [
-        "# Ablation study",
-        "",
+    caption = (
         f"Step-level metrics in percent, mean ± std over runs (α = {alpha}; "
-        f"TPR, TNR, MCC at the conformal threshold). {_seeds_line(agg, tasks)}.",
-        "",
-    ]
+        f"TPR, TNR, MCC at the conformal threshold). {_seeds_line(agg, tasks)}."
+    )
     sections = (
         ("Spatio-temporal architecture ablation (paper Table 3)", t3, TABLE3_ROWS),
         ("Other GnnT variants and detectors (same columns)", rest, OTHER_ROWS),
     )
-    for heading, rows, labels in sections:
-        if rows:
-            md += [f"## {heading}", "", _table(agg, rows, tasks, labels), ""]
+    return caption, [
+        (heading, _table(agg, rows, tasks, labels)) for heading, rows, labels in sections if rows
+    ]
+
+
+def ablation_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
+    """The markdown of ``ablation.md`` (see the module docstring)."""
+    caption, sections = ablation_sections(aggregate(runs), runs[0]["alpha"])
+    md = ["# Ablation study", "", caption, ""]
+    for heading, table in sections:
+        md += [f"## {heading}", "", table, ""]
     return "\n".join(md)
 
 
-def main(a: argparse.Namespace) -> int:
-    p = ArgumentParser(
-        prog="watchdog ablation",
-        description="Pool benchmark runs (one per seed and task) into the paper's Table 3.",
-    )
-    p.add_argument("runs", nargs="+", help="benchmark output directories (with results.json)")
-    p.add_argument("--out", required=True, help="directory for ablation.md and ablation.json")
-    args = p.parse_args(a.args)
-    runs = load_runs(args.runs)
-    out = Path(args.out)
+def write_ablation(runs: Sequence[Mapping[str, Any]], out: Path) -> str:
+    """Write ``out/ablation.md`` and ``out/ablation.json`` of ``runs``; return the markdown.
+
+    Args:
+        runs: The benchmark results of :func:`load_runs` (each with its ``_dir``).
+        out: The output directory (created when missing).
+    """
     out.mkdir(parents=True, exist_ok=True)
     md = ablation_markdown(runs)
     atomic_write_bytes(out / "ablation.md", md.encode())
@@ -226,5 +240,4 @@ def main(a: argparse.Namespace) -> int:
         out / "ablation.json",
         {"alpha": runs[0]["alpha"], "runs": [r["_dir"] for r in runs], "cells": aggregate(runs)},
     )
-    print(md)
-    return 0
+    return md
