@@ -167,6 +167,32 @@ def test_report_renders_in_chromium(bench, tmp_path):
     assert img.shape[0] > 100 and img[..., :3].std() > 0.05  # not blank
 
 
+def test_report_is_built_from_results_json(bench, tmp_path):
+    """The page's tables are results.json's records: a results.md that disagrees with them
+    (edited, stale or deleted) changes nothing, and an edited record shows on the page."""
+    import html as html_lib
+    import re
+
+    out, results = bench
+    d = tmp_path / "copy"
+    shutil.copytree(out, d)
+    page = build_report(d).read_text()
+    md = (d / "results.md").read_text()
+    # the page has the sections of results.md, in its order
+    headings = [html_lib.unescape(h) for h in re.findall(r"<h2>(.*?)</h2>", page)]
+    assert headings[:4] == [ln[3:] for ln in md.splitlines() if ln.startswith("## ")]
+    rec = results["results"][0]
+    assert f"<td>{rec['detector']}</td><td>{rec['step']['aupr']:.3f}</td>" in page
+    (d / "results.md").write_text("## Stale\n\n| detector | AUPR |\n|---|---|\n| tpc | 0.999 |\n")
+    assert build_report(d).read_text() == page
+    (d / "results.md").unlink()
+    assert build_report(d).read_text() == page
+    edited = json.loads((d / "results.json").read_text())
+    edited["results"][0]["step"]["aupr"] = 0.4242
+    (d / "results.json").write_text(json.dumps(edited))
+    assert f"<td>{rec['detector']}</td><td>0.424</td>" in build_report(d).read_text()
+
+
 def test_monitor_equals_batch(toy_dir):
     from watchdog.formats import load_episodes
 

@@ -1,5 +1,10 @@
-"""``watchdog report --results DIR``: one static HTML page (no server) with the benchmark's
-tables, plots and annotated videos.
+"""One static HTML page (no server) with a benchmark's tables, plots and annotated videos
+(``watchdog report --results DIR``, :mod:`watchdog.cli.report`).
+
+The tables are rendered from the records of ``results.json`` by the functions that write
+``results.md`` (:func:`watchdog.evaluation.tables.benchmark_sections`), and an ablation's from
+``ablation.json`` (:func:`watchdog.evaluation.ablation.ablation_sections`); the Markdown files
+are never read, so a stale or edited ``results.md`` cannot change the page.
 
 Images and videos are referenced by relative paths inside DIR, so the folder can be copied or
 opened straight from disk. A small inline script counts images that failed to load into
@@ -8,7 +13,6 @@ opened straight from disk. A small inline script counts images that failed to lo
 
 from __future__ import annotations
 
-import argparse
 import html
 import json
 import re
@@ -16,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from watchdog.core.errors import DatasetError
-from watchdog.core.params import ArgumentParser
-from watchdog.evaluation.tables import COLUMNS
+from watchdog.evaluation.ablation import ablation_sections
+from watchdog.evaluation.tables import COLUMNS, benchmark_sections
 from watchdog.io.atomic import atomic_write_bytes, read_json
 
 _CSS = """
@@ -83,7 +87,7 @@ def _legend() -> str:
 
 
 def markdown_table_to_html(md: str) -> str:
-    """Convert the pipe tables of ``tables.py`` to HTML (header, separator, rows)."""
+    """Convert a pipe table of ``tables.py`` (header, separator, rows) to HTML."""
     rows = [r.strip() for r in md.strip().splitlines() if r.strip().startswith("|")]
     if len(rows) < 2:
         return ""
@@ -98,63 +102,78 @@ def _inline(cell: str) -> str:
     return re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", html.escape(cell))
 
 
-def _tables_from_md(md: str) -> list[tuple[str, str]]:
-    """(heading, html table) for each '## heading' followed by a pipe table."""
-    out: list[tuple[str, str]] = []
-    heading: str = ""
-    buf: list[str] = []
-    for line in [*md.splitlines(), "## end"]:
-        if line.startswith("## "):
-            if buf:
-                out.append((heading, markdown_table_to_html("\n".join(buf))))
-            heading, buf = line[3:].strip(), []
-        elif line.startswith("|"):
-            buf.append(line)
+def _sections(sections: list[tuple[str, str]]) -> list[str]:
+    """An ``<h2>`` and a table per ``(heading, table)``."""
+    out: list[str] = []
+    for heading, table in sections:
+        out += [f"<h2>{html.escape(heading)}</h2>", markdown_table_to_html(table)]
     return out
+
+
+def _benchmark(f: Path) -> tuple[dict[str, Any], list[str]]:
+    """The records of a benchmark's ``results.json`` and the page's header and tables."""
+    results = read_json(f)
+    if not isinstance(results, dict) or "results" not in results:
+        raise DatasetError(f"{f}: missing key 'results'; not a benchmark results.json")
+    parts = [
+        f"<h1>robot-watchdog benchmark: {html.escape(results.get('task', ''))}</h1>",
+        f"<p>α = {results.get('alpha')}, seed = {results.get('seed')}, model seed = "
+        f"{results.get('model_seed')}, sizes = "
+        f"{html.escape(json.dumps(results.get('sizes', {})))}</p>",
+    ]
+    return results, [*parts, *_sections(benchmark_sections(results)), _legend()]
+
+
+def _ablation(f: Path) -> list[str]:
+    """The caption and tables of an ablation's ``ablation.json`` (``watchdog ablation``)."""
+    abl = read_json(f)
+    if not isinstance(abl, dict) or not {"alpha", "cells"} <= set(abl):
+        raise DatasetError(f"{f}: missing key 'alpha' or 'cells'; not an ablation.json")
+    caption, sections = ablation_sections(abl["cells"], abl["alpha"])
+    return [f"<p>{html.escape(caption)}</p>", *_sections(sections)]
 
 
 def build_report(results_dir: Path) -> Path:
     """Write ``results_dir/report.html`` and return its path.
 
     The directory is a benchmark output (``results.json``) or an ablation output
-    (``ablation.md`` from ``watchdog ablation``); either may hold extra ``*.md`` tables.
+    (``ablation.json`` from ``watchdog ablation``), or both.
     """
     d = Path(results_dir)
-    res_file = d / "results.json"
-    results: dict[str, Any] = {}
-    if res_file.is_file():
-        results = read_json(res_file)
-    elif not (d / "ablation.md").is_file():
+    res_file, abl_file = d / "results.json", d / "ablation.json"
+    if not (res_file.is_file() or abl_file.is_file()):
         raise DatasetError(
             f"{d}: no results.json or ablation.md (run 'watchdog benchmark --out {d}' first)"
         )
-    md = (d / "results.md").read_text() if (d / "results.md").is_file() else ""
+    results: dict[str, Any] = {}
+    body = ["<h1>robot-watchdog ablation study</h1>"]
+    if res_file.is_file():
+        results, body = _benchmark(res_file)
+    if abl_file.is_file():
+        body += _ablation(abl_file)
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>robot-watchdog report: {html.escape(results.get('task', ''))}</title>",
         f"<style>{_CSS}</style></head><body>",
+        *body,
     ]
-    if results:
-        parts += [
-            f"<h1>robot-watchdog benchmark: {html.escape(results.get('task', ''))}</h1>",
-            f"<p>α = {results.get('alpha')}, seed = {results.get('seed')}, model seed = "
-            f"{results.get('model_seed')}, sizes = "
-            f"{html.escape(json.dumps(results.get('sizes', {})))}</p>",
-        ]
-    else:
-        parts.append("<h1>robot-watchdog ablation study</h1>")
-    for heading, table in _tables_from_md(md):
-        parts += [f"<h2>{html.escape(heading)}</h2>", table]
-    if results:
-        parts.append(_legend())
-    extra_md = sorted(p for p in d.glob("*.md") if p.name != "results.md")
-    for p in extra_md:
-        text = p.read_text()
-        intro = [ln for ln in text.splitlines() if ln and not ln.startswith(("#", "|"))]
-        if intro:  # the caption line of ablation.md (seeds, α)
-            parts.append(f"<p>{html.escape(intro[0])}</p>")
-        for heading, table in _tables_from_md(text):
-            parts += [f"<h2>{html.escape(heading)}</h2>", table]
+    parts += [*_plots(d), *_media(d), _CHECK, "</body></html>"]
+    out = d / "report.html"
+    atomic_write_bytes(out, "\n".join(parts).encode())
+    return out
+
+
+def _image(d: Path, p: Path) -> str:
+    rel = p.relative_to(d).as_posix()
+    return (
+        f"<figure><img src='{rel}' alt='{p.stem}'><figcaption>{html.escape(p.stem)}</figcaption>"
+        "</figure>"
+    )
+
+
+def _plots(d: Path) -> list[str]:
+    """The benchmark's figures, the calibration maxima beside the score traces."""
+    parts: list[str] = []
     figs = [p for p in _FIGURES if (d / p).is_file()]
     if figs:
         parts.append("<h2>Plots</h2><div class='grid'>")
@@ -170,22 +189,20 @@ def build_report(results_dir: Path) -> Path:
         )
         if maxima:
             parts.append(_figure("calibration_maxima.png", wide=True))
-        for t in traces:
-            rel = t.relative_to(d).as_posix()
-            parts.append(
-                f"<figure><img src='{rel}' alt='{t.stem}'><figcaption>{html.escape(t.stem)}</figcaption></figure>"
-            )
+        parts += [_image(d, t) for t in traces]
         parts.append("</div>")
+    return parts
+
+
+def _media(d: Path) -> list[str]:
+    """The localisation confusion matrices and the annotated episode videos."""
+    parts: list[str] = []
     confusions = sorted((d / "localisation").glob("*.png")) if (d / "localisation").is_dir() else []
     if confusions:  # issue #22: predicted (top entity at the first alarm) vs affected entity
         parts.append(
             "<h2>Failure localisation: predicted vs affected entity</h2><div class='grid'>"
         )
-        for c in confusions:
-            rel = c.relative_to(d).as_posix()
-            parts.append(
-                f"<figure><img src='{rel}' alt='{c.stem}'><figcaption>{html.escape(c.stem)}</figcaption></figure>"
-            )
+        parts += [_image(d, c) for c in confusions]
         parts.append("</div>")
     videos = sorted((d / "videos").glob("*.mp4")) if (d / "videos").is_dir() else []
     if videos:
@@ -195,21 +212,8 @@ def build_report(results_dir: Path) -> Path:
             poster = v.with_suffix(".png")
             ptag = f" poster='{poster.relative_to(d).as_posix()}'" if poster.is_file() else ""
             parts.append(
-                f"<figure><video controls muted src='{rel}'{ptag}></video><figcaption>{html.escape(v.stem)}</figcaption></figure>"
+                f"<figure><video controls muted src='{rel}'{ptag}></video>"
+                f"<figcaption>{html.escape(v.stem)}</figcaption></figure>"
             )
         parts.append("</div>")
-    parts += [_CHECK, "</body></html>"]
-    out = d / "report.html"
-    atomic_write_bytes(out, "\n".join(parts).encode())
-    return out
-
-
-def main(a: argparse.Namespace) -> int:
-    p = ArgumentParser(
-        prog="watchdog report", description="Build a static HTML report of a benchmark."
-    )
-    p.add_argument("--results", required=True, help="benchmark output directory")
-    args = p.parse_args(a.args)
-    out = build_report(Path(args.results))
-    print(f"report: {out}")
-    return 0
+    return parts

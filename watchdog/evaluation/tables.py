@@ -8,8 +8,10 @@ of :mod:`watchdog.evaluation.metrics`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
+
+from watchdog.evaluation.localisation import localisation_table
 
 
 class Column(NamedTuple):
@@ -207,3 +209,39 @@ def operating_table(records: Sequence[dict[str, Any]]) -> str:
         cells.append(_fmt(cell(r, _DELAY)))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def benchmark_sections(results: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """``(heading, Markdown table)`` of each table of a benchmark, from its ``results.json``.
+
+    The tables of ``results.md`` (its ``##`` sections, in order); the HTML report renders the
+    same sections from the same records. The headings name the operating point of the
+    per-detector tables: the first band and persistence of the run.
+    """
+    bands, persist = results.get("bands") or ["max"], results.get("persist") or [1]
+    k0, window = int(persist[0]), results.get("persist_window")
+    primary = f"band {bands[0]}, k={k0}" + (
+        f" of the last {window}" if window not in (None, k0) else ""
+    )
+    records = results["results"]
+    sections = [
+        (
+            "Overall (step level at the threshold; episode outcomes, false alarms, delay; "
+            f"{primary})",
+            overall_table(records),
+        ),
+        (f"Per failure mode and benign variation ({primary})", per_mode_table(records)),
+        (
+            "Failure localisation (top entity at the first alarm; end effector unranked)",
+            localisation_table(records),
+        ),
+    ]
+    if "operating_points" in results:
+        sections.append(
+            (
+                "Operating points (band, persistence k): episode detection per failure mode, "
+                "false alarms per benign variation",
+                operating_table(results["operating_points"]),
+            )
+        )
+    return sections
