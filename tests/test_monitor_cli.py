@@ -187,3 +187,18 @@ def test_wrong_task_and_uncalibrated_model_give_one_line(capsys, tmp_path, model
     assert main(["monitor", "--task", TASK, "--model", str(raw)]) == 1
     err = capsys.readouterr().err
     assert "not calibrated" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_loop_is_a_testbed_function(capsys, tmp_path, model):
+    """failure_injectors.live runs the same loop without the CLI: same summary, same lines."""
+    from failure_injectors.live import monitor_rollout
+    from watchdog.online.monitor import OnlineMonitor
+
+    cli, stdout, _ = _monitor(
+        capsys, model, tmp_path / "c.json", "--inject", "misplacement", "--seed", str(SEED)
+    )
+    det, cal = load_model(model)
+    s = monitor_rollout(OnlineMonitor(det, cal), TASK, inject="misplacement", seed=SEED)
+    assert capsys.readouterr().out == stdout  # the streamed lines, printed by the loop
+    timing = ("latency_ms_p50", "latency_ms_p99")
+    assert json.loads(json.dumps(s)) | dict.fromkeys(timing) == cli | dict.fromkeys(timing)
