@@ -438,3 +438,32 @@ def test_calibrate_bad_band_values_one_line(capsys, toy_dir, model_dir, extra, c
         line = _one_line(err)
     assert needle in line, line
     assert (model_dir / "calibration.json").read_text() == before
+
+
+def test_building_the_tree_stays_light():
+    """The whole tree is built on every call: no verb's parser may import MuJoCo or torch
+    (policy's --kind choices are read from sim_tasks only when that parser uses them)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from watchdog.cli.app import build_parser, parse_args; build_parser();"
+        "bad = [m for m in ('mujoco', 'sim_tasks', 'torch', 'failure_injectors') if m in sys.modules];"
+        "a = parse_args(['policy', 'train', '--task', 't', '--data', 'd', '--out', 'o', '--kind', 'flow']);"
+        "print(bad, a.kind, 'mujoco' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.split() == ["[]", "flow", "True"], r.stdout + r.stderr
+
+
+def test_policy_kind_choices(capsys):
+    from sim_tasks.policies import KINDS
+
+    assert _usage_error(["policy", "train", "--kind", "cnn"]) == 2
+    choices = ", ".join(map(repr, KINDS))
+    assert f"argument --kind: invalid choice: 'cnn' (choose from {choices})" in _one_line(
+        capsys.readouterr().err
+    )
+    with pytest.raises(SystemExit):
+        main(["policy", "train", "--help"])
+    assert "--kind {" + ",".join(KINDS) + "}" in capsys.readouterr().out
