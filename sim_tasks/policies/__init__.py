@@ -42,6 +42,7 @@ import numpy as np
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError
+from watchdog.core.params import PolicyRecord, PolicyStats, validate
 from watchdog.io.atomic import atomic_path, atomic_write_json
 from watchdog.io.dataset import write_split
 
@@ -225,14 +226,12 @@ class BCPolicy:
         from safetensors.torch import load_file
 
         p = Path(path)
+        f = p / "policy.json"
         try:
-            d = json.loads((p / "policy.json").read_text())
-            if d.get("schema") != SCHEMA:
+            d = json.loads(f.read_text())
+            if isinstance(d, dict) and d.get("schema") != SCHEMA:
                 raise DatasetError(f"{p}: not a robot-watchdog policy (schema {d.get('schema')!r})")
-            c = dict(d["config"])
-            c["image_size"] = tuple(c["image_size"])
-            cfg = PolicyConfig(**c)
-            stats = {k: np.asarray(v, np.float64) for k, v in d["stats"].items()}
+            cfg, stats = _read_record(f, d)
             net = _net(cfg, len(stats["x_mean"]))
             net.load_state_dict(load_file(str(p / "weights.safetensors")))
         except DatasetError:
@@ -242,6 +241,20 @@ class BCPolicy:
                 f"{p}: cannot read the policy ({type(exc).__name__}: {exc})"
             ) from None
         return cls(cfg, net, stats, d.get("record", {}))
+
+
+def _read_record(f: Path, d: Any) -> tuple[PolicyConfig, dict[str, np.ndarray]]:
+    """The config and statistics of ``policy.json`` (``f``, parsed as ``d``), their fields typed
+    by :class:`~watchdog.core.params.PolicyRecord`, ``PolicyConfig`` and
+    :class:`~watchdog.core.params.PolicyStats` (one DatasetError line naming the file and field)."""
+    d = validate(PolicyRecord, d, str(f), what="field", allow_extra=True, error=DatasetError)
+    c = validate(PolicyConfig, d["config"], f"{f} config", what="field", error=DatasetError)
+    if "image_size" in c:
+        c["image_size"] = tuple(c["image_size"])
+    stats = validate(
+        PolicyStats, d["stats"], f"{f} stats", what="field", allow_extra=True, error=DatasetError
+    )
+    return PolicyConfig(**c), {k: np.asarray(v, np.float64) for k, v in stats.items()}
 
 
 # ----------------------------------------------------------------------------- training

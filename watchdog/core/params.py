@@ -6,7 +6,9 @@ and their types are read from the code that consumes them, with ``typing.get_typ
 * a class: the parameters of its ``__init__`` (``--params`` of ``watchdog fit``, the
   ``params`` stored in ``detector.json``); required ones are those without a default;
 * a dataclass: its fields (the torch detectors' ``config`` overrides);
-* a TypedDict: its keys (:class:`ModelHeader`, :class:`CalibrationRecord`).
+* a TypedDict: its keys, the saved files (:class:`ModelHeader`, :class:`CalibrationRecord`,
+  :class:`TorchPayload`, :class:`PolicyRecord`, :class:`PolicyStats`); the keys of a
+  ``total=False`` part may be absent (``NotRequired`` is not seen under postponed annotations).
 
 Type rules (the values are JSON): an ``int`` is accepted where a ``float`` is expected, a bool
 never stands for a number unless annotated ``bool``, floats must be finite, a list stands for a
@@ -53,6 +55,50 @@ class CalibrationRecord(TypedDict):
     n: int
     rank: int
     calibration_maxima: list[float]
+
+
+class _TorchPayloadFields(TypedDict):
+    payload_version: int
+    detector: str
+    config: dict[str, Any]
+    entity_names: list[str]
+    entity_classes: list[int]
+    n_classes: int
+    t_max: int
+
+
+class TorchPayload(_TorchPayloadFields, total=False):
+    """``MODEL/model.json`` of a torch detector (:mod:`watchdog.detectors.torch_detector`).
+
+    ``config`` holds the resolved config, checked against the detector's config dataclass.
+    """
+
+    normalisation: dict[str, str]
+    history: list[dict[str, Any]]
+
+
+class _PolicyFields(TypedDict):
+    schema: str
+    config: dict[str, Any]
+    stats: dict[str, Any]
+
+
+class PolicyRecord(_PolicyFields, total=False):
+    """``policy.json`` of a behaviour-cloning policy (:mod:`sim_tasks.policies`).
+
+    ``config`` is checked against ``PolicyConfig``, ``stats`` against :class:`PolicyStats`.
+    """
+
+    record: dict[str, Any]
+
+
+class PolicyStats(TypedDict):
+    """The normalisation statistics of a policy: feature and action mean and std."""
+
+    x_mean: list[float]
+    x_std: list[float]
+    y_mean: list[float]
+    y_std: list[float]
 
 
 # ----------------------------------------------------------------------------- schemas

@@ -89,6 +89,9 @@ class Detector(Protocol):
     * ``save`` / ``load``: the model directory round trip;
     * ``name`` and the fitted ``task_``, ``entity_names_``, ``image_size_`` (what it was fitted
       on): the evaluation records, the live monitor's scene check and template.
+
+    The fitted attributes are protocol members, so a runtime ``isinstance(x, Detector)`` holds
+    for a fitted detector only; the consumers rely on static typing, not on that check.
     """
 
     name: ClassVar[str]

@@ -32,6 +32,7 @@ import json
 import math
 import os
 import time
+import typing
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -42,6 +43,7 @@ from torch import nn
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError, EntityMismatchError, WatchdogError
+from watchdog.core.params import TorchPayload, validate
 from watchdog.detectors.base import BaseDetector
 from watchdog.detectors.kernels import FRAMES, end_effector_mask, to_frame
 from watchdog.detectors.windows import WindowSet, build_windows, split_episodes
@@ -478,23 +480,8 @@ class TorchDetector(BaseDetector):
         from safetensors.torch import load_file
 
         f = directory / "model.json"
-        try:
-            meta = json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{f}: cannot read model metadata ({exc})") from None
-        if meta.get("payload_version") != PAYLOAD_VERSION:
-            raise DatasetError(
-                f"{f}: payload_version {meta.get('payload_version')!r} is not supported "
-                f"(expected {PAYLOAD_VERSION})"
-            )
-        if meta.get("detector") != self.name:
-            raise DatasetError(f"{f}: holds a {meta.get('detector')!r} model, not {self.name!r}")
-        if tuple(meta.get("entity_names", ())) != self.entity_names_:
-            raise EntityMismatchError(
-                f"{f}: entity list {meta.get('entity_names')} does not match the header's "
-                f"{list(self.entity_names_)}"
-            )
-        cfg = self._make_config(meta["config"])
+        meta = self._read_meta(f)
+        cfg = self._stored_config(f, meta["config"])
         if cfg != self.resolved_config():
             raise DatasetError(f"{f}: stored config differs from the one the params resolve to")
         self.entity_classes_ = np.asarray(meta["entity_classes"], dtype=np.int64)
@@ -515,6 +502,40 @@ class TorchDetector(BaseDetector):
             raise DatasetError(f"{directory}: weights do not fit the model ({msg})") from None
         self.model_ = model.to("cpu", torch.float32).eval()
         self._load_extra({k[6:]: v for k, v in tensors.items() if k.startswith("extra.")})
+
+    def _read_meta(self, f: Path) -> TorchPayload:
+        """``model.json``, its fields typed by :class:`~watchdog.core.params.TorchPayload`.
+
+        The payload version is checked first: a file of another version may have other fields.
+        """
+        try:
+            meta = json.loads(f.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{f}: cannot read model metadata ({exc})") from None
+        if isinstance(meta, Mapping) and meta.get("payload_version") != PAYLOAD_VERSION:
+            raise DatasetError(
+                f"{f}: payload_version {meta.get('payload_version')!r} is not supported "
+                f"(expected {PAYLOAD_VERSION})"
+            )
+        checked = validate(
+            TorchPayload, meta, str(f), what="field", allow_extra=True, error=DatasetError
+        )
+        if checked["detector"] != self.name:
+            raise DatasetError(f"{f}: holds a {checked['detector']!r} model, not {self.name!r}")
+        if tuple(checked["entity_names"]) != self.entity_names_:
+            raise EntityMismatchError(
+                f"{f}: entity list {checked['entity_names']} does not match the header's "
+                f"{list(self.entity_names_)}"
+            )
+        return typing.cast(TorchPayload, checked)
+
+    def _stored_config(self, f: Path, values: dict[str, Any]) -> Any:
+        """The config stored in ``f``, typed by the config dataclass (one line naming ``f``)."""
+        validate(self.config_cls, values, f"{f} config", what="config key", error=DatasetError)
+        try:
+            return self._make_config(values)
+        except ConfigError as exc:  # a value out of its range
+            raise DatasetError(f"{f}: stored config: {exc}") from None
 
 
 def chunks(n: int, size: int) -> Iterator[slice]:
