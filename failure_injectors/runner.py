@@ -185,88 +185,34 @@ def make_episode(
         InjectionError: ``check`` failed; ``err.retry`` says whether a new attempt (injector
             params) or a new scene seed is needed.
     """
-    if perception is None:
-        perception = "mask" if (render or video_path is not None) else "projection"
-    if perception not in PERCEPTIONS:
-        raise ConfigError(f"perception {perception!r}: choose one of {', '.join(PERCEPTIONS)}")
-    render = bool(render or video_path is not None or perception == "mask")
-    options = options or {}
-    failures = check_modes(task, [failure] if failure else [], "failure")
-    benigns = check_modes(task, list(benign), "benign")
-    inj_f: BaseInjector | None = (
-        make_injector(failures[0], task, **options.get(failures[0], {})) if failures else None
-    )
-    inj_b = [make_injector(b, task, **options.get(b, {})) for b in benigns]
-
+    perception, render = _perception(perception, render, video_path)
+    failures, benigns, inj_f, inj_b = _injectors(task, failure, benign, options or {})
     base = get_scene(task)
     draw = sample_injection(base, base.with_variation, seed, attempt, inj_f, inj_b)
-    plan0, scene, benign_cbs = draw.plan0, draw.scene, draw.benign_callbacks
-    benign_params, fail_params, fail_hooks = draw.benign_params, draw.fail_params, draw.fail_hooks
-
     mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
     eid = episode_id or f"{task}-{seed}-{mode}"
     kw: dict[str, Any] = {"image_size": image_size, "fps": fps, "episode_id": eid}
-    # The nominal twin. With a failure: the same scene, seed and benign variation without the
-    # failure (the onset is the departure from it). Benign only: the plain nominal episode,
-    # which the variation must leave physically bit-identical (it is visual only).
-    twin: Episode | None = None
-    twin_ok: bool | None = None
-    if inj_f is not None:
-        twin = rollout(scene, seed, step_callbacks=benign_cbs, **kw)
-        twin_ok = outcome(scene, twin, plan0)["task_success"]  # before the scene moves on
-    elif check and inj_b:
-        twin = rollout(base, seed, **kw)
+    twin, twin_ok = _roll_twin(base, draw, seed, inj_f is not None, check and bool(inj_b), kw)
     ep = rollout(
-        scene,
+        draw.scene,
         seed,
         render=render,
         video_path=video_path,
-        plan_hook=None if fail_hooks is None else fail_hooks.plan_hook,
-        step_callbacks=benign_cbs + (() if fail_hooks is None else fail_hooks.step_callbacks),
+        plan_hook=None if draw.fail_hooks is None else draw.fail_hooks.plan_hook,
+        step_callbacks=draw.benign_callbacks
+        + (() if draw.fail_hooks is None else draw.fail_hooks.step_callbacks),
         on_record=on_record,
         on_frame=on_frame,
         **kw,
     )
-    meta = dict(ep.meta)
-    changes: dict[str, Any] = {}
-    if render and perception == "projection":
-        pos, valid = _projection(scene, ep)
-        changes.update(positions=pos, valid=valid)
-        meta["positions_source"] = "projection"
-    meta["outcome"] = outcome(scene, ep, plan0)
-    meta["benign_params"] = benign_params
-    meta["perception"] = perception
+    changes, meta = _observe(draw, ep, render, perception)
     stopped = meta.get("stopped_at_frame") is not None
     onset: int | None = None
     if inj_f is not None:
         assert twin is not None
-        fields = ALL_FIELDS if perception == "projection" else PHYSICAL_FIELDS
         cmp = ep.replace(**changes) if changes else ep
-        if stopped:
-            # a safe-stopped live episode may end before the departure: take the onset from
-            # the full injected rollout (physics only), whose prefix the live episode is
-            assert fail_hooks is not None
-            full = rollout(
-                scene,
-                seed,
-                plan_hook=fail_hooks.plan_hook,
-                step_callbacks=benign_cbs + inj_f.hooks(fail_params).step_callbacks,
-                **kw,
-            )
-            if first_difference(cmp, full.prefix(cmp.T), PHYSICAL_FIELDS) is not None:
-                raise RuntimeError(f"{eid}: the live rollout is not a prefix of the full one")
-            onset = first_difference(full, twin, ALL_FIELDS)
-        else:
-            onset = first_difference(cmp, twin, fields)
-        meta["injection"] = {
-            "kind": inj_f.name,
-            "onset_step": onset,
-            "affected": _affected(inj_f, fail_params, ep.entity_names, eid),
-            "params": fail_params,
-            "attempt": int(attempt),
-            "seed": int(seed),
-            "options": {k: list(v) if isinstance(v, tuple) else v for k, v in inj_f.config.items()},
-        }
+        onset = _onset(draw, inj_f, cmp, twin, perception, stopped, seed, kw)
+        meta["injection"] = _injection_meta(inj_f, draw.fail_params, onset, ep, attempt, seed, eid)
         if onset is None or (onset >= ep.T and not stopped):
             raise InjectionError(
                 f"{eid}: {inj_f.name} injection (attempt {attempt}) did not change the rollout",
@@ -275,16 +221,148 @@ def make_episode(
             )
     else:
         meta["injection"] = None
+    out = _labelled(ep, changes, meta, benigns, failures, onset)
+    if check and not stopped:
+        _verify(out, twin, inj_f, draw.fail_params, inj_b, draw.benign_params, twin_ok)
+    return out
+
+
+def _perception(
+    perception: str | None, render: bool, video_path: str | os.PathLike[str] | None
+) -> tuple[str, bool]:
+    """The perception (default: mask when rendering) and whether to render (a video or mask
+    perception needs frames)."""
+    if perception is None:
+        perception = "mask" if (render or video_path is not None) else "projection"
+    if perception not in PERCEPTIONS:
+        raise ConfigError(f"perception {perception!r}: choose one of {', '.join(PERCEPTIONS)}")
+    return perception, bool(render or video_path is not None or perception == "mask")
+
+
+def _injectors(
+    task: str,
+    failure: str | None,
+    benign: Sequence[str],
+    options: Mapping[str, Mapping[str, Any]],
+) -> tuple[list[str], list[str], BaseInjector | None, list[BaseInjector]]:
+    """The checked failure and benign mode names and their injectors (with their options)."""
+    failures = check_modes(task, [failure] if failure else [], "failure")
+    benigns = check_modes(task, list(benign), "benign")
+    inj_f: BaseInjector | None = (
+        make_injector(failures[0], task, **options.get(failures[0], {})) if failures else None
+    )
+    inj_b = [make_injector(b, task, **options.get(b, {})) for b in benigns]
+    return failures, benigns, inj_f, inj_b
+
+
+def _roll_twin(
+    base: Scene,
+    draw: InjectionDraw,
+    seed: int,
+    injected: bool,
+    benign_check: bool,
+    kw: Mapping[str, Any],
+) -> tuple[Episode | None, bool | None]:
+    """The nominal twin and (with a failure) whether it succeeds at its task.
+
+    With a failure: the same scene, seed and benign variation without the failure (the onset
+    is the departure from it). Benign only (and checked): the plain nominal episode, which the
+    variation must leave physically bit-identical (it is visual only). Otherwise no twin.
+    """
+    if injected:
+        twin = rollout(draw.scene, seed, step_callbacks=draw.benign_callbacks, **kw)
+        # the outcome reads the scene's final state: before the scene moves on
+        return twin, outcome(draw.scene, twin, draw.plan0)["task_success"]
+    if benign_check:
+        return rollout(base, seed, **kw), None
+    return None, None
+
+
+def _observe(
+    draw: InjectionDraw, ep: Episode, render: bool, perception: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The episode's changes (projected positions, with projection perception on a rendered
+    rollout) and its meta with the task outcome, benign params and perception; both read the
+    scene's state right after the rollout."""
+    meta = dict(ep.meta)
+    changes: dict[str, Any] = {}
+    if render and perception == "projection":
+        pos, valid = _projection(draw.scene, ep)
+        changes.update(positions=pos, valid=valid)
+        meta["positions_source"] = "projection"
+    meta["outcome"] = outcome(draw.scene, ep, draw.plan0)
+    meta["benign_params"] = draw.benign_params
+    meta["perception"] = perception
+    return changes, meta
+
+
+def _onset(
+    draw: InjectionDraw,
+    inj_f: BaseInjector,
+    cmp: Episode,
+    twin: Episode,
+    perception: str,
+    stopped: bool,
+    seed: int,
+    kw: Mapping[str, Any],
+) -> int | None:
+    """The failure's onset: the first step at which ``cmp`` (the injected episode as labelled)
+    departs from the nominal twin (None: never)."""
+    if not stopped:
+        fields = ALL_FIELDS if perception == "projection" else PHYSICAL_FIELDS
+        return first_difference(cmp, twin, fields)
+    # a safe-stopped live episode may end before the departure: take the onset from
+    # the full injected rollout (physics only), whose prefix the live episode is
+    assert draw.fail_hooks is not None
+    full = rollout(
+        draw.scene,
+        seed,
+        plan_hook=draw.fail_hooks.plan_hook,
+        step_callbacks=draw.benign_callbacks + inj_f.hooks(draw.fail_params).step_callbacks,
+        **kw,
+    )
+    if first_difference(cmp, full.prefix(cmp.T), PHYSICAL_FIELDS) is not None:
+        raise RuntimeError(f"{kw['episode_id']}: the live rollout is not a prefix of the full one")
+    return first_difference(full, twin, ALL_FIELDS)
+
+
+def _injection_meta(
+    inj_f: BaseInjector,
+    params: dict[str, Any],
+    onset: int | None,
+    ep: Episode,
+    attempt: int,
+    seed: int,
+    eid: str,
+) -> dict[str, Any]:
+    """``meta["injection"]``: kind, onset, affected entities, params, attempt, seed, options."""
+    return {
+        "kind": inj_f.name,
+        "onset_step": onset,
+        "affected": _affected(inj_f, params, ep.entity_names, eid),
+        "params": params,
+        "attempt": int(attempt),
+        "seed": int(seed),
+        "options": {k: list(v) if isinstance(v, tuple) else v for k, v in inj_f.config.items()},
+    }
+
+
+def _labelled(
+    ep: Episode,
+    changes: dict[str, Any],
+    meta: dict[str, Any],
+    benigns: Sequence[str],
+    failures: Sequence[str],
+    onset: int | None,
+) -> Episode:
+    """The returned episode: ``changes``, its meta and benign variations, and labels 1 from
+    the onset on (none when it stopped before the onset)."""
     changes["meta"] = meta
     changes["benign"] = tuple(benigns)
     if onset is not None and onset < ep.T:
         labels = (np.arange(ep.T) >= onset).astype(np.int8)
         changes.update(failure=failures[0], onset_step=onset, labels=labels)
-    out = ep.replace(**changes)
-
-    if check and not stopped:
-        _verify(out, twin, inj_f, fail_params, inj_b, benign_params, twin_ok)
-    return out
+    return ep.replace(**changes)
 
 
 def _affected(
