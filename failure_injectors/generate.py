@@ -248,21 +248,16 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
             truth: GroundTruth | None = None
             if cfg.render:
                 ep, video, truth = _render(job, cfg, seed, attempt, ep, kw)
-            meta = dict(ep.meta)
-            meta["generation"] = {
+            generation = {
                 "job": job.key(),
                 "config": cfg.digest(),
                 "attempts": attempts,
                 "attempt": attempt,
                 "rerolls": reroll,
                 "reasons": reasons,
-                "video_sha256": None if video is None else hashlib.sha256(video).hexdigest(),
             }
-            if video is not None:
-                meta["video"] = f"videos/{job.split}/{job.episode_id}.mp4"
-            ep = ep.replace(meta=meta)
             return {
-                "episode": ep,
+                "episode": _with_generation(ep, job, generation, video),
                 "video": video,
                 "truth": truth,
                 "attempts": attempts,
@@ -274,6 +269,21 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
         f"{job.episode_id}: no correctly labelled {job.mode} episode after {attempts} attempts "
         f"(last reasons: {'; '.join(reasons[-3:])})"
     )
+
+
+def _with_generation(
+    ep: Episode, job: Job, generation: dict[str, Any], video: bytes | None
+) -> Episode:
+    """``ep`` with ``meta["generation"]`` (how it was made, and its video's sha256) and, with a
+    video, ``meta["video"]``: the mp4's path relative to the dataset directory."""
+    meta = dict(ep.meta)
+    meta["generation"] = {
+        **generation,
+        "video_sha256": None if video is None else hashlib.sha256(video).hexdigest(),
+    }
+    if video is not None:
+        meta["video"] = f"videos/{job.split}/{job.episode_id}.mp4"
+    return ep.replace(meta=meta)
 
 
 def _render(
@@ -664,9 +674,63 @@ def generate_dataset(
         ConfigError: impossible counts, workers < 1, bad executor or perception, an existing
             output directory without ``resume`` / ``overwrite``, or resume with other settings.
     """
+    t_start = time.perf_counter()
+    cfg, fail_modes, ben_modes, notes = _config(
+        task, seed, n_train, n_calib, n_test_per_mode, workers, executor, perception, video,
+        failures, benign, injector_options, image_size, fps,
+    )  # fmt: skip
+    for n in notes:
+        warnings.warn(n, UserWarning, stacklevel=2)
+    out = Path(out)
+    work, reuse = _prepare_out(out, cfg, resume, overwrite)
+    jobs = plan_jobs(int(n_train), int(n_calib), int(n_test_per_mode), fail_modes, ben_modes)
+    base = {
+        "task": task,
+        "out": str(out),
+        "seed": int(seed),
+        "splits": {s: sum(j.split == s for j in jobs) for s in SPLITS},
+        "modes": dict(Counter(j.mode for j in jobs if j.split == "test")),
+        "failures": fail_modes,
+        "benign": ben_modes,
+        "perception": cfg.perception,
+        "video": bool(video),
+        "workers": int(workers),
+        "executor": executor,
+        "episodes": len(jobs),
+        "manifest": str(out / "manifest.json"),
+        "warnings": notes,
+    }
+    if reuse is not None and _is_complete(out, cfg, reuse, jobs):  # nothing to do
+        return base | _run_summary(reuse["resampling"], 0, len(jobs), t_start, 0.0)
+    done = _stage(out, work, cfg, jobs, reuse is not None)
+    pending = [j for i, j in enumerate(jobs) if i not in done]
+    gen_seconds = _execute(jobs, pending, done, cfg, work, executor, int(workers), progress)
+    stats = _assemble(out, work, jobs, done, cfg, base)
+    shutil.rmtree(work, ignore_errors=True)
+    rate = len(pending) / gen_seconds if pending and gen_seconds > 0 else 0.0
+    return base | _run_summary(stats, len(pending), len(jobs) - len(pending), t_start, rate)
+
+
+def _config(
+    task: str,
+    seed: int,
+    n_train: int,
+    n_calib: int,
+    n_test_per_mode: int,
+    workers: int,
+    executor: str,
+    perception: str | None,
+    video: bool,
+    failures: Sequence[str] | None,
+    benign: Sequence[str] | None,
+    injector_options: Mapping[str, Mapping[str, Any]] | None,
+    image_size: tuple[int, int],
+    fps: float | None,
+) -> tuple[GenConfig, list[str], list[str], list[str]]:
+    """Check every argument (one clear error each) before anything is written; return the
+    config, the failure and benign modes, and the warnings to give (:func:`_check_counts`)."""
     from failure_injectors import PERCEPTIONS, TASKS
 
-    t_start = time.perf_counter()
     if task not in TASKS:
         raise UnknownNameError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -689,50 +753,27 @@ def generate_dataset(
         for name, opts in options.items():
             make_injector(name, task, **opts)  # validate names and options up front
     cfg = GenConfig(task, int(seed), perception, bool(video), tuple(image_size), fps, options)  # type: ignore[arg-type]
-    for n in notes:
-        warnings.warn(n, UserWarning, stacklevel=2)
+    return cfg, fail_modes, ben_modes, notes
 
-    out = Path(out)
-    work, reuse = _prepare_out(out, cfg, resume, overwrite)
-    jobs = plan_jobs(int(n_train), int(n_calib), int(n_test_per_mode), fail_modes, ben_modes)
-    base = {
-        "task": task,
-        "out": str(out),
-        "seed": int(seed),
-        "splits": {s: sum(j.split == s for j in jobs) for s in SPLITS},
-        "modes": dict(Counter(j.mode for j in jobs if j.split == "test")),
-        "failures": fail_modes,
-        "benign": ben_modes,
-        "perception": perception,
-        "video": bool(video),
-        "workers": int(workers),
-        "executor": executor,
-        "episodes": len(jobs),
-        "manifest": str(out / "manifest.json"),
-        "warnings": notes,
-    }
-    if (
-        reuse is not None
-        and [(r["split"], r["episode_id"]) for r in reuse["episodes"]]
-        == [(j.split, j.episode_id) for j in jobs]
-        and _has_truth(out, cfg)
-    ):  # resume of a complete dataset with the same jobs: nothing to do
-        stats = reuse["resampling"]
-        return base | {
-            "generated": 0,
-            "reused": len(jobs),
-            "attempts": stats["attempts"],
-            "resampled": stats["resampled"],
-            "resample_rate": stats["rate"],
-            "resampling": stats["per_mode"],
-            "seconds": time.perf_counter() - t_start,
-            "episodes_per_s": 0.0,
-        }
+
+def _is_complete(out: Path, cfg: GenConfig, reuse: Mapping[str, Any], jobs: Sequence[Job]) -> bool:
+    """Whether the complete dataset in ``out`` (manifest ``reuse``, same settings) holds exactly
+    ``jobs``, with the ground truth ``cfg`` asks for (resume then has nothing to do)."""
+    return [(r["split"], r["episode_id"]) for r in reuse["episodes"]] == [
+        (j.split, j.episode_id) for j in jobs
+    ] and _has_truth(out, cfg)
+
+
+def _stage(
+    out: Path, work: Path, cfg: GenConfig, jobs: Sequence[Job], reuse: bool
+) -> dict[int, Done]:
+    """Create the work directory with the config, and collect the episodes already done:
+    complete shards of an interrupted run, else (``reuse``) the episodes of a complete dataset
+    with the same settings but other counts or modes. Returns position in jobs -> done."""
     out.mkdir(parents=True, exist_ok=True)
     work.mkdir(parents=True, exist_ok=True)
     atomic_write_json(work / "config.json", cfg.to_json())
-    # a complete dataset with the same settings but other counts or modes: keep its episodes
-    previous = _load_previous(out, cfg) if reuse is not None else {}
+    previous = _load_previous(out, cfg) if reuse else {}
     done: dict[int, Done] = {}  # position in jobs -> episode and ground truth
     for i, job in enumerate(jobs):
         got = _load_shard(_shard_path(work, job), job, cfg, work, out)
@@ -740,13 +781,31 @@ def generate_dataset(
             got = _accept(previous[job.episode_id], job, cfg, work, out)
         if got is not None:
             done[i] = got
-    pending = [j for i, j in enumerate(jobs) if i not in done]
+    return done
+
+
+def _execute(
+    jobs: Sequence[Job],
+    pending: Sequence[Job],
+    done: dict[int, Done],
+    cfg: GenConfig,
+    work: Path,
+    executor: str,
+    workers: int,
+    progress: bool,
+) -> float:
+    """Run the ``pending`` jobs on the executor; each result is staged (video, then shard) and
+    added to ``done`` as it arrives. Returns the seconds it took."""
     position = {(j.split, j.index): i for i, j in enumerate(jobs)}
 
     from tqdm.auto import tqdm
 
     bar = tqdm(
-        total=len(jobs), initial=len(done), desc=f"generate {task}", unit="ep", disable=not progress
+        total=len(jobs),
+        initial=len(done),
+        desc=f"generate {cfg.task}",
+        unit="ep",
+        disable=not progress,
     )
     t_gen = time.perf_counter()
 
@@ -759,26 +818,29 @@ def generate_dataset(
         if not pending:
             pass
         elif executor == "ray":
-            _run_ray(pending, cfg, int(workers), on_result)
+            _run_ray(pending, cfg, workers, on_result)
         elif workers == 1 or len(pending) == 1:
             _run_serial(pending, cfg, on_result)
         else:
-            _run_pool(pending, cfg, int(workers), on_result)
+            _run_pool(pending, cfg, workers, on_result)
     finally:
         bar.close()
-    gen_seconds = time.perf_counter() - t_gen
+    return time.perf_counter() - t_gen
 
-    stats = _assemble(out, work, jobs, done, cfg, base)
-    shutil.rmtree(work, ignore_errors=True)
-    return base | {
-        "generated": len(pending),
-        "reused": len(jobs) - len(pending),
+
+def _run_summary(
+    stats: Mapping[str, Any], generated: int, reused: int, t_start: float, rate: float
+) -> dict[str, Any]:
+    """The summary's counts of this run and its resampling statistics (:func:`_resampling`)."""
+    return {
+        "generated": generated,
+        "reused": reused,
         "attempts": stats["attempts"],
         "resampled": stats["resampled"],
         "resample_rate": stats["rate"],
         "resampling": stats["per_mode"],
         "seconds": time.perf_counter() - t_start,
-        "episodes_per_s": len(pending) / gen_seconds if pending and gen_seconds > 0 else 0.0,
+        "episodes_per_s": rate,
     }
 
 
