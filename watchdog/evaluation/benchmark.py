@@ -256,13 +256,7 @@ def run_benchmark(
     (``calibration_peaks``). A generated dataset's calibration split defaults to
     :func:`~watchdog.evaluation.pipeline.recommended_calibration_size` (at least 30) for ``alpha``.
     """
-    if not detectors:
-        raise ConfigError("--detectors is empty")
-    points = _points(bands, persist)
-    if not points:
-        raise ConfigError("--bands and --persist must each name at least one value")
-    for band, k in points:  # one line for a bad rule, before any data is generated
-        check_rule(alpha, band, k, persist_window)
+    points = _check_points(detectors, alpha, bands, persist, persist_window)
     sizes = {
         "train": 100,
         "calib": max(30, recommended_calibration_size(alpha)),
@@ -272,78 +266,153 @@ def run_benchmark(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data_dir = _ensure_data(task, data, out, seed, sizes, video, workers, generate)
-    train, calib, test = (load_episodes(data_dir, s) for s in ("train", "calib", "test"))
-    if train[0].task != task:
-        raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
-    records, all_scores, fitted, op_records = [], {}, {}, []
-    statistics: dict[str, list[np.ndarray]] = {}  # the primary rule's W per test episode
-    sweeps: dict[str, dict[str, Any]] = {}
-    peaks: dict[str, dict[str, Any]] = {}
+    train, calib, test = _load_splits(data_dir, task)
+    study = _Study()
     for spec in detectors:
-        det, cals, recs, scores = _fit_eval(
-            spec,
-            train,
-            calib,
-            test,
-            alpha,
-            out / "models",
-            model_seed,
-            points,
-            persist_window,
-            n_folds,
-        )
-        record = recs[0]
-        fitted[record["detector"]] = det
-        records.append(record)
-        op_records += recs
-        all_scores[record["detector"]] = scores
-        for cal, rec in zip(cals, recs, strict=True):
-            key = point_label(rec)
-            sweeps.setdefault(rec["detector"], {})[key] = alpha_sweep(cal, test, scores, alphas)
-            peaks.setdefault(rec["detector"], {})[key] = {
-                "threshold": rec["threshold"],
-                "band": cal.band,
-                "persist": int(cal.persist),
-                "episodes": calibration_peaks(cal, calib),
-            }
-        stats = [cals[0].statistic(sc, ep.fps) for ep, sc in zip(test, scores, strict=True)]
-        statistics[record["detector"]] = stats
-        write_scores(
-            out / "scores" / f"{_stem(record['detector'])}.npz",
-            test,
-            scores,
-            np.inf if record["threshold"] is None else record["threshold"],
-            [w > cals[0].threshold_ for w in stats],  # = alarms(cals[0], ...), W already known
-        )
-
+        study.add(
+            spec, train, calib, test, alpha, out, model_seed, points, persist_window, n_folds,
+            alphas,
+        )  # fmt: skip
     results: dict[str, Any] = {
         "task": task,
         "seed": seed,
         "model_seed": model_seed,
         "alpha": alpha,
         "data": str(data_dir),
-        "sizes": {
-            "train": len(train),
-            "calib": len(calib),
-            "test": len(test),
-            "test_per_mode": {
-                m: sum(ep.failure == m or (m in ep.benign) for ep in test)
-                for m in sorted({ep.failure for ep in test} | {b for ep in test for b in ep.benign})
-            },
-        },
-        "results": records,
+        "sizes": _sizes_block(train, calib, test),
+        "results": study.records,
         "bands": list(bands),
         "persist": [int(k) for k in persist],
         "persist_window": persist_window,
-        "operating_points": op_records,
-        "alpha_sweep": sweeps,
-        "calibration_peaks": peaks,
+        "operating_points": study.op_records,
+        "alpha_sweep": study.sweeps,
+        "calibration_peaks": study.peaks,
     }
     if train_sizes:
         results["few_shot"] = _few_shot(
             detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed
         )
     results = jsonable(results)
+    _write_tables(out, results, task, alpha, seed, bands, persist, persist_window)
+    _write_figures(out, results, test, study, alpha, bool(train_sizes))
+    return results
+
+
+def _check_points(
+    detectors: Sequence[str],
+    alpha: float,
+    bands: Sequence[str],
+    persist: Sequence[int],
+    persist_window: int | None,
+) -> list[tuple[str, int]]:
+    """The operating points ``band × persist``, each rule checked (one line for a bad rule,
+    before any data is generated)."""
+    if not detectors:
+        raise ConfigError("--detectors is empty")
+    points = _points(bands, persist)
+    if not points:
+        raise ConfigError("--bands and --persist must each name at least one value")
+    for band, k in points:
+        check_rule(alpha, band, k, persist_window)
+    return points
+
+
+def _load_splits(data_dir: Path, task: str) -> tuple[list[Episode], list[Episode], list[Episode]]:
+    """The train, calib and test splits of ``data_dir``, checked to be of ``task``."""
+    train, calib, test = (load_episodes(data_dir, s) for s in ("train", "calib", "test"))
+    if train[0].task != task:
+        raise DatasetError(f"{data_dir}: holds task {train[0].task!r}, not {task!r}")
+    return train, calib, test
+
+
+class _Study:
+    """What the detectors' runs gather: their rows, scores and fitted models, every operating
+    point's record, α sweep and calibration peaks, and the primary rule's statistic W."""
+
+    def __init__(self) -> None:
+        self.records: list[dict[str, Any]] = []  # the primary point's row per detector
+        self.op_records: list[dict[str, Any]] = []  # every operating point's row
+        self.all_scores: dict[str, list[np.ndarray]] = {}
+        self.fitted: dict[str, Any] = {}
+        self.statistics: dict[str, list[np.ndarray]] = {}  # the primary rule's W per test episode
+        self.sweeps: dict[str, dict[str, Any]] = {}
+        self.peaks: dict[str, dict[str, Any]] = {}
+
+    def add(
+        self,
+        spec: str,
+        train: list[Episode],
+        calib: list[Episode],
+        test: list[Episode],
+        alpha: float,
+        out: Path,
+        model_seed: int | None,
+        points: Sequence[tuple[str, int]],
+        persist_window: int | None,
+        n_folds: int,
+        alphas: Sequence[float],
+    ) -> None:
+        """Fit, score and evaluate one detector (:func:`_fit_eval`, model saved under
+        ``out/models``), sweep α and collect the calibration peaks at every point, and write
+        its test scores and primary-rule alarms (``out/scores``)."""
+        det, cals, recs, scores = _fit_eval(
+            spec, train, calib, test, alpha, out / "models", model_seed, points,
+            persist_window, n_folds,
+        )  # fmt: skip
+        record = recs[0]
+        name = record["detector"]
+        self.fitted[name] = det
+        self.records.append(record)
+        self.op_records += recs
+        self.all_scores[name] = scores
+        for cal, rec in zip(cals, recs, strict=True):
+            key = point_label(rec)
+            self.sweeps.setdefault(rec["detector"], {})[key] = alpha_sweep(
+                cal, test, scores, alphas
+            )
+            self.peaks.setdefault(rec["detector"], {})[key] = {
+                "threshold": rec["threshold"],
+                "band": cal.band,
+                "persist": int(cal.persist),
+                "episodes": calibration_peaks(cal, calib),
+            }
+        stats = [cals[0].statistic(sc, ep.fps) for ep, sc in zip(test, scores, strict=True)]
+        self.statistics[name] = stats
+        write_scores(
+            out / "scores" / f"{_stem(name)}.npz",
+            test,
+            scores,
+            np.inf if record["threshold"] is None else record["threshold"],
+            [w > cals[0].threshold_ for w in stats],  # = alarms(cals[0], ...), W already known
+        )
+
+
+def _sizes_block(
+    train: Sequence[Episode], calib: Sequence[Episode], test: Sequence[Episode]
+) -> dict[str, Any]:
+    """``results["sizes"]``: episodes per split and test episodes per failure mode / variation."""
+    modes = sorted({ep.failure for ep in test} | {b for ep in test for b in ep.benign})
+    return {
+        "train": len(train),
+        "calib": len(calib),
+        "test": len(test),
+        "test_per_mode": {
+            m: sum(ep.failure == m or (m in ep.benign) for ep in test) for m in modes
+        },
+    }
+
+
+def _write_tables(
+    out: Path,
+    results: dict[str, Any],
+    task: str,
+    alpha: float,
+    seed: int,
+    bands: Sequence[str],
+    persist: Sequence[int],
+    persist_window: int | None,
+) -> None:
+    """``results.json``, ``results.csv`` and ``results.md``."""
     atomic_write_json(out / "results.json", results)
     atomic_write_bytes(out / "results.csv", _csv_rows(results["results"]).encode())
     k0 = int(persist[0])
@@ -380,17 +449,28 @@ def run_benchmark(
         "",
     ]
     atomic_write_bytes(out / "results.md", "\n".join(md).encode())
+
+
+def _write_figures(
+    out: Path,
+    results: dict[str, Any],
+    test: list[Episode],
+    study: _Study,
+    alpha: float,
+    few_shot: bool,
+) -> None:
+    """Localisation confusions, PR curves, bars, outcomes and traces, calibration maxima, α
+    sweep, the annotated videos and (with ``few_shot``) the few-shot curve."""
     confusion_plots(out / "localisation", results["results"])
-    _plots(out, results["results"], test, all_scores, alpha, statistics)
+    _plots(out, results["results"], test, study.all_scores, alpha, study.statistics)
     plots.calibration_maxima(out / "calibration_maxima.png", results["calibration_peaks"])
     plots.alpha_sweep(out / "alpha_sweep.png", results["alpha_sweep"], alpha)
-    _videos(out, results["results"], test, statistics, fitted)
-    if train_sizes:
+    _videos(out, results["results"], test, study.statistics, study.fitted)
+    if few_shot:
         plots.few_shot_curve(
             out / "few_shot.png",
             {k: {int(s): v for s, v in d.items()} for k, d in results["few_shot"].items()},
         )
-    return results
 
 
 def _few_shot(
