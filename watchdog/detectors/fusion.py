@@ -59,6 +59,7 @@ import numpy as np
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 from watchdog.detectors.base import BaseDetector, Detector, StreamScorer, stream_entity_scores
+from watchdog.detectors.registry import DETECTOR_MODULES, load_detector, make_detector
 
 COMBINES = ("max", "sum")
 Combine = Literal["max", "sum"]
@@ -68,8 +69,6 @@ FUSION_NAME = "fuse"
 # ---------------------------------------------------------------------------- spec parsing
 def parse_member(spec: str) -> tuple[str, str | None]:
     """``"name"`` or ``"name:preset"`` -> (name, preset); unknown names raise one line."""
-    from watchdog.detectors.registry import DETECTOR_MODULES
-
     if not isinstance(spec, str) or not spec.strip():
         raise ConfigError(f"fuse: a member must be a detector name, got {spec!r}")
     name, _, preset = spec.strip().partition(":")
@@ -112,8 +111,6 @@ def parse_detector_spec(spec: str) -> tuple[str, str | None]:
 
 
 def _make_member(spec: str, params: dict[str, Any] | None) -> Detector:
-    from watchdog.detectors.registry import make_detector
-
     name, preset = parse_member(spec)
     return make_detector(name, preset=preset, **(params or {}))
 
@@ -373,8 +370,6 @@ class FusionDetector(BaseDetector):
             m.save(directory / f"member_{i}")
 
     def _read_payload(self, directory: Path) -> None:
-        from watchdog.detectors.registry import load_detector
-
         super()._read_payload(directory)
         specs = self._validate()
         members: list[Detector] = []

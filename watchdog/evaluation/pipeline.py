@@ -16,6 +16,7 @@ from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError, WatchdogError
 from watchdog.core.params import CalibrationRecord, validate
 from watchdog.detectors.base import Detector
+from watchdog.detectors.fusion import reference_scores
 from watchdog.detectors.registry import load_detector
 from watchdog.evaluation.localisation import evaluate_localisation
 from watchdog.evaluation.metrics import episode_metrics, evaluate_scores
@@ -93,8 +94,6 @@ def reference_traces(
     band follows the episode, i.e. the power. ``calibration`` (the calibration episodes, when
     given) is checked to share no episode with ``train``: a shared one would void the bound.
     """
-    from watchdog.detectors.fusion import reference_scores
-
     train = list(train)
     if calibration is not None:
         shared = sorted({ep.episode_id for ep in train} & {ep.episode_id for ep in calibration})

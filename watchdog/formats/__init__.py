@@ -24,6 +24,7 @@ from typing import Any
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import DatasetError, UnknownNameError
+from watchdog.formats import botfails, lerobot, native, robomimic
 from watchdog.formats._common import SPLITS, Pending, check_split, normalise_splits, resolve_splits
 from watchdog.formats.tracks import (
     TrackRequest,
@@ -32,7 +33,7 @@ from watchdog.formats.tracks import (
     set_track_provider,
     tracks_from_perception,
 )
-from watchdog.io.dataset import is_native, load_split, resolve_split
+from watchdog.io.dataset import EpisodeFile, is_native, load_split, resolve_split
 
 __all__ = [
     "FORMATS",
@@ -74,40 +75,28 @@ class Format:
 
 
 def _native_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from watchdog.formats import native
-
     return native.scan(path, task=task)
 
 
 def _native_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    from watchdog.formats import native
-
     return native.write(splits, dst, **kw)
 
 
 def _lerobot_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from watchdog.formats import lerobot
-
     return lerobot.scan(path, task=task)
 
 
 def _lerobot_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    from watchdog.formats import lerobot
-
     return lerobot.write(splits, dst, **kw)
 
 
 def _robomimic_scan(path: Path, task: str | None = None) -> list[Pending]:
-    from watchdog.formats import robomimic
-
     return robomimic.scan(path, task=task)
 
 
 def _robomimic_write(
     splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any
 ) -> dict[str, Any]:
-    from watchdog.formats import robomimic
-
     return robomimic.write(splits, dst, **kw)
 
 
@@ -152,9 +141,6 @@ def detect_format(path: PathLike) -> str:
     Raises:
         DatasetError: ``path`` does not exist or is in none of the formats.
     """
-    from watchdog.formats import botfails
-    from watchdog.io.dataset import is_native
-
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"{p}: no such dataset file or directory")
@@ -167,9 +153,8 @@ def detect_format(path: PathLike) -> str:
             f"{p}: not a dataset directory (no train/calib/test .h5, no LeRobot meta/info.json, "
             "no BotFails normal_train/ or test/)"
         )
-    from watchdog.formats.robomimic import is_robomimic_file
 
-    if is_robomimic_file(p):
+    if robomimic.is_robomimic_file(p):
         return "robomimic"
     raise DatasetError(f"{p}: not a native, LeRobot or robomimic dataset")
 
@@ -268,10 +253,7 @@ def info_manifest(path: PathLike, *, task: str | None = None) -> dict[str, Any]:
     fmt = detect_format(p)
     manifest: dict[str, Any] = {"path": str(p), "format": fmt, "splits": {}}
     if fmt == "native" and task is None:
-        from watchdog.formats.native import files
-        from watchdog.io.dataset import EpisodeFile
-
-        for split, f in files(p):
+        for split, f in native.files(p):
             with EpisodeFile(f) as ef:
                 manifest["splits"][split or f.stem] = {
                     "file": str(f),

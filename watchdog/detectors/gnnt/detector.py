@@ -79,7 +79,13 @@ from watchdog.core.errors import ConfigError
 from watchdog.core.graph import edge_set, entity_pairs
 from watchdog.detectors.gnnt.model import GnnTNet
 from watchdog.detectors.kernels import SceneFrame, end_effector_mask
-from watchdog.detectors.torch_detector import TorchDetector, TrainConfig, WindowTensors, chunks
+from watchdog.detectors.torch_detector import (
+    TorchDetector,
+    TrainConfig,
+    WindowTensors,
+    _positive,
+    chunks,
+)
 from watchdog.detectors.windows import FrameRing, progress, window_frame_index
 
 SCALE_FLOOR = 1e-4  # normalised units (≈ 0.01 px at 128 px): no division by a zero RMS
@@ -156,7 +162,6 @@ class GnnTConfig(TrainConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        from watchdog.detectors.torch_detector import _positive
 
         _positive(self, "window", "horizon", "hidden", "gat_layers", "gat_heads")
         _positive(self, "transformer_layers", "transformer_heads", "ff_mult", "flow_transforms")

@@ -32,7 +32,8 @@ import numpy as np
 from watchdog.calibration.conformal import ConformalCalibrator
 from watchdog.core.errors import ConfigError, DatasetError
 from watchdog.detectors.base import Detector
-from watchdog.evaluation.benchmark import DatasetGenerator
+from watchdog.detectors.registry import make_detector
+from watchdog.evaluation.benchmark import DatasetGenerator, parse_detector
 from watchdog.evaluation.pipeline import jsonable, score_all
 from watchdog.evaluation.suite.bootstrap import metric_reps, resample_counts, summarise
 from watchdog.evaluation.suite.definition import (
@@ -123,9 +124,6 @@ def _make(spec: DetectorSpec, model_seed: int | None) -> tuple[str, Detector]:
         label, det = spec
         det = det.clone()
     else:
-        from watchdog.detectors.registry import make_detector
-        from watchdog.evaluation.benchmark import parse_detector
-
         name, preset = parse_detector(spec)
         label, det = spec, make_detector(name, preset=preset)
     if model_seed is not None and "seed" in det.get_params():
