@@ -66,6 +66,25 @@ class _Tracks:
     source: str
 
 
+def _video_meta(videos: Mapping[str, VideoRef]) -> dict[str, dict[str, Any]]:
+    """``meta["videos"]``: camera key -> path and time range in its file."""
+    return {
+        k: {
+            "path": str(v.path),
+            "from_timestamp": v.from_timestamp,
+            "to_timestamp": v.to_timestamp,
+        }
+        for k, v in videos.items()
+    }
+
+
+def _per_step(frames: Mapping[str, np.ndarray], key: str, T: int) -> np.ndarray | None:
+    """(T, D) float64 values of a per-frame column (actions, proprioception), if present."""
+    if key not in frames:
+        return None
+    return np.asarray(frames[key], dtype=np.float64).reshape(T, -1)
+
+
 class _Source:
     """One LeRobot dataset directory: info, episode rows, task strings, cached frame tables."""
 
@@ -351,14 +370,7 @@ class _Source:
         own_meta = row.get(NS + "meta")
         meta = self._meta(row, notes, where)
         if videos:
-            meta["videos"] = {
-                k: {
-                    "path": str(v.path),
-                    "from_timestamp": v.from_timestamp,
-                    "to_timestamp": v.to_timestamp,
-                }
-                for k, v in videos.items()
-            }
+            meta["videos"] = _video_meta(videos)
         if TRACKS in frames:
             tracks = self._column_tracks(row, frames, T, where)
         else:
@@ -373,8 +385,6 @@ class _Source:
             forward_fill(tracks.positions, tracks.valid),
         )
         C = len(tracks.names)
-        actions = np.asarray(frames[ACTION], dtype=np.float64) if ACTION in frames else None
-        proprio = np.asarray(frames[STATE], dtype=np.float64) if STATE in frames else None
         seed = row.get(NS + "seed")
         benign = row.get(NS + "benign") or []
         try:
@@ -396,8 +406,8 @@ class _Source:
                 episode_id=eid,
                 meta=meta,
                 world_positions=self._world(frames, tracks.names, T),
-                actions=None if actions is None else actions.reshape(T, -1),
-                proprio=None if proprio is None else proprio.reshape(T, -1),
+                actions=_per_step(frames, ACTION, T),
+                proprio=_per_step(frames, STATE, T),
             )
         except EpisodeError as exc:
             raise DatasetError(f"{where}: {exc}") from None
