@@ -383,7 +383,7 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
     import ot
 
     from watchdog.detectors.fidel import FIDeL
-    from watchdog.io.video import read_video
+    from watchdog.io.video import read_frames
 
     with tempfile.TemporaryDirectory() as d:
         import multiprocessing as mp
@@ -409,7 +409,7 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
         ot.emd2 = counting
         try:
             for ep in tests:
-                frames = read_video(ep.video_path())  # type: ignore[arg-type]
+                frames = read_frames(ep.video_path())  # type: ignore[arg-type]
                 t0 = time.perf_counter()
                 det._extract(frames[::k])
                 feat.append((time.perf_counter() - t0) / len(frames[::k]))

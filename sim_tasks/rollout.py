@@ -45,7 +45,8 @@ from typing import Any
 import numpy as np
 
 from watchdog.core.episode import Episode, forward_fill
-from watchdog.core.errors import ConfigError
+from watchdog.core.errors import ConfigError, NotAvailableError
+from watchdog.io.video import VideoWriter
 
 from .camera import PinholeCamera
 from .controller import PhaseInfo, ScriptedController, apply_command
@@ -142,26 +143,14 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
     return r
 
 
-def _video_writer(path: str, height: int, width: int, fps: float) -> Any:
-    import mediapy
-
-    from watchdog.core.errors import NotAvailableError
-    from watchdog.io.video import ensure_ffmpeg
-
+def _video_writer(path: str, height: int, width: int, fps: float) -> VideoWriter:
+    """The episode's streaming mp4 writer (opened; the file is renamed into place at close)."""
+    # ultrafast x264: encoding runs in ffmpeg's own process and must not become the bottleneck
+    writer = VideoWriter(path, (height, width), fps, crf=18, preset="ultrafast", threads=1)
     try:
-        ensure_ffmpeg()
+        return writer.open()
     except NotAvailableError as exc:
         raise SimError(f"video_path={path!r}: {exc}") from None
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    # ultrafast x264: encoding runs in ffmpeg's own process and must not become the bottleneck
-    return mediapy.VideoWriter(
-        path,
-        shape=(height, width),
-        fps=fps,
-        codec="h264",
-        crf=18,
-        ffmpeg_args=["-preset", "ultrafast", "-threads", "1"],
-    )
 
 
 def rollout(
@@ -327,8 +316,6 @@ class Simulation:
         self.camera = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
         self._renderer = _renderer(scene, H, W, shadows) if render else None
         self._writer = _video_writer(self._video_path, H, W, fps) if self._video_path else None
-        if self._writer is not None:
-            self._writer.__enter__()
 
         self._world: list[np.ndarray] = []
         self._mask_xy: list[np.ndarray] = []
@@ -433,7 +420,7 @@ class Simulation:
             self._mask_xy.append(cent)
             self._mask_n.append(counts)
             if self._writer is not None:
-                self._writer.add_image(rgb)
+                self._writer.write(rgb)
             if self._on_frame is not None:
                 assert ent_img is not None
                 self._on_frame(len(self._world) - 1, rgb, ent_img)
@@ -453,7 +440,7 @@ class Simulation:
         """Close the video writer (idempotent)."""
         if self._writer is not None:
             writer, self._writer = self._writer, None
-            writer.__exit__(None, None, None)
+            writer.close()
 
     def episode(self) -> Episode:
         """Finish (final-state record unless safe-stopped) and return the Episode.

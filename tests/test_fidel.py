@@ -17,9 +17,9 @@ from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError
 from watchdog.detectors.base import check_detector
 from watchdog.detectors.features import HistHogExtractor, make_extractor, patch_centres
-from watchdog.detectors.fidel import FIDeL, heatmap_overlay, read_frame, write_heatmap
+from watchdog.detectors.fidel import FIDeL, heatmap_overlay, write_heatmap
 from watchdog.detectors.registry import make_detector
-from watchdog.io.video import read_video
+from watchdog.io.video import read_frame, read_frames
 
 N_FRAMES = 30
 SIZE = (96, 96)
@@ -116,7 +116,7 @@ def _write_avi(path: Path, frames: np.ndarray) -> None:
 def test_future_frames_do_not_change_past_scores(fitted, episodes, tmp_path):
     """Causality on the frames themselves (check_detector only scrambles positions)."""
     ep = episodes["held_out"][0]
-    frames = read_video(ep.video_path())
+    frames = read_frames(ep.video_path())
     changed = frames.copy()
     changed[17:] = 255 - changed[17:]
     _write_avi(tmp_path / "same.avi", frames)
@@ -197,7 +197,7 @@ def test_scoring_is_cached_per_video(fitted, episodes):
 # ------------------------------------------------------------------------------- online
 def test_push_frame_stream_equals_score(fitted, episodes):
     ep = episodes["benign"][0]
-    frames = read_video(ep.video_path())
+    frames = read_frames(ep.video_path())
     stream = fitted.stream(ep)
     online = np.array([stream.push_frame(frames[t]) for t in range(ep.T)])  # type: ignore[attr-defined]
     np.testing.assert_allclose(online, fitted.score(ep), rtol=1e-9, atol=1e-9)

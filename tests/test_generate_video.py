@@ -174,10 +174,10 @@ def test_stored_truth_matches_an_independent_replay(distractor_ds) -> None:
 def test_first_frames_are_rendered(distractor_ds) -> None:
     """Frame 0 of every mp4 is a real image, also right after a distractor episode switched
     the renderer to another model (it came out black before: another model's buffer)."""
-    from watchdog.perception.frames import read_frames
+    from watchdog.io.video import read_frames
 
     for ep in load_split(distractor_ds / "test.h5"):
-        frames, _ = read_frames(ep.video_path(), max_frames=2)
+        frames = read_frames(ep.video_path(), stop=2)
         assert abs(float(frames[0].mean()) - float(frames[1].mean())) < 5.0, ep.episode_id
 
 

@@ -498,7 +498,7 @@ def test_benchmark_writes_localisation_table_and_confusion(sim_dir, tmp_path) ->
 
 
 def test_annotated_video_rings_the_top_entity_at_the_alarm() -> None:
-    from watchdog.io.video import annotate
+    from watchdog.evaluation.video import annotate
 
     ep = _ep(("a", "b", "gripper"), "drop", ("b",), eid="v")
     pos = np.zeros((T, 3, 2))

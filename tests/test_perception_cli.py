@@ -13,8 +13,8 @@ from watchdog.core.episode import Episode
 from watchdog.core.errors import DatasetError
 from watchdog.evaluation.tracking import compare_episode
 from watchdog.io.dataset import load_split, write_split
+from watchdog.io.video import probe, read_frames
 from watchdog.perception import OracleInitialiser, OracleTracker
-from watchdog.perception.frames import read_frames
 from watchdog.perception.groundtruth import (
     GroundTruth,
     MaskRecorder,
@@ -50,9 +50,9 @@ def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, np.ndar
 
 def test_read_frames(video) -> None:
     mp4, _, ent = video
-    frames, fps = read_frames(mp4)
+    frames, fps = read_frames(mp4), probe(mp4).fps
     assert frames.shape == (*ent.shape, 3) and frames.dtype == np.uint8 and fps == pytest.approx(15)
-    assert read_frames(mp4, max_frames=5)[0].shape[0] == 5
+    assert read_frames(mp4, stop=5).shape[0] == 5
 
 
 def test_track_video_writes_episode_file(video, tmp_path, capsys) -> None:

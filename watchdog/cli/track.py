@@ -145,7 +145,7 @@ def _parse_boxes(text: str, C: int) -> tuple[np.ndarray, np.ndarray]:
 def run_video(a: argparse.Namespace) -> int:
     from watchdog.core.episode import Episode
     from watchdog.io.dataset import write_split
-    from watchdog.perception.frames import read_frames
+    from watchdog.io.video import probe, read_frames
     from watchdog.perception.initialisers.base import Initialisation, OracleInitialiser
     from watchdog.perception.initialisers.prompts import task_prompt
     from watchdog.perception.trackers import make_tracker
@@ -161,7 +161,8 @@ def run_video(a: argparse.Namespace) -> int:
         raise ConfigError(f"--out {out}: the track file must be .h5 (a native episode split)")
     prompt = task_prompt(a.task)
     names = prompt.entity_names
-    frames, vfps = read_frames(a.video, a.max_frames)
+    frames = read_frames(a.video, stop=a.max_frames)
+    vfps = probe(a.video).fps
     fps = a.fps or vfps or 30.0
     T, H, W = frames.shape[:3]
     seg: np.ndarray | None = None

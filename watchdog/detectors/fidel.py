@@ -99,9 +99,10 @@ from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError, DatasetError
 from watchdog.detectors.base import BaseDetector, StreamScorer
 from watchdog.detectors.features import FeatureExtractor, make_extractor, patch_centres
+from watchdog.io.video import count_frames, read_frame, read_frames
 
 CACHE_SIZE = 32  # videos whose features / raw costs an instance keeps
-_CHUNK = 64  # frames decoded before features are extracted
+_CHUNK = 64  # frames per feature-extraction call
 _BLOCK = 256  # candidate frames per batched cost-matrix computation
 
 SemanticFilter = Callable[[np.ndarray, np.ndarray, float, int], float]
@@ -118,51 +119,6 @@ def require_video(episode: Episode) -> Path:
             f"({episode.meta.get('video')!r}, root {episode.root!r}) is not a file"
         )
     return p
-
-
-def _decode_grid(path: Path, stride: int) -> tuple[list[np.ndarray], int]:
-    """Frames t with ``t % stride == 0`` of ``path`` as (H, W, 3) uint8 RGB, and the frame count."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise DatasetError(f"{path}: cannot open video")
-    frames: list[np.ndarray] = []
-    n = 0
-    try:
-        while True:
-            if n % stride == 0:
-                ok, bgr = cap.read()
-                if not ok:
-                    break
-                frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-            elif not cap.grab():
-                break
-            n += 1
-    finally:
-        cap.release()
-    if n == 0:
-        raise DatasetError(f"{path}: video has no readable frames")
-    return frames, n
-
-
-def read_frame(path: str | os.PathLike[str], t: int) -> np.ndarray:
-    """Frame ``t`` of a video as (H, W, 3) uint8 RGB (decoded sequentially, exact)."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise DatasetError(f"{path}: cannot open video")
-    try:
-        for _ in range(t):
-            if not cap.grab():
-                raise DatasetError(f"{path}: video has fewer than {t + 1} frames")
-        ok, bgr = cap.read()
-    finally:
-        cap.release()
-    if not ok:
-        raise DatasetError(f"{path}: video has fewer than {t + 1} frames")
-    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
 class FIDeL(BaseDetector):
@@ -285,10 +241,9 @@ class FIDeL(BaseDetector):
         if hit is not None:
             self._feat_cache.move_to_end(key)
             return key, hit[0], hit[1]
-        frames, n = _decode_grid(path, int(self.frame_stride))
-        parts = [
-            self._extract(np.stack(frames[s : s + _CHUNK])) for s in range(0, len(frames), _CHUNK)
-        ]
+        frames = read_frames(path, step=int(self.frame_stride))  # frames t % stride == 0
+        n = count_frames(path)
+        parts = [self._extract(frames[s : s + _CHUNK]) for s in range(0, len(frames), _CHUNK)]
         feats = np.concatenate(parts)
         feats.setflags(write=False)
         self._feat_cache[key] = (feats, n)

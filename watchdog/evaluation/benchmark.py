@@ -36,7 +36,6 @@ from watchdog.evaluation.pipeline import (
     jsonable,
     recommended_calibration_size,
     reference_traces,
-    save_calibration,
     score_all,
     write_scores,
 )
@@ -187,6 +186,8 @@ def _fit_eval(
         cals.append(cal)
         records.append(record)
     if models is not None:
+        from watchdog.evaluation.pipeline import save_calibration
+
         model_dir = models / _stem(records[0]["detector"])
         det.save(model_dir)
         for i, (cal, rec) in enumerate(zip(cals, records, strict=True)):
@@ -537,7 +538,8 @@ def _videos(
     fitted: dict[str, Any],
 ) -> None:
     """One annotated mp4 per failure mode (and benign variation) for the best detector."""
-    from watchdog.io.video import annotate, read_video, write_video
+    from watchdog.evaluation.video import annotate
+    from watchdog.io.video import read_frames, write_video
 
     best = max(records, key=lambda r: r["step"]["aupr"] or 0.0)
     name = best["detector"]
@@ -559,7 +561,7 @@ def _videos(
             and (best.get("band", "max"), best.get("persist", 1)) == ("max", 1)  # score scale
             else None
         )
-        frames = annotate(read_video(src), ep, all_scores[name][i], thr, ent)
+        frames = annotate(read_frames(src), ep, all_scores[name][i], thr, ent)
         write_video(out / "videos" / f"{key}.mp4", frames, fps=ep.fps)
         import matplotlib.image as mpimg
 

@@ -28,9 +28,6 @@ import numpy as np
 
 from watchdog.core.episode import NOMINAL, Episode
 from watchdog.core.errors import ConfigError, DatasetError
-from watchdog.detectors.registry import make_detector
-from watchdog.evaluation.pipeline import calibrate, evaluate
-from watchdog.io.dataset import load_split, write_split
 from watchdog.perception.groundtruth import GROUP, GroundTruth, read_ground_truth
 from watchdog.perception.trackers import make_tracker
 from watchdog.perception.tracks import Tracks, finalize
@@ -269,14 +266,14 @@ def _track_job(
     job: tuple[str, np.ndarray, np.ndarray, str, dict[str, Any], int],
 ) -> tuple[Any, ...]:
     """Worker: decode one video and track it (trackers are built once per process)."""
-    from watchdog.perception.frames import read_frames
+    from watchdog.io.video import read_frames
 
     video, boxes, present, name, kwargs, T = job
     key = json.dumps([name, kwargs], sort_keys=True, default=str)
     tracker = _WORKER_TRACKERS.get(key)
     if tracker is None:
         tracker = _WORKER_TRACKERS[key] = make_tracker(name, **kwargs)
-    frames, _ = read_frames(video)
+    frames = read_frames(video)
     if frames.shape[0] != T:
         raise DatasetError(f"{video}: {frames.shape[0]} frames, the episode has {T} steps")
     tr = tracker.track(frames, boxes, present)
@@ -370,6 +367,9 @@ def detection_quality(
 
     Returns ``{det: {"oracle": {"aupr", "max_mcc", "mcc", ...}, "tracked": {...}}}``.
     """
+    from watchdog.detectors.registry import make_detector
+    from watchdog.evaluation.pipeline import calibrate, evaluate
+
     presets = presets or {}
     out: dict[str, Any] = {}
     for name in detectors:
@@ -437,6 +437,8 @@ def compare_dataset(
         DatasetError: a split file, a video or an episode's ground truth is missing (the
             message says to regenerate with ``watchdog generate --video``).
     """
+    from watchdog.io.dataset import load_split
+
     data = Path(data_dir)
     kwargs = dict(tracker_kwargs or {})
     splits = ("train", "calib", "test") if detectors else ("test",)
@@ -466,6 +468,8 @@ def compare_dataset(
         comps.extend(c)
         modes.extend(episode_mode(e) for e in eps)
         if save_tracks is not None:
+            from watchdog.io.dataset import write_split
+
             write_split(
                 Path(save_tracks) / f"{split}.h5",
                 tracked[split],

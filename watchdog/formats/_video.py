@@ -1,4 +1,9 @@
-"""Small mp4 helpers on OpenCV (imported lazily): probe, copy or cut a span, frame statistics."""
+"""LeRobot's video spans on :mod:`watchdog.io.video`: copy a whole file or cut a span, statistics.
+
+LeRobot v3 packs several episodes into one mp4 and gives each its ``from_timestamp`` /
+``to_timestamp``; the writer stores one file per episode, so a span is cut out (decoded with the
+one reader, re-encoded with the one writer) and a whole file is copied as is.
+"""
 
 from __future__ import annotations
 
@@ -10,54 +15,16 @@ import numpy as np
 
 from watchdog.core.errors import DatasetError, NotAvailableError
 from watchdog.formats.tracks import VideoRef
-
-_CODECS = {
-    "fmp4": "mpeg4",
-    "mp4v": "mpeg4",
-    "avc1": "h264",
-    "h264": "h264",
-    "av01": "av1",
-    "hev1": "hevc",
-    "hvc1": "hevc",
-    "vp09": "vp9",
-}
+from watchdog.io.video import VideoInfo, probe, read_frames, read_frames_at, write_video
 
 
-def _cv2() -> Any:
-    try:
-        import cv2
-    except ImportError:
-        raise NotAvailableError(
-            "copying videos needs OpenCV: pip install 'robot-watchdog[sim]' (or pass --no-videos)"
-        ) from None
-    return cv2
-
-
-def probe(path: Path) -> dict[str, Any]:
-    """``{"frames", "fps", "height", "width", "codec"}`` of an mp4."""
-    cv2 = _cv2()
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise DatasetError(f"{path}: cannot open video")
-        fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("latin-1").lower()
-        return {
-            "frames": int(cap.get(cv2.CAP_PROP_FRAME_COUNT)),
-            "fps": float(cap.get(cv2.CAP_PROP_FPS)),
-            "height": int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
-            "width": int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
-            "codec": _CODECS.get(fourcc.strip("\x00 "), fourcc.strip("\x00 ") or "unknown"),
-        }
-    finally:
-        cap.release()
-
-
-def is_whole_file(ref: VideoRef, info: dict[str, Any]) -> bool:
+def is_whole_file(ref: VideoRef, info: VideoInfo) -> bool:
+    """Whether ``ref`` spans all of its file (no start offset, no end or an end at the end)."""
     if ref.from_timestamp > 1e-6:
         return False
-    if ref.to_timestamp is None or info["fps"] <= 0:
+    if ref.to_timestamp is None or info.fps <= 0:
         return True
-    return abs(ref.to_timestamp - info["frames"] / info["fps"]) <= 1.0 / info["fps"]
+    return abs(ref.to_timestamp - info.frames / info.fps) <= 1.0 / info.fps
 
 
 def export(
@@ -68,8 +35,9 @@ def export(
 
     A whole file (``from_timestamp`` 0 and no end, or an end at the file's end) is copied as is;
     a span of a longer file (LeRobot v3 packs episodes) is cut to ``n_frames`` frames from
-    ``from_timestamp`` and re-encoded (mpeg4). ``size`` (H, W) stands in when OpenCV cannot
-    read a copied file.
+    ``from_timestamp`` (frames decoded in order, exactly) and re-encoded as H.264
+    (:func:`watchdog.io.video.write_video`). ``size`` (H, W) stands in when a declared-whole
+    file cannot be read.
     """
     if not ref.path.is_file():
         raise DatasetError(f"{ref.path}: missing video file")
@@ -77,6 +45,10 @@ def export(
     declared_whole = ref.from_timestamp <= 1e-6 and ref.to_timestamp is None
     try:
         info = probe(ref.path)
+    except NotAvailableError:
+        raise NotAvailableError(
+            "copying videos needs OpenCV: pip install 'robot-watchdog[sim]' (or pass --no-videos)"
+        ) from None
     except DatasetError:
         if not declared_whole:
             raise
@@ -90,38 +62,16 @@ def export(
         }
     if is_whole_file(ref, info):
         shutil.copyfile(ref.path, dst)
-        return info
-    cv2 = _cv2()
-    start = round(ref.from_timestamp * (info["fps"] or fps))
-    cap = cv2.VideoCapture(str(ref.path))
-    out = cv2.VideoWriter(
-        str(dst), cv2.VideoWriter_fourcc(*"mp4v"), fps, (info["width"], info["height"])
-    )
-    try:
-        i = 0
-        if start > 0 and cap.set(cv2.CAP_PROP_POS_FRAMES, start):
-            i = round(cap.get(cv2.CAP_PROP_POS_FRAMES))
-            if i != start:  # inexact seek: decode from the beginning instead
-                cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-                i = 0
-        written = 0
-        while written < n_frames:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            if i >= start:
-                out.write(frame)
-                written += 1
-            i += 1
-    finally:
-        cap.release()
-        out.release()
-    if written < n_frames:
+        return info.as_dict()
+    start = round(ref.from_timestamp * (info.fps or fps))
+    frames = read_frames(ref.path, start, start + n_frames)
+    if len(frames) < n_frames:
         raise DatasetError(
-            f"{ref.path}: video has {written} frames from {ref.from_timestamp:.3f} s, the episode "
-            f"needs {n_frames}"
+            f"{ref.path}: video has {len(frames)} frames from {ref.from_timestamp:.3f} s, the "
+            f"episode needs {n_frames}"
         )
-    return probe(dst)
+    write_video(dst, frames, fps)
+    return probe(dst).as_dict()
 
 
 def frame_stats(path: Path, max_frames: int = 16) -> dict[str, np.ndarray]:
@@ -129,26 +79,12 @@ def frame_stats(path: Path, max_frames: int = 16) -> dict[str, np.ndarray]:
 
     Returns ``{"min", "max", "mean", "std"}`` each (3, 1, 1) in [0, 1] (RGB), and ``"count"`` (1,).
     """
-    cv2 = _cv2()
-    info = probe(path)
-    n = max(info["frames"], 1)
-    keep = set(np.linspace(0, n - 1, min(max_frames, n)).round().astype(int).tolist())
-    cap = cv2.VideoCapture(str(path))
-    frames: list[np.ndarray] = []
-    try:
-        i = 0
-        while len(frames) < len(keep):
-            ok, frame = cap.read()
-            if not ok:
-                break
-            if i in keep:
-                frames.append(frame[..., ::-1].astype(np.float64) / 255.0)
-            i += 1
-    finally:
-        cap.release()
-    if not frames:
+    n = max(probe(path).frames, 1)
+    keep = np.linspace(0, n - 1, min(max_frames, n)).round().astype(int)
+    frames = read_frames_at(path, keep.tolist())
+    if len(frames) == 0:
         raise DatasetError(f"{path}: no decodable frames")
-    x = np.stack(frames).reshape(-1, 3)
+    x = (frames.astype(np.float64) / 255.0).reshape(-1, 3)
     shape = (3, 1, 1)
     return {
         "min": x.min(0).reshape(shape),

@@ -1,161 +1,380 @@
-"""Video I/O (mediapy + an ffmpeg binary) and the annotated overlays of the report.
+"""The one video reader and the one video writer.
 
-mediapy shells out to ffmpeg; where none is on PATH we point it at the binary that the
-``imageio-ffmpeg`` wheel ships, so no system package is needed.
+Reading: OpenCV's bundled FFmpeg (``cv2.VideoCapture``), frames decoded in order, exactly
+(no seeking: a frame-index seek is inexact for some codecs). Writing: H.264 mp4 by the ffmpeg
+binary that the ``imageio-ffmpeg`` wheel ships, fed raw RGB through a pipe
+(``imageio_ffmpeg.write_frames``), atomically (:func:`watchdog.io.atomic.atomic_path`).
+
+Why these two (``scripts/bench_video.py``, measured 2026-12-15 on the 2-core CPU machine over the
+14 videos of three small generated datasets, 256² H.264, 243-442 frames, median of 5 repeats,
+each library at its default decoder threads; OpenCV 5.1.0, imageio-ffmpeg 0.8.2 / ffmpeg n9.0.2,
+PyAV 18.1.1; the machine was shared, so fps move by ~±30 % between runs)::
+
+    backend          decode fps  decoded = reported = written  pixels vs OpenCV
+    opencv               5045          14/14                    (reference)
+    imageio-ffmpeg       2373          14/14                    identical
+    pyav                 4605          14/14                    identical
+
+All three decode the same pixels and exact counts on our files (and on mpeg4, MJPG and odd-sized
+yuv444p H.264 files), so the choice rests on speed and on what else each brings: OpenCV and
+PyAV tie (within noise, single-threaded too), imageio-ffmpeg is half as fast (every frame
+crosses a pipe). OpenCV needs no new dependency (both extras that read video, ``sim`` and
+``perception``, already require it), its ``grab()`` skips a frame's colour conversion (FIDeL
+reads every k-th frame), and every reader the project had was OpenCV's, so FIDeL features,
+tracker outputs and scores are unchanged by construction. Encoding cannot use OpenCV (its
+bundled FFmpeg has no libx264 and no rate control) or PyAV (its own libx264 build would change
+every file's bytes): the ffmpeg binary of imageio-ffmpeg is what wrote every mp4 so far
+(through mediapy, which only wrapped the same pipe), and :class:`VideoWriter` passes it the same
+options, so the files are byte-identical to those mediapy wrote (checked on generated datasets
+and in ``tests/test_video_io.py``). The binary is always imageio-ffmpeg's, never an ``ffmpeg``
+on PATH, so the bytes do not depend on what a machine has installed.
+
+Errors are one line naming the file: missing (``video file does not exist``), not openable
+(``cannot read video``: garbage, empty, or an mp4 cut before its index), no frame, or fewer
+frames decoding than the container lists (``video is truncated``).
+
+Shapes::
+
+    frames (T, H, W, 3) uint8 RGB; one frame (H, W, 3) uint8 RGB
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
-import shutil
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from types import TracebackType
+from typing import Any
 
 import numpy as np
 
-from watchdog.core.episode import Episode
-from watchdog.core.errors import DatasetError, NotAvailableError
+from watchdog.core.errors import ConfigError, DatasetError, NotAvailableError
 from watchdog.io.atomic import atomic_path
 
+_CODECS = {
+    "fmp4": "mpeg4",
+    "mp4v": "mpeg4",
+    "avc1": "h264",
+    "h264": "h264",
+    "av01": "av1",
+    "hev1": "hevc",
+    "hvc1": "hevc",
+    "vp09": "vp9",
+}
 
-def ensure_ffmpeg() -> None:
-    import mediapy
 
-    if shutil.which("ffmpeg") is not None:
-        return
+@dataclasses.dataclass(frozen=True)
+class VideoInfo:
+    """What the container says about a video's stream.
+
+    Attributes:
+        frames: Frame count from the container's index (:func:`read_frames` checks that a whole
+            read decodes exactly this many; 0 where the container gives none).
+        fps: Frame rate (0.0 where unknown).
+        height, width: Frame size in pixels.
+        codec: ``"h264"``, ``"mpeg4"``, ``"av1"``, ... (from the stream's FourCC).
+    """
+
+    frames: int
+    fps: float
+    height: int
+    width: int
+    codec: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _cv2() -> Any:
+    try:
+        import cv2
+    except ImportError:
+        raise NotAvailableError(
+            "reading video needs OpenCV: pip install 'robot-watchdog[sim]'"
+        ) from None
+    return cv2
+
+
+def _open(path: str | os.PathLike[str]) -> tuple[Any, Path]:
+    """An opened ``cv2.VideoCapture`` of ``path``, or a one-line :class:`DatasetError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise DatasetError(f"{p}: video file does not exist")
+    cap = _cv2().VideoCapture(str(p))
+    if not cap.isOpened():
+        cap.release()
+        raise DatasetError(f"{p}: cannot read video (not a video file, or truncated)")
+    return cap, p
+
+
+def probe(path: str | os.PathLike[str]) -> VideoInfo:
+    """Frame count, rate, size and codec of a video, from its container (nothing decoded)."""
+    cv2 = _cv2()
+    cap, _ = _open(path)
+    try:
+        fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("latin-1")
+        fourcc = fourcc.lower().strip("\x00 ")
+        return VideoInfo(
+            frames=max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0),
+            fps=float(cap.get(cv2.CAP_PROP_FPS) or 0.0),
+            height=int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+            width=int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            codec=_CODECS.get(fourcc, fourcc or "unknown"),
+        )
+    finally:
+        cap.release()
+
+
+def count_frames(path: str | os.PathLike[str]) -> int:
+    """The number of frames of a video: the container's count (which :func:`read_frames` checks
+    a whole read against), or, where the container gives none, the frames that decode."""
+    listed = probe(path).frames
+    if listed > 0:
+        return listed
+    return _decode(path, lambda t: False, math.inf)[1]
+
+
+def _decode(
+    path: str | os.PathLike[str], keep: Callable[[int], bool], stop: float
+) -> tuple[list[np.ndarray], int, Path]:
+    """Decode frames ``t < stop`` in order, converting those with ``keep(t)`` to RGB.
+
+    Returns the kept frames, the number of frames decoded (``t`` reached) and the path. Frames
+    not kept are only ``grab()``-ed (decoded, not converted). Raises :class:`DatasetError` when
+    the container's index lists more frames than decode before ``stop`` (a truncated file).
+    """
+    cv2 = _cv2()
+    cap, p = _open(path)
+    frames: list[np.ndarray] = []
+    t = 0
+    try:
+        listed = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+        while t < stop:
+            if keep(t):
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+            elif not cap.grab():
+                break
+            t += 1
+    finally:
+        cap.release()
+    if t == 0 and stop > 0:
+        raise DatasetError(f"{p}: cannot read video (no frame decoded)")
+    if t < min(listed, stop):
+        raise DatasetError(f"{p}: video is truncated: {t} of its {listed} frames decode")
+    if len({f.shape for f in frames}) > 1:
+        raise DatasetError(
+            f"{p}: frames change size mid-video {sorted({f.shape for f in frames})[:2]}"
+        )
+    return frames, t, p
+
+
+def read_frames(
+    path: str | os.PathLike[str], start: int = 0, stop: int | None = None, step: int = 1
+) -> np.ndarray:
+    """Frames ``start, start + step, ... < stop`` of a video (``stop`` None: to the end).
+
+    Like a slice: a ``stop`` past the end gives the frames there are. Every frame before ``stop``
+    is decoded in order (frames outside the selection only ``grab()``-ed), and fewer decoding
+    than the container's index lists is a truncated file, not a short video.
+
+    Returns:
+        (T, H, W, 3) uint8 RGB; T is 0 when ``start`` is past the end or ``stop == start``.
+
+    Raises:
+        DatasetError: the file is missing, not a readable video, truncated, or no frame decodes.
+        ConfigError: negative ``start``, ``stop < start`` or ``step < 1``.
+    """
+    if start < 0 or step < 1 or (stop is not None and stop < start):
+        raise ConfigError(
+            f"read_frames: need 0 <= start <= stop, step >= 1 ({start}, {stop}, {step})"
+        )
+    frames, _, p = _decode(
+        path, lambda t: t >= start and (t - start) % step == 0, math.inf if stop is None else stop
+    )
+    if not frames:  # start past the end: an empty array of the video's frame size
+        info = probe(p)
+        return np.zeros((0, info.height, info.width, 3), np.uint8)
+    return np.stack(frames)
+
+
+def read_frames_at(path: str | os.PathLike[str], indices: Iterable[int]) -> np.ndarray:
+    """The frames at ``indices`` (sorted, duplicates dropped), decoded in one pass.
+
+    Returns:
+        (K, H, W, 3) uint8 RGB, K <= the number of distinct indices (those past the end are
+        left out).
+    """
+    want = sorted({int(i) for i in indices})
+    if not want or want[0] < 0:
+        raise ConfigError(f"read_frames_at: need non-negative frame indices, got {want[:3]}")
+    wanted = set(want)
+    frames, _, p = _decode(path, wanted.__contains__, want[-1] + 1)
+    if not frames:
+        info = probe(p)
+        return np.zeros((0, info.height, info.width, 3), np.uint8)
+    return np.stack(frames)
+
+
+def read_frame(path: str | os.PathLike[str], t: int) -> np.ndarray:
+    """Frame ``t`` of a video as (H, W, 3) uint8 RGB (decoded sequentially, exact)."""
+    frames, _, p = _decode(path, lambda i: i == t, t + 1)
+    if not frames:
+        raise DatasetError(f"{p}: video has fewer than {t + 1} frames")
+    return frames[0]
+
+
+def _ffmpeg() -> Any:
     try:
         import imageio_ffmpeg
     except ImportError:
         raise NotAvailableError(
-            "video needs ffmpeg on PATH or the imageio-ffmpeg package (extra 'sim')"
+            "writing video needs the imageio-ffmpeg package (extra 'sim')"
         ) from None
-    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+    return imageio_ffmpeg
 
 
-def read_video(path: str | os.PathLike[str]) -> np.ndarray:
-    """(T, H, W, 3) uint8 RGB frames, decoded with OpenCV's bundled FFmpeg.
+class VideoWriter:
+    """Streaming H.264 mp4 writer: raw RGB frames piped into ffmpeg, the file renamed into place.
 
-    (mediapy's reader parses ffmpeg's banner, which the imageio-ffmpeg binary's version breaks.)
+    Rate control: ``crf`` (with ``-vb 0``) when given, else a constant quantiser ``-qp`` 20 up to
+    640×480 and 28 above (mediapy's default, kept so existing files keep their bytes). Pixel
+    format yuv420p when both sides are even, else yuv444p. ``preset`` / ``threads`` are passed to
+    x264 as ``-preset`` / ``-threads`` when given.
+
+    Use as a context manager (or :meth:`open` / :meth:`close`): ``close`` finishes the file and
+    renames it to ``path``; leaving the ``with`` block by an exception removes the partial file.
+
+    Args:
+        path: The mp4 to write (its parent is created).
+        shape: (H, W) of every frame.
+        fps: Frame rate.
+        crf: x264 constant rate factor, or None for the constant quantiser above.
+        preset: x264 preset (e.g. ``"ultrafast"``), or None for x264's default.
+        threads: Encoder threads, or None for ffmpeg's default.
     """
-    import cv2
 
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise DatasetError(f"{path}: cannot open video")
-    frames = []
-    try:
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    finally:
-        cap.release()
-    if not frames:
-        raise DatasetError(f"{path}: video has no readable frames")
-    return np.stack(frames)
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        shape: tuple[int, int],
+        fps: float,
+        *,
+        crf: float | None = None,
+        preset: str | None = None,
+        threads: int | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.fps = fps
+        self.crf = crf
+        self.preset = preset
+        self.threads = threads
+        self._atomic: Any = None
+        self._tmp: Path | None = None
+        self._gen: Any = None
+        self.frames_written = 0
+
+    def _output_params(self) -> list[str]:
+        H, W = self.shape
+        if self.crf is not None:
+            rate = ["-vb", "0", "-crf", f"{self.crf}"]
+        else:
+            rate = ["-qp", "20" if H * W <= 640 * 480 else "28"]
+        extra = [] if self.preset is None else ["-preset", self.preset]
+        extra += [] if self.threads is None else ["-threads", str(self.threads)]
+        return rate + extra
+
+    def open(self) -> VideoWriter:
+        """Start ffmpeg on a temporary name beside ``path``."""
+        H, W = self.shape
+        if H < 1 or W < 1 or not (np.isfinite(self.fps) and self.fps > 0):
+            raise ConfigError(f"{self.path}: cannot write a {H}x{W} video at {self.fps} fps")
+        iio = _ffmpeg()
+        self._atomic = atomic_path(
+            self.path
+        )  # the temporary name keeps .mp4: ffmpeg picks the container
+        self._tmp = self._atomic.__enter__()
+        even = H % 2 == 0 and W % 2 == 0
+        self._gen = iio.write_frames(
+            str(self._tmp),
+            (W, H),
+            fps=float(self.fps),
+            codec="h264",
+            pix_fmt_out="yuv420p" if even else "yuv444p",
+            quality=None,
+            macro_block_size=1,  # never rescale: the frames are the pixels to store
+            ffmpeg_log_level="error",
+            output_params=self._output_params(),
+        )
+        self._gen.send(None)
+        return self
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one (H, W, 3) uint8 RGB frame."""
+        if self._gen is None:
+            raise ConfigError(f"{self.path}: VideoWriter.write before open()")
+        if frame.dtype != np.uint8 or frame.shape != (*self.shape, 3):
+            raise ConfigError(
+                f"{self.path}: frame is {frame.shape} {frame.dtype}, expected "
+                f"{(*self.shape, 3)} uint8"
+            )
+        try:
+            self._gen.send(np.ascontiguousarray(frame))
+        except OSError as exc:  # ffmpeg exited: imageio-ffmpeg reports the broken pipe
+            self._discard()
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise DatasetError(
+                f"{self.path}: ffmpeg failed while writing ({first[:120]})"
+            ) from None
+        self.frames_written += 1
+
+    def close(self) -> None:
+        """Finish the file and rename it to ``path`` (idempotent)."""
+        if self._gen is None:
+            return
+        gen, self._gen = self._gen, None
+        gen.close()  # closes ffmpeg's stdin and waits for it to exit
+        tmp, atomic, self._atomic = self._tmp, self._atomic, None
+        if tmp is None or not tmp.is_file() or tmp.stat().st_size == 0:
+            self._atomic = atomic
+            self._discard()
+            raise DatasetError(f"{self.path}: ffmpeg wrote no video")
+        atomic.__exit__(None, None, None)
+
+    def _discard(self) -> None:
+        """Stop ffmpeg and remove the temporary file; ``path`` stays untouched."""
+        if self._gen is not None:
+            gen, self._gen = self._gen, None
+            gen.close()
+        atomic, self._atomic = self._atomic, None
+        if atomic is not None:
+            err = RuntimeError("video discarded")
+            atomic.__exit__(RuntimeError, err, None)  # atomic_path removes the temporary file
+
+    def __enter__(self) -> VideoWriter:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close()
+        else:
+            self._discard()
 
 
 def write_video(path: str | os.PathLike[str], frames: np.ndarray, fps: float) -> None:
-    """Write H.264 mp4 atomically (temp name, then rename)."""
-    import mediapy
-
-    ensure_ffmpeg()
-    with atomic_path(path) as tmp:  # the temporary name keeps .mp4: ffmpeg picks the container
-        mediapy.write_video(str(tmp), frames, fps=fps)
-
-
-_PALETTE = np.array(
-    [(60, 180, 75), (230, 25, 75)], dtype=np.float64
-)  # nominal green -> anomalous red (RGB)
-
-
-def annotate(
-    frames: np.ndarray,
-    episode: Episode,
-    score: np.ndarray,
-    threshold: float,
-    entity_scores: np.ndarray | None = None,
-) -> np.ndarray:
-    """Overlay tracks, per-entity anomaly colours, a score bar, the threshold and the alarm.
-
-    Args:
-        frames: (T, H, W, 3) uint8 RGB, at the episode's image size.
-        episode: The scored episode (positions in the frames' pixels).
-        score: (T,) failure score.
-        threshold: Conformal threshold η (inf: never alarms).
-        entity_scores: Optional (T, C) per-entity anomaly in units of η (1 = at threshold); when
-            absent every entity takes the global score's colour. With them, the entity that
-            ranks first at the alarm step (end effectors left out, as in
-            :mod:`watchdog.evaluation.localisation`) is ringed and named from the alarm on.
-
-    Returns:
-        (T, H + 18, W, 3) uint8 frames with a score bar strip under each image.
-    """
-    import cv2
-
-    T, H, W, _ = frames.shape
-    n = min(T, episode.T)
-    finite = np.isfinite(threshold) and threshold > 0
-    top = max(float(np.max(score[:n])), threshold if finite else 0.0, 1e-12)
-    rel = score / threshold if finite else score / top
-    ent = entity_scores if entity_scores is not None else np.repeat(rel[:, None], episode.C, 1)
-    out = np.zeros((n, H + 18, W, 3), np.uint8)
-    alarm_at = (
-        int(np.argmax(score > threshold)) if finite and (score[:n] > threshold).any() else None
-    )
-    blamed = _alarm_entity(episode, entity_scores, alarm_at)
-    for t in range(n):
-        img = np.array(frames[t], copy=True)  # a copy: never draw on the caller's frames
-        for c in range(episode.C):
-            a = float(np.clip(ent[t, c], 0.0, 1.0))
-            col = tuple(int(v) for v in (1 - a) * _PALETTE[0] + a * _PALETTE[1])
-            pts = episode.positions[: t + 1, c].round().astype(np.int32)
-            if len(pts) > 1:
-                cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, col, 1, cv2.LINE_AA)
-            x, y = pts[-1]
-            cv2.circle(
-                img,
-                (int(x), int(y)),
-                4 if episode.valid[t, c] else 2,
-                col,
-                -1 if episode.valid[t, c] else 1,
-            )
-        bar = np.full((18, W, 3), 32, np.uint8)
-        fill = int(np.clip(score[t] / top, 0, 1) * (W - 1))
-        alarm = alarm_at is not None and t >= alarm_at
-        bar[3:15, :fill] = (230, 25, 75) if alarm else (60, 140, 220)
-        if finite:
-            x = int(np.clip(threshold / top, 0, 1) * (W - 1))
-            bar[:, max(0, x - 1) : x + 1] = 255
-        if alarm:
-            cv2.putText(
-                img, "ALARM", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 40, 40), 1, cv2.LINE_AA
-            )
-            if blamed is not None:  # the top entity at the alarm: a white ring and its name
-                x, y = (int(v) for v in episode.positions[t, blamed].round())
-                cv2.circle(img, (x, y), 8, (255, 255, 255), 1, cv2.LINE_AA)
-                cv2.putText(
-                    img,
-                    episode.entity_names[blamed],
-                    (min(max(0, x + 9), W - 8), max(10, y - 6)),
-                    cv2.FONT_HERSHEY_SIMPLEX,
-                    0.35,
-                    (255, 255, 255),
-                    1,
-                    cv2.LINE_AA,
-                )
-        out[t, :H] = img
-        out[t, H:] = bar
-    return out
-
-
-def _alarm_entity(
-    episode: Episode, entity_scores: np.ndarray | None, alarm_at: int | None
-) -> int | None:
-    """Index of the entity ranked first at the alarm step (end effectors unranked), or None."""
-    from watchdog.core.entities import end_effectors, rank_entities
-
-    if entity_scores is None or alarm_at is None:
-        return None
-    names = episode.entity_names
-    ranked = rank_entities(entity_scores[alarm_at], names, exclude=end_effectors(names))
-    return names.index(ranked[0][0]) if ranked else None
+    """Write (T, H, W, 3) uint8 RGB frames as an H.264 mp4, atomically (:class:`VideoWriter`)."""
+    if frames.ndim != 4 or len(frames) == 0:
+        raise ConfigError(f"{path}: expected (T, H, W, 3) frames with T >= 1, got {frames.shape}")
+    with VideoWriter(path, frames.shape[1:3], fps) as w:
+        for f in frames:
+            w.write(f)
