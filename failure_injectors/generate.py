@@ -76,7 +76,17 @@ from watchdog.core.episode import NOMINAL, Episode
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 from watchdog.io.atomic import atomic_path, atomic_write_bytes, atomic_write_json
 from watchdog.io.dataset import SPLITS, EpisodeFile, write_split
-from watchdog.perception.groundtruth import GroundTruth, read_ground_truth, write_ground_truth
+from watchdog.perception.groundtruth import (
+    GroundTruth,
+    MaskRecorder,
+    read_ground_truth,
+    write_ground_truth,
+)
+
+from .base import InjectionError, name_code
+from .onset import PHYSICAL_FIELDS, first_difference
+from .registry import TASKS, benign_modes, check_modes, failure_modes, make_injector
+from .runner import PERCEPTIONS, get_scene, make_episode
 
 SPLIT_CODES = {"train": 0, "calib": 1, "test": 2}
 EXECUTORS = ("process", "ray")
@@ -93,17 +103,9 @@ __all__ = [
     "Job",
     "episode_seed",
     "generate_dataset",
-    "make_episode",
     "plan_jobs",
     "run_job",
 ]
-
-
-def make_episode(*args: Any, **kwargs: Any) -> Episode:
-    """:func:`failure_injectors.make_episode` (imported lazily: it needs MuJoCo)."""
-    from failure_injectors import make_episode as _make
-
-    return _make(*args, **kwargs)
 
 
 class GenerationError(WatchdogError, RuntimeError):
@@ -113,8 +115,6 @@ class GenerationError(WatchdogError, RuntimeError):
 # ----------------------------------------------------------------------------- jobs and seeds
 def episode_seed(seed: int, split: str, mode: str, k: int, reroll: int = 0) -> int:
     """Scene seed of the ``k``-th episode of ``mode`` in ``split`` (see module docstring)."""
-    from failure_injectors import name_code
-
     entropy = [int(seed), SPLIT_CODES[split], name_code(mode), int(k), int(reroll)]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
@@ -217,8 +217,6 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
     Raises:
         GenerationError: no valid episode after ``MAX_SCENES * ATTEMPTS_PER_SCENE`` tries.
     """
-    from failure_injectors import InjectionError
-    from failure_injectors import make_episode as _make
 
     t0 = time.perf_counter()
     reasons: list[str] = []
@@ -235,7 +233,7 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
         for attempt in range(ATTEMPTS_PER_SCENE if injected else 1):
             attempts += 1
             try:
-                ep = _make(
+                ep = make_episode(
                     cfg.task, seed, job.failure, job.benign, perception="projection",
                     attempt=attempt, **kw,
                 )  # fmt: skip
@@ -290,22 +288,22 @@ def _render(
     job: Job, cfg: GenConfig, seed: int, attempt: int, probe: Episode, kw: Mapping[str, Any]
 ) -> tuple[Episode, bytes | None, GroundTruth]:
     """Render the accepted attempt: the episode, its mp4 bytes and its mask ground truth."""
-    from failure_injectors import PHYSICAL_FIELDS, first_difference, get_scene
-    from failure_injectors import make_episode as _make
-    from watchdog.perception.groundtruth import MaskRecorder
-
     recorder = MaskRecorder(len(get_scene(cfg.task).entity_names), min_pixels=MIN_MASK_PIXELS)
     video: bytes | None = None
     with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
         path = os.path.join(tmp, "episode.mp4") if cfg.video else None
         # check=False: the probe passed the checks, and the physics is asserted equal to it
         # below (this also skips a benign episode's nominal twin)
-        rendered = _make(
+        rendered = make_episode(
             cfg.task, seed, job.failure, job.benign, render=True, video_path=path,
             perception=cfg.perception, attempt=attempt, check=False, on_frame=recorder, **kw,
         )  # fmt: skip
         if path is not None:
             video = Path(path).read_bytes()
+            # The rollout recorded where it wrote the mp4: a temporary directory, random per
+            # run and gone after it. The dataset's video is ``meta["video"]`` (set by run_job).
+            meta = {k: v for k, v in rendered.meta.items() if k != "video_path"}
+            rendered = rendered.replace(meta=meta)
     if first_difference(rendered, probe, PHYSICAL_FIELDS) is not None:
         raise GenerationError(
             f"{job.episode_id}: rendering changed the physics (non-deterministic)"
@@ -562,7 +560,6 @@ def _check_counts(n_train: int, n_calib: int, n_test: int) -> list[str]:
 
 
 def _modes(task: str, names: Sequence[str] | None, kind: str) -> list[str]:
-    from failure_injectors import benign_modes, check_modes, failure_modes
 
     if names is None:
         return list(failure_modes(task) if kind == "failure" else benign_modes(task))
@@ -729,7 +726,6 @@ def _config(
 ) -> tuple[GenConfig, list[str], list[str], list[str]]:
     """Check every argument (one clear error each) before anything is written; return the
     config, the failure and benign modes, and the warnings to give (:func:`_check_counts`)."""
-    from failure_injectors import PERCEPTIONS, TASKS
 
     if task not in TASKS:
         raise UnknownNameError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
@@ -748,8 +744,6 @@ def _config(
     ben_modes = _modes(task, benign, "benign")
     options = {str(k): dict(v) for k, v in (injector_options or {}).items()}
     if options:
-        from failure_injectors import make_injector
-
         for name, opts in options.items():
             make_injector(name, task, **opts)  # validate names and options up front
     cfg = GenConfig(task, int(seed), perception, bool(video), tuple(image_size), fps, options)  # type: ignore[arg-type]

@@ -36,6 +36,7 @@ from watchdog.evaluation.pipeline import (
     jsonable,
     recommended_calibration_size,
     reference_traces,
+    save_calibration,
     score_all,
     write_scores,
 )
@@ -186,8 +187,6 @@ def _fit_eval(
         cals.append(cal)
         records.append(record)
     if models is not None:
-        from watchdog.evaluation.pipeline import save_calibration
-
         model_dir = models / _stem(records[0]["detector"])
         det.save(model_dir)
         for i, (cal, rec) in enumerate(zip(cals, records, strict=True)):

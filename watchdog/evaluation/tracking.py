@@ -28,6 +28,9 @@ import numpy as np
 
 from watchdog.core.episode import NOMINAL, Episode
 from watchdog.core.errors import ConfigError, DatasetError
+from watchdog.detectors.registry import make_detector
+from watchdog.evaluation.pipeline import calibrate, evaluate
+from watchdog.io.dataset import load_split, write_split
 from watchdog.perception.groundtruth import GROUP, GroundTruth, read_ground_truth
 from watchdog.perception.trackers import make_tracker
 from watchdog.perception.tracks import Tracks, finalize
@@ -367,9 +370,6 @@ def detection_quality(
 
     Returns ``{det: {"oracle": {"aupr", "max_mcc", "mcc", ...}, "tracked": {...}}}``.
     """
-    from watchdog.detectors.registry import make_detector
-    from watchdog.evaluation.pipeline import calibrate, evaluate
-
     presets = presets or {}
     out: dict[str, Any] = {}
     for name in detectors:
@@ -437,8 +437,6 @@ def compare_dataset(
         DatasetError: a split file, a video or an episode's ground truth is missing (the
             message says to regenerate with ``watchdog generate --video``).
     """
-    from watchdog.io.dataset import load_split
-
     data = Path(data_dir)
     kwargs = dict(tracker_kwargs or {})
     splits = ("train", "calib", "test") if detectors else ("test",)
@@ -468,8 +466,6 @@ def compare_dataset(
         comps.extend(c)
         modes.extend(episode_mode(e) for e in eps)
         if save_tracks is not None:
-            from watchdog.io.dataset import write_split
-
             write_split(
                 Path(save_tracks) / f"{split}.h5",
                 tracked[split],
