@@ -256,6 +256,9 @@ class VideoWriter:
         crf: x264 constant rate factor, or None for the constant quantiser above.
         preset: x264 preset (e.g. ``"ultrafast"``), or None for x264's default.
         threads: Encoder threads, or None for ffmpeg's default.
+
+    Attributes:
+        frames_written: Frames accepted so far.
     """
 
     def __init__(
@@ -295,23 +298,26 @@ class VideoWriter:
         if H < 1 or W < 1 or not (np.isfinite(self.fps) and self.fps > 0):
             raise ConfigError(f"{self.path}: cannot write a {H}x{W} video at {self.fps} fps")
         iio = _ffmpeg()
-        self._atomic = atomic_path(
-            self.path
-        )  # the temporary name keeps .mp4: ffmpeg picks the container
+        # the temporary name keeps .mp4, from which ffmpeg picks the container
+        self._atomic = atomic_path(self.path)
         self._tmp = self._atomic.__enter__()
         even = H % 2 == 0 and W % 2 == 0
-        self._gen = iio.write_frames(
-            str(self._tmp),
-            (W, H),
-            fps=float(self.fps),
-            codec="h264",
-            pix_fmt_out="yuv420p" if even else "yuv444p",
-            quality=None,
-            macro_block_size=1,  # never rescale: the frames are the pixels to store
-            ffmpeg_log_level="error",
-            output_params=self._output_params(),
-        )
-        self._gen.send(None)
+        try:
+            self._gen = iio.write_frames(
+                str(self._tmp),
+                (W, H),
+                fps=float(self.fps),
+                codec="h264",
+                pix_fmt_out="yuv420p" if even else "yuv444p",
+                quality=None,
+                macro_block_size=1,  # never rescale: the frames are the pixels to store
+                ffmpeg_log_level="error",
+                output_params=self._output_params(),
+            )
+            self._gen.send(None)  # starts ffmpeg
+        except BaseException:
+            self._discard()
+            raise
         return self
 
     def write(self, frame: np.ndarray) -> None:
