@@ -50,8 +50,10 @@ from watchdog.evaluation.tables import (
     per_mode_table,
     point_label,
 )
+from watchdog.evaluation.video import annotate
 from watchdog.formats import load_episodes
 from watchdog.io.atomic import atomic_path, atomic_write_bytes, atomic_write_json
+from watchdog.io.video import read_frames, write_video
 
 EXIT_BELOW_FLOOR = 3
 
@@ -537,9 +539,6 @@ def _videos(
     fitted: dict[str, Any],
 ) -> None:
     """One annotated mp4 per failure mode (and benign variation) for the best detector."""
-    from watchdog.evaluation.video import annotate
-    from watchdog.io.video import read_frames, write_video
-
     best = max(records, key=lambda r: r["step"]["aupr"] or 0.0)
     name = best["detector"]
     thr = best["threshold"] if best["threshold"] is not None else np.inf

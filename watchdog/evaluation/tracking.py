@@ -31,6 +31,7 @@ from watchdog.core.errors import ConfigError, DatasetError
 from watchdog.detectors.registry import make_detector
 from watchdog.evaluation.pipeline import calibrate, evaluate
 from watchdog.io.dataset import load_split, write_split
+from watchdog.io.video import read_frames
 from watchdog.perception.groundtruth import GROUP, GroundTruth, read_ground_truth
 from watchdog.perception.trackers import make_tracker
 from watchdog.perception.tracks import Tracks, finalize
@@ -269,8 +270,6 @@ def _track_job(
     job: tuple[str, np.ndarray, np.ndarray, str, dict[str, Any], int],
 ) -> tuple[Any, ...]:
     """Worker: decode one video and track it (trackers are built once per process)."""
-    from watchdog.io.video import read_frames
-
     video, boxes, present, name, kwargs, T = job
     key = json.dumps([name, kwargs], sort_keys=True, default=str)
     tracker = _WORKER_TRACKERS.get(key)

@@ -18,6 +18,7 @@ import numpy as np
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import DatasetError
+from watchdog.formats import _video
 from watchdog.formats._common import SPLITS, json_default
 from watchdog.formats.lerobot.layout import (
     ACTION,
@@ -312,8 +313,6 @@ def _write_data_file(
 def _write_videos(tmp: Path, plan: _Plan, features: dict[str, Any]) -> list[_Clips]:
     """Copy (or cut) every episode's videos, one mp4 per episode and key; add each video
     key's feature to ``features`` from the first episode's video."""
-    from watchdog.formats import _video
-
     out = []
     for i, (_, ep) in enumerate(plan.order):
         columns: dict[str, Any] = {}
