@@ -12,6 +12,7 @@ from pathlib import Path
 
 from watchdog.calibration.conformal import BANDS
 from watchdog.cli._args import Subparsers, csv_list, folds
+from watchdog.cli.fit import add_training_arguments, training_options
 from watchdog.core.params import count, finite_float, int_list, positive_int, probability
 from watchdog.evaluation.pipeline import DEFAULT_BANDS, DEFAULT_PERSIST
 
@@ -100,6 +101,7 @@ def add_parser(sub: Subparsers) -> None:
     b.add_argument("--test-per-mode", type=count, default=10)
     b.add_argument("--video", action=argparse.BooleanOptionalAction, default=False)
     b.add_argument("--workers", type=positive_int, default=1)
+    add_training_arguments(b)
     b.set_defaults(func=run)
 
 
@@ -108,6 +110,7 @@ def run(a: argparse.Namespace) -> int:
     from watchdog.evaluation.benchmark import EXIT_BELOW_FLOOR, run_benchmark
 
     dets = [d.strip() for d in a.detectors.split(",") if d.strip()]
+    run_options = training_options(a)  # a missing CUDA device fails here, before generating
     train_sizes = [int(x) for x in a.train_sizes.split(",")] if a.train_sizes else None
     results = run_benchmark(
         a.task,
@@ -126,6 +129,7 @@ def run(a: argparse.Namespace) -> int:
         persist_window=a.persist_window,
         n_folds=a.folds,
         generate=generate_dataset,
+        run_options=run_options,
     )
     print((Path(a.out) / "results.md").read_text())
     below = []

@@ -63,6 +63,7 @@ from watchdog.detectors.torch_detector import (
     chunks,
     mlp,
     sinusoid,
+    to_device,
 )
 from watchdog.detectors.windows import FrameRing, window_frame_index
 
@@ -332,8 +333,9 @@ class _FlowMatching(WindowDetector):
         f = model.features(batch["x"], batch["xv"])
         if gen is None:  # evaluation: a fixed draw, so the held-out loss is deterministic
             gen = torch.Generator().manual_seed(0)
-        z = torch.randn(f.shape, generator=gen).to(f.device)
-        tau = torch.rand(f.shape[0], generator=gen).to(f.device)
+        # host draws (device-independent), copied from pinned memory on CUDA
+        z = to_device(torch.randn(f.shape, generator=gen), f.device)
+        tau = to_device(torch.rand(f.shape[0], generator=gen), f.device)
         xt = (1 - tau[:, None]) * f + tau[:, None] * z
         return ((model(xt, tau) - (z - f)) ** 2).mean()
 

@@ -13,15 +13,25 @@ for shuffling and noise, with deterministic algorithms switched on for the durat
 device (:func:`seeded`), so two fits with the same seed agree bit for bit on the CPU, and the
 caller's global RNG and determinism state is untouched. On CUDA the same seed is best-effort
 only (see :func:`seeded` for why); the guarantee is CPU-only. Early stopping watches the loss on a seeded, episode-level held-out part of
-the nominal data. The device is cuda when present (``device=None``); the fitted model is moved
-to the CPU in float32, where ``score`` and ``stream`` run.
+the nominal data.
+
+Device and precision are run options, not model hyperparameters: ``device`` ("auto"/None = cuda
+when present, "cpu", "cuda", "cuda:N"; :func:`resolve_device`) and ``precision`` ("fp32", or
+mixed precision "bf16"/"fp16" through ``torch.autocast``, fp16 with a ``GradScaler``;
+:func:`amp_policy`) choose where and how training runs. The fitted model is always moved to
+the CPU in float32, where ``score`` and ``stream`` run, so a saved model loads on any machine;
+the saved header records ``device`` as None (:meth:`TorchDetector._header`). On CUDA the window
+tensors live on the device, batches are gathered there from index tensors, and the host-made
+tensors (the epoch order, the seeded noise) are copied from pinned memory without blocking
+(:func:`to_device`).
 
 Checkpoint layout (no pickle anywhere)::
 
     MODEL/detector.json        the BaseDetector header (name, format, entities, params)
     MODEL/weights.safetensors  "model.*" state dict, "extra.*" fitted tensors
     MODEL/model.json           payload_version, resolved config, entity list and classes,
-                               T_max, normalisation, training history
+                               T_max, normalisation, training history, and where it was
+                               trained ("training": device and precision)
 """
 
 from __future__ import annotations
@@ -118,13 +128,93 @@ def _positive(cfg: Any, *names: str) -> None:
 
 
 def pick_device(device: str | None) -> torch.device:
-    """``None``/"auto" -> cuda when available, else cpu."""
+    """``None``/"auto" -> cuda when available, else cpu; other names parsed, not checked."""
     if device in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
         return torch.device(str(device))
     except RuntimeError as exc:
         raise ConfigError(f"unknown device {device!r} ({exc})") from None
+
+
+def resolve_device(device: str | None) -> torch.device:
+    """:func:`pick_device`, then checked to exist (training runs there).
+
+    Raises:
+        ConfigError: An unknown name, a CUDA device without CUDA, or a CUDA index out of range
+            (one line naming the device).
+    """
+    dev = pick_device(device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "torch has no CUDA build" if torch.version.cuda is None else "no GPU visible"
+            raise ConfigError(
+                f"device {device!r}: CUDA is not available ({why}); use --device cpu or auto"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(
+                f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) visible"
+            )
+    elif dev.type != "cpu":
+        raise ConfigError(f"device {device!r}: training runs on 'cpu' or 'cuda' devices only")
+    return dev
+
+
+#: Training precisions: float32, or mixed precision with bfloat16 / float16 autocast.
+PRECISIONS = ("fp32", "bf16", "fp16")
+
+
+@dataclasses.dataclass(frozen=True)
+class AmpPolicy:
+    """How a training step runs on one device: autocast dtype (None = plain float32) and
+    whether the loss is scaled (fp16: its small range underflows gradients otherwise)."""
+
+    device_type: str
+    dtype: torch.dtype | None
+    scale_loss: bool
+
+    def autocast(self) -> contextlib.AbstractContextManager[Any]:
+        """``torch.autocast`` for mixed precision; a no-op context in float32, so the fp32
+        path runs exactly the operations it ran before mixed precision existed."""
+        if self.dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device_type, dtype=self.dtype)
+
+    def scaler(self) -> torch.amp.GradScaler | None:
+        """A fresh ``GradScaler`` for fp16, else None."""
+        return torch.amp.GradScaler(self.device_type) if self.scale_loss else None
+
+
+def amp_policy(device: torch.device, precision: str) -> AmpPolicy:
+    """The :class:`AmpPolicy` of ``precision`` (:data:`PRECISIONS`) on ``device``.
+
+    bf16 autocasts matmuls and convolutions to bfloat16 (float32's exponent range: no loss
+    scaling); fp16 to float16 with a ``GradScaler``. Reductions and the losses' sums stay in
+    float32 where autocast lists them so; parameters and optimiser state stay float32.
+
+    Raises:
+        ConfigError: An unknown precision, or bf16 on a GPU without bfloat16 support.
+    """
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "fp32":
+        return AmpPolicy(device.type, None, False)
+    if precision == "bf16":
+        if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+            raise ConfigError(f"precision 'bf16': {device} has no bfloat16 support; use fp16")
+        return AmpPolicy(device.type, torch.bfloat16, False)
+    return AmpPolicy(device.type, torch.float16, True)
+
+
+def to_device(t: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """A host tensor on ``device``: unchanged on the CPU; on CUDA copied from pinned memory
+    without blocking (the copy overlaps the work queued before it on the stream; PyTorch's
+    caching host allocator keeps the pinned buffer until the copy is done)."""
+    if device.type == "cpu" or t.device == device:
+        return t
+    if t.device.type == "cpu":
+        return t.pin_memory().to(device, non_blocking=True)
+    return t.to(device)
 
 
 #: cuBLAS workspace setting that makes its matmuls reproducible on CUDA >= 10.2 (PyTorch notes,
@@ -197,6 +287,12 @@ def mlp(sizes: list[int], act: type[nn.Module] = nn.ReLU) -> nn.Sequential:
 class WindowTensors:
     """A :class:`WindowSet` as tensors on one device, gathered into batches.
 
+    The frames, validity, index arrays and progress are made tensors once, on ``device``
+    (pinned and copied without blocking on CUDA); a batch is a set of tensor gathers from
+    them, no Python loop and no NumPy round trip. :meth:`batch` gathers each entry when it is
+    first read (:class:`WindowBatch`), so a model pays only for what its loss reads: GnnT
+    reads the distinct frames (``fpos``/``fvalid``/``inv``), the window baselines ``x``/``xv``.
+
     Batch shapes::
 
         x         (B, m, C, 2)  float32 window positions (image-normalised)
@@ -204,34 +300,24 @@ class WindowTensors:
         progress  (B,)          float32 in [0, 1]
         y         (B, L, C, 2)  float32 future positions (L may be 0)
         yv        (B, L, C)     bool
-        fpos      (F, C, 2)     the F distinct frames of the batch's windows
+        fpos      (F, C, 2)     the F distinct frames of the batch's windows, in frame order
         fvalid    (F, C)
         inv       (B, m)        rows of ``fpos`` forming each window (x == fpos[inv])
     """
 
     def __init__(self, ws: WindowSet, device: torch.device) -> None:
         self.n = len(ws)
-        self.pos = torch.as_tensor(ws.positions, dtype=torch.float32, device=device)
-        self.valid = torch.as_tensor(ws.valid, device=device)
-        self.fidx = torch.as_tensor(ws.frame_index, device=device)
-        self.tidx = torch.as_tensor(ws.target_index, device=device)
-        self.prog = torch.as_tensor(ws.progress, dtype=torch.float32, device=device)
-        self.episode = torch.as_tensor(ws.episode)
+        self.device = device
+        self.pos = to_device(torch.as_tensor(ws.positions, dtype=torch.float32), device)
+        self.valid = to_device(torch.as_tensor(ws.valid), device)
+        self.fidx = to_device(torch.as_tensor(ws.frame_index), device)
+        self.tidx = to_device(torch.as_tensor(ws.target_index), device)
+        self.prog = to_device(torch.as_tensor(ws.progress, dtype=torch.float32), device)
+        self.episode = torch.as_tensor(ws.episode)  # host: epoch_order draws on the host
 
-    def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
-        idx = idx.to(self.fidx.device)
-        f, t = self.fidx[idx], self.tidx[idx]
-        uniq, inv = torch.unique(f, return_inverse=True)
-        return {
-            "x": self.pos[f],
-            "xv": self.valid[f],
-            "progress": self.prog[idx],
-            "y": self.pos[t],
-            "yv": self.valid[t],
-            "fpos": self.pos[uniq],
-            "fvalid": self.valid[uniq],
-            "inv": inv,
-        }
+    def batch(self, idx: torch.Tensor) -> WindowBatch:
+        """The windows ``idx`` (B,) as a lazily gathered :class:`WindowBatch`."""
+        return WindowBatch(self, to_device(idx, self.device))
 
     def epoch_order(self, segment: int, gen: torch.Generator) -> torch.Tensor:
         """A shuffled order of all windows: runs of ``segment`` consecutive windows (same
@@ -254,6 +340,62 @@ class WindowTensors:
         return torch.argsort(perm[run_id] * (self.n + 1) + pos)
 
 
+class WindowBatch(dict[str, torch.Tensor]):
+    """A batch of :class:`WindowTensors` whose entries are gathered when first read.
+
+    A ``dict`` (the ``_loss`` hooks index it by name): a missing key is computed by
+    :meth:`__missing__` and kept. Only ``batch[key]`` gathers; ``get``/``in`` see the entries
+    read so far.
+    """
+
+    def __init__(self, data: WindowTensors, idx: torch.Tensor) -> None:
+        super().__init__()
+        self._data = data
+        self._idx = idx
+
+    def __missing__(self, key: str) -> torch.Tensor:
+        d, idx = self._data, self._idx
+        if key in ("fpos", "fvalid", "inv"):
+            uniq, inv = distinct_rows(d.fidx[idx])
+            self.update(fpos=d.pos[uniq], fvalid=d.valid[uniq], inv=inv)
+            return self[key]
+        if key == "x":
+            value = d.pos[d.fidx[idx]]
+        elif key == "xv":
+            value = d.valid[d.fidx[idx]]
+        elif key == "y":
+            value = d.pos[d.tidx[idx]]
+        elif key == "yv":
+            value = d.valid[d.tidx[idx]]
+        elif key == "progress":
+            value = d.prog[idx]
+        else:
+            raise KeyError(key)
+        self[key] = value
+        return value
+
+
+def distinct_rows(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.unique(f, return_inverse=True)`` for non-negative integer indices, without a sort.
+
+    The values of ``f`` are marked in a boolean table over ``[min, max]``; the distinct values
+    are the marked positions (ascending, as ``unique`` returns them) and the inverse is the
+    running count of marks. A batch's windows are runs of nearby frames, so the table is small
+    and this is a few linear passes instead of sorting B·m indices.
+
+    Shapes: f (...) int64 -> uniq (F,), inv (...) with ``uniq[inv] == f``.
+    """
+    if f.numel() == 0:
+        return f.reshape(0), torch.zeros_like(f)
+    lo = f.min()
+    g = f - lo
+    mark = torch.zeros(int(g.max()) + 1, dtype=torch.bool, device=f.device)
+    mark[g] = True
+    uniq = mark.nonzero().squeeze(1) + lo
+    remap = torch.cumsum(mark, 0) - 1
+    return uniq, remap[g]
+
+
 class TorchDetector(BaseDetector):
     """Base of the torch detectors: config resolution, seeded training, checkpoints.
 
@@ -265,8 +407,12 @@ class TorchDetector(BaseDetector):
         config: Overrides of single config fields (JSON values).
         epochs: Overrides the preset's epoch count.
         seed: Seeds initialisation, the validation split, shuffling and noise.
-        device: "cpu", "cuda", ... or None for cuda-when-present (training only).
+        device: Where training runs: "cpu", "cuda", "cuda:N", or None/"auto" for cuda when
+            present (:func:`resolve_device`). A run option: the fitted model is CPU float32
+            whatever the device, and the saved header stores None.
         progress: Show a tqdm bar with the loss while training.
+        precision: Training arithmetic, "fp32" (default; the CPU same-seed guarantee holds
+            for it only) or mixed precision "bf16" / "fp16" (:func:`amp_policy`), on any device.
     """
 
     name: ClassVar[str] = "torch-base"
@@ -275,6 +421,7 @@ class TorchDetector(BaseDetector):
     variant: ClassVar[Mapping[str, Any]] = {}
 
     model_: Any
+    training_: dict[str, str]  # where it was trained: device, precision
     t_max_: int
     entity_classes_: np.ndarray
     n_classes_: int
@@ -288,6 +435,7 @@ class TorchDetector(BaseDetector):
         seed: int = 0,
         device: str | None = None,
         progress: bool = True,
+        precision: str = "fp32",
     ) -> None:
         self.preset = preset
         self.config = config
@@ -295,6 +443,11 @@ class TorchDetector(BaseDetector):
         self.seed = seed
         self.device = device
         self.progress = progress
+        self.precision = precision
+
+    #: Marks detectors whose training takes the ``device`` and ``precision`` run options
+    #: (``watchdog fit/benchmark --device/--precision`` set them on these only).
+    trains_on_device: ClassVar[bool] = True
 
     @classmethod
     def from_preset(cls, preset: str, **params: Any) -> Self:
@@ -303,7 +456,15 @@ class TorchDetector(BaseDetector):
 
     # ------------------------------------------------------------ config
     def resolved_config(self) -> Any:
-        """The frozen config: defaults <- preset <- variant <- config <- epochs."""
+        """The frozen config: defaults <- preset <- variant <- config <- epochs.
+
+        Also refuses an unknown ``precision`` (a run option, checked here so that
+        ``build_detector`` refuses it before any data is read).
+        """
+        if self.precision not in PRECISIONS:
+            raise ConfigError(
+                f"{self.name}: precision must be one of {PRECISIONS}, got {self.precision!r}"
+            )
         if self.preset not in self.presets:
             raise ConfigError(
                 f"{self.name}: unknown preset {self.preset!r}; known: {', '.join(self.presets)}"
@@ -381,72 +542,130 @@ class TorchDetector(BaseDetector):
                 f"{self.name}.fit: no training window: episodes must be longer than the "
                 f"horizon L={L} steps"
             )
-        device = pick_device(self.device)
-        from tqdm.auto import tqdm
-
+        device = resolve_device(self.device)
+        amp = amp_policy(device, self.precision)
         with seeded(self.seed):  # deterministic algorithms on every device (see seeded)
             train = WindowTensors(train_ws, device)
             val = WindowTensors(val_ws, device) if len(val_ws) else None
             model = self._build_model(cfg, len(classes), train).to(device)
-            gen = torch.Generator().manual_seed(self.seed)
-            opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-            best, best_state, bad = math.inf, None, 0
-            history: list[dict[str, float]] = []
-            bar = tqdm(range(cfg.epochs), desc=self.name, disable=not self.progress, leave=False)
-            for epoch in bar:
-                t_epoch = time.perf_counter()
-                model.train()
-                perm = train.epoch_order(cfg.segment, gen)
-                if cfg.max_windows_per_epoch is not None:
-                    perm = perm[: cfg.max_windows_per_epoch]
-                total = 0.0
-                for b in range(0, len(perm), cfg.batch_size):
-                    idx = perm[b : b + cfg.batch_size]
-                    loss = self._loss(model, train.batch(idx), gen)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()  # type: ignore[no-untyped-call]
-                    if cfg.grad_clip is not None:
-                        nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                    opt.step()
-                    total += float(loss.detach()) * len(idx)
-                train_loss = total / len(perm)
-                val_loss = self._eval_loss(model, val, cfg.batch_size) if val else train_loss
-                history.append(
-                    {
-                        "epoch": epoch,
-                        "train_loss": train_loss,
-                        "val_loss": val_loss,
-                        "windows": len(perm),
-                        "seconds": time.perf_counter() - t_epoch,
-                    }
-                )
-                bar.set_postfix(loss=f"{train_loss:.4g}", val=f"{val_loss:.4g}")
-                if not math.isfinite(train_loss):
-                    raise WatchdogError(f"{self.name}.fit: loss diverged at epoch {epoch}")
-                if val_loss < best:
-                    best, bad = val_loss, 0
-                    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-                else:
-                    bad += 1
-                    if cfg.patience is not None and bad >= cfg.patience:
-                        break
-            bar.close()
-            if best_state is not None:
-                model.load_state_dict(best_state)
+            model, history = self._train(cfg, model, train, val, amp)
             model = model.to("cpu", torch.float32).eval()
             self.model_ = model
             self.history_ = history
+            self.training_ = {"device": str(device), "precision": self.precision}
             held = val_ws if len(val_ws) else train_ws
             self._after_fit(cfg, model, WindowTensors(held, torch.device("cpu")))
 
-    def _eval_loss(self, model: nn.Module, data: WindowTensors, batch_size: int) -> float:
+    def _train(
+        self,
+        cfg: Any,
+        model: nn.Module,
+        train: WindowTensors,
+        val: WindowTensors | None,
+        amp: AmpPolicy,
+    ) -> tuple[nn.Module, list[dict[str, float]]]:
+        """The seeded epochs with early stopping; returns the best model and the history.
+
+        Host-side randomness (epoch order, noise) comes from one CPU ``torch.Generator``, so
+        the draws do not depend on the device. The summed loss stays a device tensor (float64,
+        the same sums as Python floats) and is read once per epoch: no device sync per step.
+        """
+        from tqdm.auto import tqdm
+
+        device = train.device
+        gen = torch.Generator().manual_seed(self.seed)
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        scaler = amp.scaler()
+        best, best_state, bad = math.inf, None, 0
+        history: list[dict[str, float]] = []
+        bar = tqdm(range(cfg.epochs), desc=self.name, disable=not self.progress, leave=False)
+        for epoch in bar:
+            t_epoch = time.perf_counter()
+            model.train()
+            perm = train.epoch_order(cfg.segment, gen)
+            if cfg.max_windows_per_epoch is not None:
+                perm = perm[: cfg.max_windows_per_epoch]
+            perm = to_device(perm, device)  # one copy per epoch; batches slice it there
+            total = torch.zeros((), dtype=torch.float64, device=device)
+            for b in range(0, len(perm), cfg.batch_size):
+                idx = perm[b : b + cfg.batch_size]
+                with amp.autocast():
+                    loss = self._loss(model, train.batch(idx), gen)
+                opt.zero_grad(set_to_none=True)
+                self._step(model, opt, loss, scaler, cfg.grad_clip)
+                total += loss.detach().double() * len(idx)
+            train_loss = float(total) / len(perm)
+            val_loss = self._eval_loss(model, val, cfg.batch_size, amp) if val else train_loss
+            history.append(
+                {
+                    "epoch": epoch,
+                    "train_loss": train_loss,
+                    "val_loss": val_loss,
+                    "windows": len(perm),
+                    "seconds": time.perf_counter() - t_epoch,
+                }
+            )
+            bar.set_postfix(loss=f"{train_loss:.4g}", val=f"{val_loss:.4g}")
+            if not math.isfinite(train_loss):
+                raise WatchdogError(f"{self.name}.fit: loss diverged at epoch {epoch}")
+            if val_loss < best:
+                best, bad = val_loss, 0
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                bad += 1
+                if cfg.patience is not None and bad >= cfg.patience:
+                    break
+        bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        return model, history
+
+    @staticmethod
+    def _step(
+        model: nn.Module,
+        opt: torch.optim.Optimizer,
+        loss: torch.Tensor,
+        scaler: torch.amp.GradScaler | None,
+        grad_clip: float | None,
+    ) -> None:
+        """One optimiser step; with a ``GradScaler`` (fp16) the gradients are unscaled before
+        clipping and a step with inf/NaN gradients is skipped (the scaler then shrinks)."""
+        if scaler is None:
+            loss.backward()  # type: ignore[no-untyped-call]
+            if grad_clip is not None:
+                nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+            opt.step()
+            return
+        scaler.scale(loss).backward()  # type: ignore[no-untyped-call]
+        if grad_clip is not None:
+            scaler.unscale_(opt)
+            nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        scaler.step(opt)
+        scaler.update()
+
+    def _eval_loss(
+        self,
+        model: nn.Module,
+        data: WindowTensors,
+        batch_size: int,
+        amp: AmpPolicy | None = None,
+    ) -> float:
+        """Mean loss over ``data`` in evaluation mode (under the training precision)."""
         model.eval()
-        total = 0.0
-        with torch.no_grad():
+        total = torch.zeros((), dtype=torch.float64, device=data.device)
+        ctx = amp.autocast if amp is not None else contextlib.nullcontext
+        with torch.no_grad(), ctx():
             for b in range(0, data.n, batch_size):
-                idx = torch.arange(b, min(b + batch_size, data.n))
-                total += float(self._loss(model, data.batch(idx), None)) * len(idx)
-        return total / max(data.n, 1)
+                idx = torch.arange(b, min(b + batch_size, data.n), device=data.device)
+                total += self._loss(model, data.batch(idx), None).detach().double() * len(idx)
+        return float(total) / max(data.n, 1)
+
+    def _header(self) -> dict[str, Any]:
+        """The saved header; ``device`` is stored as None (a run option: a model trained on a
+        GPU loads, and refits, on any machine)."""
+        header = super()._header()
+        header["params"] = {**header["params"], "device": None}
+        return header
 
     # ------------------------------------------------------------ persistence
     def _write_payload(self, directory: Path) -> None:
@@ -473,6 +692,7 @@ class TorchDetector(BaseDetector):
             "t_max": self.t_max_,
             "normalisation": NORMALISATION,
             "history": self.history_,
+            "training": self.training_,
         }
         (directory / "model.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
@@ -488,6 +708,8 @@ class TorchDetector(BaseDetector):
         self.n_classes_ = int(meta["n_classes"])
         self.t_max_ = int(meta["t_max"])
         self.history_ = list(meta.get("history", []))
+        raw = typing.cast(dict[str, Any], meta).get("training")
+        self.training_ = dict(raw) if isinstance(raw, dict) else {}
         try:
             tensors = load_file(directory / "weights.safetensors")
         except (OSError, RuntimeError, ValueError) as exc:

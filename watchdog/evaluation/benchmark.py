@@ -11,7 +11,7 @@ import csv
 import io
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +136,7 @@ def _fit_eval(
     points: Sequence[tuple[str, int]] = (("max", 1),),
     persist_window: int | None = None,
     n_folds: int = REFERENCE_FOLDS,
+    run_options: Mapping[str, Any] | None = None,
 ):
     """Fit ``spec`` once, score calib and test once, and evaluate every operating point.
 
@@ -148,6 +149,8 @@ def _fit_eval(
     det = make_detector(name, preset=preset)
     if model_seed is not None and "seed" in det.get_params():
         det.set_params(seed=model_seed)
+    if run_options and getattr(det, "trains_on_device", False):  # device, precision
+        det.set_params(**run_options)
     t0 = time.perf_counter()
     det.fit(train)
     fit_s = time.perf_counter() - t0
@@ -239,6 +242,7 @@ def run_benchmark(
     alphas: Sequence[float] = ALPHA_GRID,
     n_folds: int = REFERENCE_FOLDS,
     generate: DatasetGenerator | None = None,
+    run_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the study and write its files into ``out``; returns the results.json content.
 
@@ -256,6 +260,10 @@ def run_benchmark(
     with its α sweep (``alpha_sweep``) and where its calibration maxima came from
     (``calibration_peaks``). A generated dataset's calibration split defaults to
     :func:`~watchdog.evaluation.pipeline.recommended_calibration_size` (at least 30) for ``alpha``.
+
+    ``run_options`` (``device``, ``precision``) are set on the detectors that train on a
+    device (the torch detectors, ``trains_on_device``) before every fit, the few-shot and
+    out-of-fold refits included (those clone the detector); the results do not record them.
     """
     points = _check_points(detectors, alpha, bands, persist, persist_window)
     sizes = {
@@ -268,7 +276,7 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     data_dir = _ensure_data(task, data, out, seed, sizes, video, workers, generate)
     train, calib, test = _load_splits(data_dir, task)
-    study = _Study()
+    study = _Study(run_options)
     for spec in detectors:
         study.add(
             spec, train, calib, test, alpha, out, model_seed, points, persist_window, n_folds,
@@ -291,8 +299,9 @@ def run_benchmark(
     }
     if train_sizes:
         results["few_shot"] = _few_shot(
-            detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed
-        )
+            detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed,
+            run_options,
+        )  # fmt: skip
     results = jsonable(results)
     _write_tables(out, results, task, alpha, seed, bands, persist, persist_window)
     _write_figures(out, results, test, study, alpha, bool(train_sizes))
@@ -330,7 +339,8 @@ class _Study:
     """What the detectors' runs gather: their rows, scores and fitted models, every operating
     point's record, α sweep and calibration peaks, and the primary rule's statistic W."""
 
-    def __init__(self) -> None:
+    def __init__(self, run_options: Mapping[str, Any] | None = None) -> None:
+        self.run_options = run_options  # device, precision of the torch detectors' fits
         self.records: list[dict[str, Any]] = []  # the primary point's row per detector
         self.op_records: list[dict[str, Any]] = []  # every operating point's row
         self.all_scores: dict[str, list[np.ndarray]] = {}
@@ -358,7 +368,7 @@ class _Study:
         its test scores and primary-rule alarms (``out/scores``)."""
         det, cals, recs, scores = _fit_eval(
             spec, train, calib, test, alpha, out / "models", model_seed, points,
-            persist_window, n_folds,
+            persist_window, n_folds, self.run_options,
         )  # fmt: skip
         record = recs[0]
         name = record["detector"]
@@ -475,7 +485,7 @@ def _write_figures(
 
 
 def _few_shot(
-    detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed
+    detectors, train, calib, test, alpha, seed, train_sizes, draws, model_seed, run_options=None
 ) -> dict[str, dict[int, list[float]]]:
     rng = np.random.default_rng([seed, 8])
     curve: dict[str, dict[int, list[float]]] = {}
@@ -486,7 +496,9 @@ def _few_shot(
         for n in train_sizes:
             for _ in range(draws):
                 sub = [train[i] for i in sorted(rng.choice(len(train), size=n, replace=False))]
-                _, _, recs, _ = _fit_eval(spec, sub, calib, test, alpha, None, model_seed)
+                _, _, recs, _ = _fit_eval(
+                    spec, sub, calib, test, alpha, None, model_seed, run_options=run_options
+                )
                 curve.setdefault(recs[0]["detector"], {}).setdefault(n, []).append(
                     recs[0]["step"]["max_mcc"]
                 )
