@@ -143,10 +143,18 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
     return r
 
 
+VIDEO_QUEUE_FRAMES = 8  # frames the encoder thread may lag behind the renderer (0: inline)
+
+
 def _video_writer(path: str, height: int, width: int, fps: float) -> VideoWriter:
     """The episode's streaming mp4 writer (opened; the file is renamed into place at close)."""
-    # ultrafast x264: encoding runs in ffmpeg's own process and must not become the bottleneck
-    writer = VideoWriter(path, (height, width), fps, crf=18, preset="ultrafast", threads=1)
+    # ultrafast x264 in ffmpeg's own process, fed from the writer's thread: the renderer hands
+    # a frame over and goes on while the pipe waits for ffmpeg (scripts/bench_sim.py measures
+    # both against the raw limit; the settings, and so the bytes, are those of the inline pipe)
+    writer = VideoWriter(
+        path, (height, width), fps, crf=18, preset="ultrafast", threads=1,
+        queue_size=VIDEO_QUEUE_FRAMES,
+    )  # fmt: skip
     try:
         return writer.open()
     except NotAvailableError as exc:

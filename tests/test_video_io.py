@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import os
+import signal
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +190,99 @@ def test_rollout_video_is_what_the_writer_makes_of_its_frames(tmp_path) -> None:
         for f in rgb:
             w.write(f)
     assert _sha(tmp_path / "sim.mp4") == _sha(tmp_path / "again.mp4")
+    # the rollout's encoder thread (its default) against frames piped inline, as before
+    with VideoWriter(
+        tmp_path / "inline.mp4", (64, 64), ep.fps, crf=18, preset="ultrafast", threads=1,
+        queue_size=0,
+    ) as w:  # fmt: skip
+        for f in rgb:
+            w.write(f)
+    assert _sha(tmp_path / "sim.mp4") == _sha(tmp_path / "inline.mp4")
     assert not list(tmp_path.glob(".*tmp*"))  # the temporary name was renamed away
+
+
+# ------------------------------------------------------------------ the encoder thread
+def _threads() -> set[str]:
+    return {t.name for t in threading.enumerate() if t.name.startswith("VideoWriter(")}
+
+
+@settings(max_examples=6, deadline=None)
+@given(queue_size=st.integers(1, 40), T=st.integers(1, 30), seed=st.integers(0, 3))
+def test_the_encoder_thread_writes_the_inline_bytes(tmp_path_factory, queue_size, T, seed) -> None:
+    """Frames handed to the encoder thread give the bytes of frames piped inline, also when
+    the caller reuses one array for every frame (write copies it) and the queue fills up."""
+    tmp = tmp_path_factory.mktemp("thread")
+    frames = _frames(T=T, size=(32, 48), seed=seed)
+    kw = {"crf": 18, "preset": "ultrafast", "threads": 1}
+    with VideoWriter(tmp / "inline.mp4", (32, 48), 15.0, queue_size=0, **kw) as w:
+        for f in frames:
+            w.write(f)
+    buf = np.empty_like(frames[0])
+    with VideoWriter(tmp / "thread.mp4", (32, 48), 15.0, queue_size=queue_size, **kw) as w:
+        assert w._pump is not None and w._pump.is_alive()
+        for f in frames:
+            buf[...] = f
+            w.write(buf[::-1][::-1])  # a view, as the renderer hands over (rows flipped twice)
+            buf[...] = 0  # overwritten before ffmpeg could have read it
+        assert w.frames_written == T
+    assert _sha(tmp / "thread.mp4") == _sha(tmp / "inline.mp4")
+    assert sorted(p.name for p in tmp.iterdir()) == ["inline.mp4", "thread.mp4"]
+    assert not _threads()  # close ended the thread
+
+
+def _kill_ffmpeg(tmp: Path) -> None:
+    """Kill the ffmpeg writing ``tmp`` and wait until it is dead (its pipe then breaks)."""
+    for d in Path("/proc").iterdir():
+        try:
+            cmd = (d / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if d.name.isdigit() and str(tmp).encode() in cmd:
+            os.kill(int(d.name), signal.SIGKILL)
+            while True:  # dead: its pid's state is Z (zombie) until imageio-ffmpeg reaps it
+                try:
+                    if (d / "stat").read_text().split(") ")[1][0] == "Z":
+                        return
+                except OSError:
+                    return
+                time.sleep(0.01)
+    raise AssertionError(f"no ffmpeg process writes {tmp}")
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs /proc")
+@pytest.mark.parametrize("where", ["write", "close"])
+def test_an_encoder_thread_failure_is_one_line_and_leaves_nothing(tmp_path, where) -> None:
+    """ffmpeg dying under the encoder thread is raised in the caller's thread, as one line
+    naming the file (by a later write, or by close), and removes the temporary file."""
+    p = tmp_path / "v.mp4"
+    p.write_bytes(b"old")
+    frames = _frames(T=4, size=(128, 128))
+    w = VideoWriter(p, (128, 128), 15.0, queue_size=2).open()
+    w.write(frames[0])
+    assert w._tmp is not None
+    _kill_ffmpeg(w._tmp)
+    with pytest.raises(DatasetError) as err:
+        if where == "write":
+            for _ in range(200):  # the frames in the queue go first, then one fails
+                w.write(frames[1])
+        else:
+            w.write(frames[1])
+            w.close()
+    msg = str(err.value)
+    assert len(msg.splitlines()) == 1 and msg.startswith(f"{p}: ffmpeg failed while writing (")
+    assert "Broken pipe" in msg
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["v.mp4"] and p.read_bytes() == b"old"
+    assert not _threads()
+    w.close()  # idempotent after the failure: nothing to finish
+    with pytest.raises(ConfigError, match="before open"):
+        w.write(frames[2])
+
+
+def test_queue_size_is_checked(tmp_path) -> None:
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="queue_size must be an integer >= 0"):
+            VideoWriter(tmp_path / "w.mp4", (48, 64), 15.0, queue_size=bad).open()  # type: ignore[arg-type]
+    assert list(tmp_path.iterdir()) == []
 
 
 # --------------------------------------------------------------------------- bad input

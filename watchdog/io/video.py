@@ -43,6 +43,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import queue
+import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import TracebackType
@@ -238,6 +240,9 @@ def _ffmpeg() -> Any:
     return imageio_ffmpeg
 
 
+_STOP = object()  # tells the encoder thread that no frame follows
+
+
 class VideoWriter:
     """Streaming H.264 mp4 writer: raw RGB frames piped into ffmpeg, the file renamed into place.
 
@@ -245,6 +250,14 @@ class VideoWriter:
     640×480 and 28 above (mediapy's default, kept so existing files keep their bytes). Pixel
     format yuv420p when both sides are even, else yuv444p. ``preset`` / ``threads`` are passed to
     x264 as ``-preset`` / ``-threads`` when given.
+
+    Frames go to ffmpeg from a thread of this writer (``queue_size`` > 0): :meth:`write` copies
+    the frame into a bounded queue and returns, so the caller (a renderer) is not held up while
+    the pipe waits for ffmpeg to take a frame; at most ``queue_size`` frames wait (the caller
+    blocks beyond that). ffmpeg receives the same frames in the same order with the same
+    options as when they are piped inline (``queue_size=0``), so the file's bytes are the same.
+    A failure of ffmpeg while writing is raised by the next :meth:`write` or by :meth:`close`,
+    as one line.
 
     Use as a context manager (or :meth:`open` / :meth:`close`): ``close`` finishes the file and
     renames it to ``path``; leaving the ``with`` block by an exception removes the partial file.
@@ -256,6 +269,8 @@ class VideoWriter:
         crf: x264 constant rate factor, or None for the constant quantiser above.
         preset: x264 preset (e.g. ``"ultrafast"``), or None for x264's default.
         threads: Encoder threads, or None for ffmpeg's default.
+        queue_size: Frames that may wait for the encoder thread; 0 pipes each frame to ffmpeg
+            in the calling thread.
 
     Attributes:
         frames_written: Frames accepted so far.
@@ -270,6 +285,7 @@ class VideoWriter:
         crf: float | None = None,
         preset: str | None = None,
         threads: int | None = None,
+        queue_size: int = 8,
     ) -> None:
         self.path = Path(path)
         self.shape = (int(shape[0]), int(shape[1]))
@@ -277,9 +293,13 @@ class VideoWriter:
         self.crf = crf
         self.preset = preset
         self.threads = threads
+        self.queue_size = queue_size
         self._atomic: Any = None
         self._tmp: Path | None = None
         self._gen: Any = None
+        self._queue: queue.Queue[Any] | None = None
+        self._pump: threading.Thread | None = None
+        self._error: BaseException | None = None  # set by the encoder thread
         self.frames_written = 0
 
     def _output_params(self) -> list[str]:
@@ -293,15 +313,19 @@ class VideoWriter:
         return rate + extra
 
     def open(self) -> VideoWriter:
-        """Start ffmpeg on a temporary name beside ``path``."""
+        """Start ffmpeg on a temporary name beside ``path`` (and the thread that feeds it)."""
         H, W = self.shape
         if H < 1 or W < 1 or not (np.isfinite(self.fps) and self.fps > 0):
             raise ConfigError(f"{self.path}: cannot write a {H}x{W} video at {self.fps} fps")
+        q = self.queue_size
+        if isinstance(q, bool) or not isinstance(q, int) or q < 0:
+            raise ConfigError(f"{self.path}: queue_size must be an integer >= 0, got {q!r}")
         iio = _ffmpeg()
         # the temporary name keeps .mp4, from which ffmpeg picks the container
         self._atomic = atomic_path(self.path)
         self._tmp = self._atomic.__enter__()
         even = H % 2 == 0 and W % 2 == 0
+        self._error = None
         try:
             self._gen = iio.write_frames(
                 str(self._tmp),
@@ -315,13 +339,34 @@ class VideoWriter:
                 output_params=self._output_params(),
             )
             self._gen.send(None)  # starts ffmpeg
+            if self.queue_size > 0:
+                self._queue = queue.Queue(maxsize=self.queue_size)
+                self._pump = threading.Thread(
+                    target=self._feed, args=(self._gen, self._queue), daemon=True,
+                    name=f"VideoWriter({self.path.name})",
+                )  # fmt: skip
+                self._pump.start()
         except BaseException:
             self._discard()
             raise
         return self
 
+    def _feed(self, gen: Any, frames: queue.Queue[Any]) -> None:
+        """The encoder thread: pipe queued frames to ffmpeg until :data:`_STOP`. After a failure
+        it keeps taking (and dropping) frames, so that a ``write`` never waits on a full queue
+        that nobody empties; the failure is raised in the writer's thread."""
+        while True:
+            frame = frames.get()
+            if frame is _STOP:
+                return
+            if self._error is None:
+                try:
+                    gen.send(frame)
+                except BaseException as exc:  # re-raised in the writer's thread
+                    self._error = exc
+
     def write(self, frame: np.ndarray) -> None:
-        """Append one (H, W, 3) uint8 RGB frame."""
+        """Append one (H, W, 3) uint8 RGB frame (copied: the caller may reuse its array)."""
         if self._gen is None:
             raise ConfigError(f"{self.path}: VideoWriter.write before open()")
         if frame.dtype != np.uint8 or frame.shape != (*self.shape, 3):
@@ -329,20 +374,37 @@ class VideoWriter:
                 f"{self.path}: frame is {frame.shape} {frame.dtype}, expected "
                 f"{(*self.shape, 3)} uint8"
             )
-        try:
-            self._gen.send(np.ascontiguousarray(frame))
-        except OSError as exc:  # ffmpeg exited: imageio-ffmpeg reports the broken pipe
-            self._discard()
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise DatasetError(
-                f"{self.path}: ffmpeg failed while writing ({first[:120]})"
-            ) from None
+        if self._queue is None:
+            try:
+                self._gen.send(np.ascontiguousarray(frame))
+            except OSError as exc:  # ffmpeg exited: imageio-ffmpeg reports the broken pipe
+                self._fail(exc)
+        else:
+            if self._error is not None:
+                self._fail(self._error)
+            self._queue.put(np.array(frame, dtype=np.uint8, order="C"))  # a copy
         self.frames_written += 1
+
+    def _fail(self, exc: BaseException) -> None:
+        """Remove the partial file and raise ``exc`` as one line naming the file."""
+        self._discard()
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DatasetError(f"{self.path}: ffmpeg failed while writing ({first[:120]})") from None
+
+    def _join(self) -> None:
+        """Let the encoder thread pipe what is queued, and wait for it to end."""
+        pump, frames, self._pump, self._queue = self._pump, self._queue, None, None
+        if pump is not None and frames is not None:
+            frames.put(_STOP)  # never waits long: the thread always empties the queue
+            pump.join()
 
     def close(self) -> None:
         """Finish the file and rename it to ``path`` (idempotent)."""
         if self._gen is None:
             return
+        self._join()
+        if self._error is not None:
+            self._fail(self._error)
         gen, self._gen = self._gen, None
         gen.close()  # closes ffmpeg's stdin and waits for it to exit
         tmp, atomic, self._atomic = self._tmp, self._atomic, None
@@ -354,6 +416,7 @@ class VideoWriter:
 
     def _discard(self) -> None:
         """Stop ffmpeg and remove the temporary file; ``path`` stays untouched."""
+        self._join()
         if self._gen is not None:
             gen, self._gen = self._gen, None
             gen.close()
