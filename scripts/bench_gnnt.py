@@ -13,10 +13,16 @@ Rows, per detector (``--detectors``, each ``name[:preset]``, default ``cpu`` pre
   preset's for ``--full`` detectors, 1 for the rest, so the throughput is measured cheaply);
 * ``windows_per_s``: training windows processed per second (epochs run × windows / fit time);
 * ``p50_ms`` / ``p99_ms`` / ``p99_min_ms``: per-step ``stream.update`` latency on one thread at
-  C = 8, m = 20 (a model fitted for one epoch on C = 8 data; latency does not depend on
-  training), raw and discounting preemption (see :func:`latency`);
+  the largest ``--latency-entities`` C (default 8), m = 20 (a model fitted for one epoch on
+  data with C entities; latency does not depend on training), raw and discounting preemption
+  (see :func:`latency`);
 * ``aupr`` / ``mcc``: step-level AUPR and max MCC on ``--test`` nominal + misplacement
   episodes, for a sanity check of the trained detector (meaningful only for full fits).
+
+A second table gives the latency at every ``--latency-entities`` C (default 5 and 8) with the
+largest |stream − score| over the streamed steps. With ``--baseline-rev REV`` the GnnT stream
+of git revision REV runs on the same fitted model, interleaved step by step, and the
+after/before ratios are printed (one run, same load for both).
 
 With ``--data DIR`` the training and check episodes come from a generated dataset instead (its
 train split, first ``--train`` episodes, and its test split).
@@ -27,16 +33,22 @@ Usage::
     .venv/bin/python scripts/bench_gnnt.py --full all --train 40  # everything fully trained
     .venv/bin/python scripts/bench_gnnt.py --detectors gnnt:cpu --json out.json
     .venv/bin/python scripts/bench_gnnt.py --detectors gnnt:cpu --data runs/gnnt100/data
+    .venv/bin/python scripts/bench_gnnt.py --detectors gnnt:paper gnnt:cpu --full none \
+        --epochs 1 --train 8 --test 2 --latency-steps 300 --baseline-rev b73f9f0
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,41 +151,82 @@ def dataset(n_train: int, n_test: int, n_objects: int = 4, seed: int = 0):
     return train, test
 
 
-def latency(spec: str, seed: int, steps: int, passes: int = 3) -> dict[str, float]:
-    """Per-step ``stream.update`` latency at C = 8 (7 objects + gripper), one thread.
+def baseline_stream(rev: str) -> Any:
+    """The ``_GnnTStream`` class of ``watchdog/detectors/gnnt/detector.py`` at git ``rev``.
+
+    The file is read with ``git show`` and loaded as a module of its own, next to the current
+    package (it imports the rest of ``watchdog`` from the working tree), so the old and the new
+    stream run on the same fitted model, interleaved step by step in one process.
+    """
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(
+        ["git", "show", f"{rev}:watchdog/detectors/gnnt/detector.py"],
+        cwd=root,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    path = Path(tempfile.mkdtemp()) / f"gnnt_detector_{rev}.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(f"gnnt_detector_{rev}", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod._GnnTStream
+
+
+def latency(
+    spec: str, seed: int, steps: int, C: int = 8, passes: int = 3, baseline: Any = None
+) -> dict[str, dict[str, float]]:
+    """Per-step ``stream.update`` latency at C entities (C − 1 objects + gripper), one thread.
 
     The stream runs ``passes`` times over the same episode: ``p50_ms``/``p99_ms`` are the raw
     percentiles of all steps, ``p99_min_ms`` the 99th percentile of each step's minimum over
     the passes, which discounts preemption by other processes on a shared machine.
+    ``max_abs_vs_score`` is the largest |stream − score| over the steps streamed.
+
+    With ``baseline`` (a stream class taking ``(detector, template)``, e.g. from
+    :func:`baseline_stream`), it runs on the same fitted model, interleaved step by step with
+    the current stream (alternating which goes first), so both see the same machine load.
+    Returns ``{"current": ..., "baseline": ...}`` (the latter only with ``baseline``).
     """
     import torch
 
     name, _, preset = spec.partition(":")
-    train, _ = dataset(3, 0, n_objects=7, seed=seed + 1)
+    train, _ = dataset(3, 0, n_objects=C - 1, seed=seed + 1)
     det = make_detector(name, preset=preset or "cpu", epochs=1, progress=False)
     det.fit(train)
     ep = train[0]
     n = min(steps, ep.T)
+    batch = det.score(ep)[:n]
+    makers: dict[str, Any] = {"current": det.stream}
+    if baseline is not None:
+        makers["baseline"] = lambda e: baseline(det, e)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    times = {k: np.zeros((passes, n)) for k in makers}
+    out = {k: np.zeros(n) for k in makers}
     try:
-        runs = []
-        for _ in range(passes):
-            st = det.stream(ep)
-            times = []
+        for r in range(passes):
+            streams = {k: make(ep) for k, make in makers.items()}
             for k in range(n):
-                t0 = time.perf_counter()
-                st.update(ep.positions[k], ep.valid[k])
-                times.append(time.perf_counter() - t0)
-            runs.append(times[5:])  # the first steps include lazy initialisation
+                order = list(streams) if k % 2 == 0 else list(streams)[::-1]
+                for key in order:
+                    t0 = time.perf_counter()
+                    out[key][k] = streams[key].update(ep.positions[k], ep.valid[k])
+                    times[key][r, k] = time.perf_counter() - t0
     finally:
         torch.set_num_threads(threads)
-    ms = np.array(runs) * 1e3  # (passes, steps)
-    return {
-        "p50_ms": float(np.percentile(ms, 50)),
-        "p99_ms": float(np.percentile(ms, 99)),
-        "p99_min_ms": float(np.percentile(ms.min(0), 99)),
-    }
+    res = {}
+    for key, t in times.items():
+        ms = t[:, 5:] * 1e3  # the first steps include lazy initialisation
+        res[key] = {
+            "p50_ms": float(np.percentile(ms, 50)),
+            "p99_ms": float(np.percentile(ms, 99)),
+            "p99_min_ms": float(np.percentile(ms.min(0), 99)),
+            "max_abs_vs_score": float(np.abs(out[key] - batch).max()),
+        }
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,6 +242,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=int, default=100)
     ap.add_argument("--test", type=int, default=10, help="nominal and as many failure episodes")
     ap.add_argument("--latency-steps", type=int, default=300)
+    ap.add_argument(
+        "--latency-entities",
+        type=int,
+        nargs="*",
+        default=[5, 8],
+        help="entity counts C (objects + gripper) of the latency episodes; the main table "
+        "gives the largest",
+    )
+    ap.add_argument(
+        "--baseline-rev",
+        default=None,
+        help="a git revision whose GnnT stream (watchdog/detectors/gnnt/detector.py) is timed "
+        "against the current one, interleaved in the same run (GnnT family only)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--json", default=None)
@@ -222,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {os.getloadavg()[0]:.1f}",
         flush=True,
     )
-    rows = []
+    base = baseline_stream(a.baseline_rev) if a.baseline_rev else None
+    rows, lat_rows = [], []
     for spec in a.detectors:
         name, _, preset = spec.partition(":")
         preset = preset or "cpu"
@@ -240,7 +308,19 @@ def main(argv: list[str] | None = None) -> int:
         scores = [det.score(ep) for ep in test]
         y = np.concatenate([ep.labels for ep in test])
         s = np.concatenate(scores)
-        lat = latency(f"{name}:{preset}", a.seed, a.latency_steps)
+        lat: dict[str, float] = {}
+        for C in sorted(a.latency_entities):
+            res = latency(
+                f"{name}:{preset}",
+                a.seed,
+                a.latency_steps,
+                C=C,
+                baseline=base if name.startswith("gnnt") else None,
+            )
+            for impl, r in res.items():
+                lat_rows.append({"detector": name, "preset": preset, "C": C, "stream": impl, **r})
+                print(json.dumps(lat_rows[-1]), flush=True)
+            lat = {k: v for k, v in res["current"].items() if k != "max_abs_vs_score"}
         row = {
             "detector": name,
             "preset": preset,
@@ -274,8 +354,29 @@ def main(argv: list[str] | None = None) -> int:
     print("\n| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
     for r in rows:
         print("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    lcols = ["detector", "preset", "C", "stream", "p50_ms", "p99_ms", "p99_min_ms"]
+    print("\nPer-step stream latency (one thread); max |stream - score| over the steps streamed")
+    print("\n| " + " | ".join([*lcols, "max_abs_vs_score"]) + " |\n|" + "---|" * (len(lcols) + 1))
+    for r in lat_rows:
+        cells = [str(round(r[c], 2)) if isinstance(r[c], float) else str(r[c]) for c in lcols]
+        print("| " + " | ".join([*cells, f"{r['max_abs_vs_score']:.2g}"]) + " |")
+    if base is not None:
+        print("\nafter / before (current / baseline " + str(a.baseline_rev) + ")")
+        for r in lat_rows:
+            if r["stream"] != "baseline":
+                continue
+            cur = next(
+                x
+                for x in lat_rows
+                if x["stream"] == "current"
+                and (x["detector"], x["preset"], x["C"]) == (r["detector"], r["preset"], r["C"])
+            )
+            ratios = ", ".join(
+                f"{c} {cur[c] / r[c]:.2f}" for c in ("p50_ms", "p99_ms", "p99_min_ms")
+            )
+            print(f"  {r['detector']}:{r['preset']} C={r['C']}: {ratios}")
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=2))
+        Path(a.json).write_text(json.dumps({"rows": rows, "latency": lat_rows}, indent=2))
     return 0
 
 

@@ -10,6 +10,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("torch_geometric")
@@ -17,8 +19,10 @@ pytest.importorskip("zuko")
 
 from watchdog.core.episode import Episode, forward_fill  # noqa: E402
 from watchdog.core.errors import ConfigError, DatasetError, EntityMismatchError  # noqa: E402
-from watchdog.detectors.base import check_detector  # noqa: E402
+from watchdog.core.graph import edge_set  # noqa: E402
+from watchdog.detectors.base import check_detector, gap_variants  # noqa: E402
 from watchdog.detectors.gnnt.detector import (  # noqa: E402
+    PRESETS,
     GnnT,
     GnnTConfig,
     GnnTFlow,
@@ -29,6 +33,7 @@ from watchdog.detectors.gnnt.detector import (  # noqa: E402
     GnnTTransformerOnly,
     prediction_scores,
 )
+from watchdog.detectors.gnnt.model import GnnTNet  # noqa: E402
 from watchdog.detectors.registry import make_detector  # noqa: E402
 from watchdog.detectors.torch_detector import pick_device  # noqa: E402
 from watchdog.detectors.windows import (  # noqa: E402
@@ -367,3 +372,126 @@ def test_scene_frame_contract_and_shift_invariance(cls, data, tmp_path):
         rtol=RTOL,
         atol=ATOL,
     )
+
+
+# ---------------------------------------------------------------- incremental stream (issue #21)
+def _gappy(ep: Episode) -> Episode:
+    """``ep`` with an interior gap of entity 0, a stretch longer than m with no valid entity at
+    all, and entity 1 reappearing late: windows slide past m over every kind of gap."""
+    valid = ep.valid.copy()
+    valid[8:20, 0] = False
+    valid[25:34] = False  # whole windows (m = 6) with no valid token: attend to all
+    valid[:40, 1] = False
+    pos = ep.positions.copy()
+    pos[~valid] = np.nan
+    return ep.replace(
+        positions=forward_fill(pos, valid), valid=valid, episode_id=ep.episode_id + "-gappy"
+    )
+
+
+@pytest.mark.parametrize("layers", [1, 3])
+def test_incremental_stream_equals_batch(layers, data):
+    """The stream caches each frame's spatial encoding (dense GATv2) and runs the incremental
+    temporal pass (layer-1 projections split, last layer on the current frame's queries only);
+    its scores and attribution equal the batch ones, over sliding windows and gaps."""
+    train, tests = data
+    det = GnnT(preset="tiny", config={"transformer_layers": layers}, progress=False, seed=2)
+    det.fit(train)
+    for ep in [_gappy(tests[0]), tests[1], *gap_variants(tests[:1])]:
+        assert ep.T > 3 * det.model_.cfg.window
+        stream = det.stream(ep)
+        # the incremental paths are taken
+        assert stream.dense is not None and stream.inc is not None
+        scores, rows = [], []
+        for k in range(ep.T):
+            scores.append(stream.update(ep.positions[k], ep.valid[k]))
+            rows.append(stream.entity_scores_)
+        np.testing.assert_allclose(scores, det.score(ep), rtol=RTOL, atol=ATOL)
+        np.testing.assert_allclose(np.stack(rows), det.entity_scores(ep), rtol=RTOL, atol=ATOL)
+
+
+def test_stream_paths_by_variant(data):
+    """Only configs the incremental parts reproduce take them; the others keep the generic path
+    (model.spatial / model.temporal over the cached frames), checked by test_check_detector."""
+    from watchdog.detectors.gnnt.stream import supports_dense_spatial, supports_incremental
+
+    train, _ = data
+    expect = {
+        GnnT: (True, True),
+        GnnTRandomEdges: (False, True),  # random pairs may repeat: PyG's sparse softmax
+        GnnTTransformerOnly: (False, True),  # linear spatial encoder
+        GnnTGnnOnly: (True, False),  # MLP over time
+        GnnTMLP: (False, False),
+    }
+    for cls, (dense, inc) in expect.items():
+        det = cls(preset="tiny", epochs=1, progress=False).fit(train[:2])
+        assert (supports_dense_spatial(det.model_), supports_incremental(det.model_)) == (
+            dense,
+            inc,
+        ), cls.name
+        stream = det.stream(train[0])
+        assert (stream.dense is not None, stream.inc is not None) == (dense, inc)
+
+
+def _net(C: int, seed: int, **over) -> GnnTNet:
+    cfg = GnnTConfig(**{**PRESETS["tiny"], "dropout": 0.1, **over})
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = GnnTNet(cfg, torch.arange(C) % 3, 3, torch.as_tensor(edge_set(C)))
+    return net.eval()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    C=st.integers(1, 8),
+    seed=st.integers(0, 10_000),
+    edge_features=st.booleans(),
+)
+def test_dense_spatial_equals_pyg_gatv2(C, seed, edge_features):
+    """DenseSpatial (one frame as a dense (C, C) attention) == GnnTNet.spatial through PyTorch
+    Geometric's GATv2Conv, with invalid entities, coincident points and isolated nodes."""
+    from watchdog.detectors.gnnt.stream import DenseSpatial
+
+    net = _net(C, seed, edge_features=edge_features)
+    g = torch.Generator().manual_seed(seed)
+    with torch.inference_mode():
+        dense = DenseSpatial(net)
+        for _ in range(5):
+            pos = torch.rand(1, C, 2, generator=g)
+            if C > 2:
+                pos[0, 2] = pos[0, 1]  # coincident points: d = 0, θ = 0
+            valid = torch.rand(1, C, generator=g) < 0.6
+            ref = net.spatial(pos, valid)[0]
+            torch.testing.assert_close(dense(pos[0], valid[0]), ref, rtol=1e-5, atol=1e-5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    C=st.integers(1, 6),
+    layers=st.integers(1, 3),
+    seed=st.integers(0, 10_000),
+    pos_enc=st.sampled_from([("time", "entity", "progress"), ("time",), ()]),
+)
+def test_incremental_temporal_equals_encoder(C, layers, seed, pos_enc):
+    """IncrementalTemporal.tokens == GnnTNet.temporal on the same window at every step, the
+    window sliding past m, with random validity (including windows with no valid token)."""
+    from watchdog.detectors.gnnt.stream import IncrementalTemporal, window_slots
+
+    net = _net(C, seed, transformer_layers=layers, pos_enc=pos_enc)
+    m, d = net.cfg.window, net.cfg.hidden
+    g = torch.Generator().manual_seed(seed)
+    T = 3 * m
+    h = torch.randn(T, C, d, generator=g)
+    valid = torch.rand(T, C, generator=g) < 0.7
+    valid[m : 2 * m] = False  # a full window of missing entities
+    prog = torch.linspace(0, 1, T)
+    idx = torch.as_tensor(window_frame_index(T, m))
+    inc = IncrementalTemporal(net)
+    with torch.inference_mode():
+        for t in range(T):
+            assert torch.equal(window_slots(t, m), idx[t] % m)
+            inc.push(h[t], valid[t])
+            ref = net.temporal(h[idx[t]][None], prog[t : t + 1], valid[idx[t]][None])
+            got = inc.tokens(prog[t : t + 1])
+            keep = valid[t]  # invalid entities' tokens are never counted in a score
+            torch.testing.assert_close(got[0, keep], ref[0, keep], rtol=1e-5, atol=1e-5)

@@ -78,6 +78,14 @@ from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError
 from watchdog.core.graph import edge_set, entity_pairs
 from watchdog.detectors.gnnt.model import GnnTNet
+from watchdog.detectors.gnnt.stream import (
+    DenseSpatial,
+    IncrementalTemporal,
+    SpatialRing,
+    supports_dense_spatial,
+    supports_incremental,
+    window_slots,
+)
 from watchdog.detectors.kernels import SceneFrame, end_effector_mask
 from watchdog.detectors.torch_detector import (
     TorchDetector,
@@ -86,7 +94,7 @@ from watchdog.detectors.torch_detector import (
     _positive,
     chunks,
 )
-from watchdog.detectors.windows import FrameRing, progress, window_frame_index
+from watchdog.detectors.windows import progress, window_frame_index
 
 SCALE_FLOOR = 1e-4  # normalised units (≈ 0.01 px at 128 px): no division by a zero RMS
 
@@ -373,9 +381,13 @@ def prediction_scores(
 
 
 class _GnnTStream:
-    """Incremental scorer: caches per-frame spatial embeddings and the last L predictions.
+    """Incremental scorer: per-frame spatial embeddings cached, one temporal pass per step.
 
-    Each update costs one spatial pass on one frame and one temporal + head pass on one window.
+    Each update runs the spatial encoder on the new frame only (its embedding stays in a ring
+    for the m steps the frame is in the window), then the temporal part and the head on the
+    window ending now (:mod:`watchdog.detectors.gnnt.stream`), and scores the step from the
+    last L predictions kept in a ring. The attribution row ``entity_scores_`` is computed only
+    when read.
     """
 
     def __init__(self, det: GnnT, template: Episode) -> None:
@@ -385,59 +397,76 @@ class _GnnTStream:
         H, W = template.image_size
         self.wh = np.array([W, H], dtype=np.float64)
         self.frame = SceneFrame(self.cfg.frame, end_effector_mask(det.entity_names_))
-        self.ring: FrameRing[tuple[torch.Tensor, torch.Tensor]] = FrameRing(self.cfg.window)
-        self.preds: list[np.ndarray] = []  # preds[k-1] = ŷ made at step t - k, (L, C, 2)
-        self.src_valid: list[np.ndarray] = []  # validity (C,) of step t - k
+        model = self.model
+        self.dense = DenseSpatial(model) if supports_dense_spatial(model) else None
+        self.inc = IncrementalTemporal(model) if supports_incremental(model) else None
+        self.ring = SpatialRing(self.cfg.window)  # the generic path's cache
+        L, C = self.cfg.horizon, template.C
+        self.preds = np.zeros((L, L, C, 2))  # slot s % L: ŷ made at step s, (L, C, 2)
+        self.src_valid = np.zeros((L, C), dtype=bool)  # slot s % L: validity of step s
         self.t = 0
-        C = template.C
         self.attributes = det.can_attribute()
-        self.entity_scores_: np.ndarray | None = None
+        # The last step's sums (node, edge, counts, pair counts, validity), for entity_scores_
+        self._terms: tuple[np.ndarray, Any, np.ndarray, Any, np.ndarray] | None = None
         self._C = C
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
-        cfg, model = self.cfg, self.model
+        model, L = self.model, self.cfg.horizon
         p = np.asarray(positions, dtype=np.float64) / self.wh  # same op as normalized_positions
         v = np.asarray(valid, dtype=bool)
         p = self.frame.push(p, v)  # same op as _positions (to_frame)
         pt = torch.as_tensor(p, dtype=torch.float32)[None]
         vt = torch.tensor(v)[None]
+        prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
         with torch.inference_mode():
-            self.ring.push((model.spatial(pt, vt)[0], vt[0]))  # (C, d_h) embedding, validity
-            items = self.ring.window()
-            win = torch.stack([e[0] for e in items])[None]
-            wvalid = torch.stack([e[1] for e in items])[None]
-            prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
-            tokens = model.temporal(win, prog, wvalid)
+            # (C, d_h): once per frame, kept in a ring while the frame is in the window
+            h = self.dense(pt[0], vt[0]) if self.dense is not None else model.spatial(pt, vt)[0]
+            if self.inc is not None:
+                self.inc.push(h, vt[0])
+                tokens = self.inc.tokens(prog)
+            else:
+                self.ring.push(h=h, valid=vt[0])
+                slots = window_slots(self.t, self.ring.m)
+                win, wvalid = self.ring.window("h", slots), self.ring.window("valid", slots)
+                tokens = model.temporal(win[None], prog, wvalid[None])
             if model.flow is not None:
                 score = float(model.nll(tokens)[0])
             else:
                 score = self._score_now(p, v)
-                yhat = model.predict(tokens, pt)[0].numpy().astype(np.float64)
-                self.preds.insert(0, yhat)
-                self.src_valid.insert(0, v)
-                del self.preds[cfg.horizon :], self.src_valid[cfg.horizon :]
+                slot = self.t % L
+                self.preds[slot] = model.predict(tokens, pt)[0].numpy()
+                self.src_valid[slot] = v
         self.t += 1
         return score
 
     def _score_now(self, p: np.ndarray, v: np.ndarray) -> float:
         """Score of the current step from the stored predictions, all horizons at once."""
-        det, cfg = self.det, self.cfg
-        C, n = p.shape[0], len(self.preds)
-        use_edge = cfg.score_edge_weight > 0 and C > 1
+        det, cfg, t, L = self.det, self.cfg, self.t, self.cfg.horizon
+        n = min(t, L)
+        self._terms = None
         if n == 0:  # nothing predicts the first step
-            if self.attributes:
-                self.entity_scores_ = np.zeros(C)
             return 0.0
-        k = np.arange(n)
-        diag = np.stack(self.preds)[k, k]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
+        k = np.arange(1, n + 1)
+        slots = (t - k) % L
+        diag = self.preds[slots, k - 1]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
+        use_edge = cfg.score_edge_weight > 0 and p.shape[0] > 1
         es = det.edge_scale_[:n, None] if use_edge else None
         e, pe = _errors_at(diag, p, det.scale_[:n], es)
-        e_m, e_n, pe_m, pe_n = _accumulate(e, pe, np.stack(self.src_valid))
+        e_m, e_n, pe_m, pe_n = _accumulate(e, pe, self.src_valid[slots])
         edge = pe_m.sum(0) if pe_m is not None else None
         ne = pe_n.sum(0) if pe_n is not None else None
-        if self.attributes:
-            self.entity_scores_ = _entity_reduce(e_m.sum(0), edge, e_n.sum(0), ne, v, cfg)
-        return float(_reduce(e_m.sum(0), edge, e_n.sum(0), ne, v, cfg))
+        self._terms = (e_m.sum(0), edge, e_n.sum(0), ne, v)
+        return float(_reduce(*self._terms, cfg))
+
+    @property
+    def entity_scores_(self) -> np.ndarray | None:
+        """(C,) attribution of the last step (None before the first update or if not
+        attributing): computed from the last step's sums when read."""
+        if not self.attributes or self.t == 0:
+            return None
+        if self._terms is None:
+            return np.zeros(self._C)
+        return _entity_reduce(*self._terms, self.cfg)
 
 
 class GnnT(TorchDetector):
