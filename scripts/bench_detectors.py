@@ -10,6 +10,13 @@ Sections (``--sections``, default all):
   ``--repeats`` episodes.
 * ``fit``: fit time against K (at T) and against T (at K = ``--fit-k-at-t``); median of
   ``--repeats`` fits.
+* ``kcurve`` (not in the default list): TPC against the number of experts K
+  (``--kcurve-ks``, default 10 ... 1,000 synthetic experts of ``bench_episode`` at T): fit
+  seconds and per-step ``stream().update`` p50 / p99, wall and thread CPU (``--kcurve-tests`` held-out episodes),
+  for each ``--kcurve-detectors``. With ``--kcurve-baseline DIR`` the same curve is measured on
+  the checkout in DIR (a ``git worktree`` of the old code) in one run, one K at a time
+  alternating old and new (so load drifts hit both), with the after/before ratios, and the
+  old and new fitted statistics and scores are compared (``np.array_equal``).
 * ``aupr``: step-level AUPR (``sklearn.metrics.average_precision_score``) on the analytic toy
   misplacement task (``watchdog.testing.toy.toy_dataset``), several dataset seeds, detectors at
   their defaults and with preset ``scene``.
@@ -33,6 +40,7 @@ Pinned to one core (thread env vars are set before NumPy loads). Detectors are l
 
     .venv/bin/python scripts/bench_detectors.py --detectors tpc,ap-rms --sections latency
     .venv/bin/python scripts/bench_detectors.py --sections fidel --fidel-k 20
+    .venv/bin/python scripts/bench_detectors.py --sections kcurve --kcurve-baseline /tmp/base
     .venv/bin/python scripts/bench_detectors.py --sections fidel-data --fidel-data-out runs/vid
 """
 
@@ -51,7 +59,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402  (after the thread settings)
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+#: The package to benchmark: this checkout, or another (``--kcurve-baseline`` runs the K-curve
+#: of an older checkout, e.g. a ``git worktree``, through this variable in a subprocess).
+ROOT = Path(os.environ.get("BENCH_DETECTORS_ROOT", Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(ROOT))
 
 from watchdog.core.episode import Episode  # noqa: E402
 from watchdog.detectors.base import BaseDetector  # noqa: E402
@@ -454,6 +465,99 @@ def bench_fidel(K: int, side: int, repeats: int, workers: int) -> dict[str, floa
     return out
 
 
+# ----------------------------------------------------------------------------- TPC K-curve
+def kcurve_point(name: str, K: int, T: int, C: int, n_tests: int) -> dict[str, object]:
+    """Fit ``name`` on K experts; per-step stream latency on ``n_tests`` held-out episodes.
+
+    Returns timings and, for the identity check against another checkout, a digest of the
+    fitted statistics and of the test scores (sha256 of their bytes).
+    """
+    import hashlib
+
+    experts = [bench_episode(i, C, T) for i in range(K)]
+    tests = [bench_episode(10_000 + i, C, T, jitter=0.0) for i in range(n_tests)]
+    t0 = time.perf_counter()
+    det = make(name).fit(experts)
+    fit_s = time.perf_counter() - t0
+    wall, cpu, scores = [], [], []
+    for ep in tests:
+        stream = det.stream(ep)
+        for t in range(ep.T):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            scores.append(stream.update(ep.positions[t], ep.valid[t]))
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+    h = hashlib.sha256(np.asarray(scores, dtype=np.float64).tobytes())
+    for key in sorted(det._state()):  # fitted statistics (mu_, sigma_, segments, corr_ref_)
+        h.update(np.ascontiguousarray(det._state()[key]).tobytes())
+    return {
+        "fit_s": fit_s,
+        "p50_ms": float(np.percentile(wall, 50) * 1e3),
+        "p99_ms": float(np.percentile(wall, 99) * 1e3),
+        "cpu_p50_ms": float(np.percentile(cpu, 50) * 1e3),
+        "cpu_p99_ms": float(np.percentile(cpu, 99) * 1e3),
+        "digest": h.hexdigest(),
+    }
+
+
+def _kcurve_subprocess(root: Path, name: str, K: int, T: int, C: int, n_tests: int) -> dict:
+    """:func:`kcurve_point` in a fresh interpreter importing the package from ``root``."""
+    import subprocess
+
+    code = (
+        "import json, sys; sys.argv = ['bench']; import bench_detectors as b; "
+        f"print(json.dumps(b.kcurve_point({name!r}, {K}, {T}, {C}, {n_tests})))"
+    )
+    env = {**os.environ, "BENCH_DETECTORS_ROOT": str(root)}
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=Path(__file__).resolve().parent,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def bench_kcurve(
+    names: list[str],
+    Ks: list[int],
+    T: int,
+    C: int,
+    n_tests: int,
+    baseline: Path | None,
+    baseline_max_k: int,
+) -> dict[str, dict]:
+    here = Path(__file__).resolve().parents[1]
+    out: dict[str, dict] = {}
+    for name in names:
+        rows = {}
+        for K in Ks:
+            row = {"new": _kcurve_subprocess(here, name, K, T, C, n_tests)}
+            if baseline is not None and K <= baseline_max_k:
+                row["old"] = _kcurve_subprocess(baseline, name, K, T, C, n_tests)
+                row["identical"] = row["old"]["digest"] == row["new"]["digest"]
+            rows[K] = row
+            new = row["new"]
+            line = (
+                f"kcurve {name:8s} K={K:5d} T={T}: fit {new['fit_s']:7.2f} s, step p50 "
+                f"{new['p50_ms']:.3f} p99 {new['p99_ms']:.3f} ms (thread-CPU "
+                f"{new['cpu_p50_ms']:.3f} / {new['cpu_p99_ms']:.3f})"
+            )
+            if "old" in row:
+                old = row["old"]
+                line += (
+                    f" | old fit {old['fit_s']:7.2f} s, p50 {old['p50_ms']:.3f} p99 "
+                    f"{old['p99_ms']:.3f} ms (thread-CPU {old['cpu_p50_ms']:.3f} / "
+                    f"{old['cpu_p99_ms']:.3f}) | fit new/old {new['fit_s'] / old['fit_s']:.2f}, "
+                    f"identical {row['identical']}"
+                )
+            print(line, flush=True)
+        out[name] = rows
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--detectors", default=",".join(DETECTORS))
@@ -473,6 +577,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fidel-workers", type=int, default=2, help="fidel: rollout processes")
     ap.add_argument("--fidel-data-out", type=Path, default=Path("runs/fidel_data"))
     ap.add_argument("--fidel-data-sizes", default="30,20,8", help="train,calib,test-per-mode")
+    ap.add_argument("--kcurve-ks", default="10,25,50,100,250,500,1000")
+    ap.add_argument("--kcurve-detectors", default="tpc-proj,tpc")
+    ap.add_argument("--kcurve-tests", type=int, default=2, help="kcurve: held-out episodes")
+    ap.add_argument(
+        "--kcurve-baseline", type=Path, help="kcurve: also measure the checkout in this directory"
+    )
+    ap.add_argument(
+        "--kcurve-baseline-max-k",
+        type=int,
+        default=10**9,
+        help="kcurve: largest K measured on the baseline (its fit is quadratic in K)",
+    )
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
     names = [n for n in args.detectors.split(",") if n]
@@ -490,6 +606,16 @@ def main(argv: list[str] | None = None) -> int:
     if "aupr" in sections:
         seeds = [int(s) for s in args.aupr_seeds.split(",")]
         results["aupr"] = bench_aupr(names, seeds, args.aupr_train, args.aupr_test)
+    if "kcurve" in sections:
+        results["kcurve"] = bench_kcurve(
+            [n for n in args.kcurve_detectors.split(",") if n],
+            [int(k) for k in args.kcurve_ks.split(",")],
+            args.T,
+            args.C,
+            args.kcurve_tests,
+            args.kcurve_baseline,
+            args.kcurve_baseline_max_k,
+        )
     if "fidel" in sections:
         results["fidel"] = bench_fidel(
             args.fidel_k, args.fidel_size, args.repeats, args.fidel_workers

@@ -168,6 +168,89 @@ def test_polyline_index_splits_long_segments_without_changing_geometry():
     np.testing.assert_allclose(index.query(pts, np.zeros(3, int)), ref, atol=1e-12)
 
 
+def brute_nearest(index, pts, pg, ex=None):
+    """The definition: min of segment_distance over the index's segments of the same group
+    (and another owner), every segment tried. (N,)"""
+    d = K.segment_distance(pts[:, None], index.a[None], index.b[None])  # (N, S)
+    bad = index.group[None] != pg[:, None]
+    if ex is not None:
+        bad |= index.owner[None] == ex[:, None]
+    return np.where(bad, np.inf, d).min(axis=1)
+
+
+def bundle(rng, n_poly, length, noise, spread):
+    """n_poly noisy, shifted copies of one random path: the leave-one-out geometry of a fit
+    (the nearest other polyline far closer than a segment is long)."""
+    base = np.cumsum(rng.normal(size=(length, 2)), axis=0)
+    return [
+        base + rng.uniform(-spread, spread, 2) + rng.normal(size=base.shape) * noise
+        for _ in range(n_poly)
+    ]
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 10_000),
+    n_poly=st.integers(2, 12),
+    noise=st.sampled_from([0.0, 0.01, 0.1]),
+    spread=st.sampled_from([0.0, 0.05, 1.0]),
+)
+def test_polyline_index_leave_one_out_is_the_brute_force_minimum(seed, n_poly, noise, spread):
+    """The fit's query (every expert point, its own expert excluded) == the brute-force
+    definition, bit for bit: through the box tree (a large batch), through the ball (a stream
+    step), and for points off the bundle and far away."""
+    rng = np.random.default_rng(seed)
+    polys = bundle(rng, n_poly, int(rng.integers(2, 30)), noise, spread)
+    group = np.arange(n_poly) % 2
+    index = K.PolylineIndex.from_polylines(polys, list(group), list(range(n_poly)))
+    pts = np.concatenate(polys)
+    pg = np.repeat(group, [len(p) for p in polys])
+    ex = np.repeat(np.arange(n_poly), [len(p) for p in polys])
+    ref = brute_nearest(index, pts, pg, ex)
+    np.testing.assert_array_equal(index.query(pts, pg, exclude=ex), ref)  # tree (> SMALL)
+    small = K.PolylineIndex(index.a, index.b, index.group, index.owner)
+    small.SMALL = 10**9  # every batch through the ball: the stream's path
+    np.testing.assert_array_equal(small.query(pts, pg, exclude=ex), ref)
+    big = K.PolylineIndex(index.a, index.b, index.group, index.owner)
+    big.SMALL = 0  # every uncertified point through the tree, one step too
+    for i in rng.choice(len(pts), size=min(5, len(pts)), replace=False):
+        np.testing.assert_array_equal(
+            big.query(pts[i : i + 1], pg[i : i + 1], ex[i : i + 1]), ref[i : i + 1]
+        )
+    off = np.concatenate([pts + rng.normal(size=pts.shape) * 0.05, rng.normal(size=(20, 2)) * 100])
+    og = rng.integers(0, 2, size=len(off))
+    np.testing.assert_array_equal(big.query(off, og), brute_nearest(index, off, og))
+    np.testing.assert_array_equal(small.query(off, og), brute_nearest(index, off, og))
+
+
+def test_box_tree_partitions_the_segments_and_bounds_them():
+    """Every segment sits in exactly one leaf of its group's tree, and every node's box contains
+    its segments (the pruning bound is a true lower bound)."""
+    rng = np.random.default_rng(5)
+    polys = bundle(rng, 30, 40, 0.05, 0.5)
+    group = np.arange(30) % 3
+    index = K.PolylineIndex.from_polylines(polys, list(group), list(range(30)))
+    tree = K._OBBTree(index.a, index.b, index.group)
+    leaves = []
+    for depth, lev in enumerate(tree.levels):
+        box = lev["box"]
+        for n in range(len(box)):
+            segs = tree.perm[lev["start"][n] : lev["start"][n] + lev["size"][n]]
+            assert len(np.unique(index.group[segs])) == 1
+            c, s = box[n, 0], box[n, 1]
+            for e in (index.a[segs], index.b[segs]):
+                u, v = e[:, 0] * c + e[:, 1] * s, e[:, 1] * c - e[:, 0] * s
+                assert (u >= box[n, 2] - 1e-12).all() and (u <= box[n, 3] + 1e-12).all()
+                assert (v >= box[n, 4] - 1e-12).all() and (v <= box[n, 5] + 1e-12).all()
+            if lev["n_child"][n] == 0:
+                leaves.append(segs)
+            else:
+                kids = slice(lev["child"][n], lev["child"][n] + lev["n_child"][n])
+                nxt = tree.levels[depth + 1]
+                assert nxt["size"][kids].sum() == lev["size"][n]
+    np.testing.assert_array_equal(np.sort(np.concatenate(leaves)), np.arange(index.n_segments))
+
+
 # ----------------------------------------------------------------------------- arc length
 def test_arc_length_resample_paper_eq11():
     P = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 3.0]])  # length 4, a repeated point

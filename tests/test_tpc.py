@@ -262,3 +262,28 @@ def test_trajectory_baselines_take_the_objects_frame(toy_data):
     """AP-RMS shares to_frame/SceneFrame: the objects frame passes the contract there too."""
     nom, fail = toy_data
     check_detector(APRMS(frame="objects"), nom[:6], test_episodes=[fail[0], nom[8]])
+
+
+def test_leave_one_out_statistics_are_the_brute_force_ones_bit_for_bit(toy_data):
+    """Eq. 6's μ, σ from the fit's index (box tree for the batch of leave-one-out queries) equal
+    those of the brute-force definition over the same segments: every admissible segment tried,
+    same order of points, so np.array_equal and not approx."""
+    nom, _ = toy_data
+    det = TPCProjection().fit(nom[:12])
+    index = det._index
+    assert index is not None
+    pts, grp, own = [], [], []
+    for k, e in enumerate(nom[:12]):
+        x = e.normalized_positions
+        keep = K.static_filter(x, e.valid, det.static_eps)
+        for c in range(e.C):
+            pts.append(x[keep[:, c], c])
+            grp.append(np.full(int(keep[:, c].sum()), c))
+            own.append(np.full(int(keep[:, c].sum()), k))
+    p, g, o = np.concatenate(pts), np.concatenate(grp), np.concatenate(own)
+    d = K.segment_distance(p[:, None], index.a[None], index.b[None])  # (M, S)
+    bad = (index.group[None] != g[:, None]) | (index.owner[None] == o[:, None])
+    loo = np.where(bad, np.inf, d).min(axis=1)
+    assert index._boxes is not None  # the fit's batch took the box-tree path
+    for c in range(nom[0].C):
+        assert det.mu_[c] == loo[g == c].mean() and det.sigma_[c] == loo[g == c].std()

@@ -12,8 +12,9 @@ Kernels:
 * arc-length resampling, offline (:func:`arc_length_resample`, Eq. 11) and causal
   (:class:`ArcLengthResampler`), C.2.1;
 * orthogonal point-to-polyline distance: brute force vectorised over experts
-  (:func:`point_polyline_distance`) and an exact KD-tree index over many polylines
-  (:class:`PolylineIndex`), B.3 Eq. 5;
+  (:func:`point_polyline_distance`) and an exact index over many polylines
+  (:class:`PolylineIndex`: a midpoint KD-tree, finished by a ball or by an oriented-box tree
+  that keeps the leave-one-out fit from growing as O(K²)), B.3 Eq. 5-6;
 * discrete Fréchet dynamic programming, one DP row at a time (:func:`frechet_row`), C.2.2 Eq. 15;
 * soft-DTW dynamic programming, one DP row at a time (:func:`soft_dtw_row`), C.2.3 Eq. 18-19;
 * pairwise Pearson correlation matrices from running sums (:func:`prefix_correlations`,
@@ -314,8 +315,16 @@ class PolylineIndex:
     nearest midpoints give candidate segments and an upper bound ``U`` on the distance. Every
     other segment s has ``d(p, s) >= |p - m_s| - h_s >= d_k - h_max`` (``d_k`` the k-th midpoint
     distance, ``h_max`` the largest half-length), so ``U <= d_k - h_max`` certifies ``U`` as the
-    exact minimum; uncertified points are re-queried with 4x more neighbours, up to all segments.
-    Long segments are split (collinearly, so the polyline is unchanged) to keep ``h_max`` small.
+    exact minimum. Inside a bundle of K polylines (every leave-one-out query of the fit, and
+    nominal test points) that certificate fails: the nearest other polyline is ~w/K away (w the
+    bundle width), far below ``h_max``. Such points are finished exactly either by one ball
+    query of radius ``U + h_max`` (stream steps: few points, two calls; it holds ~K h_max / w
+    polylines) or, for large batches, by :class:`_OBBTree`, whose oriented boxes are thin across
+    a bundle (docs/performance.md has the K-curve). Points whose k candidates are all
+    inadmissible are re-queried with 4x more neighbours, up to all segments. Whichever path
+    runs, the result is the minimum of :func:`segment_distance` over the admissible segments,
+    so it is the same number (bit for bit). Long segments are split (collinearly, so the
+    polyline is unchanged) to keep ``h_max`` small.
 
     Groups (one per entity) share one tree: group g is shifted by ``g * GROUP_SPACING`` in x, so
     one query serves all entities of a step; candidates of another group are masked out, so the
@@ -352,6 +361,7 @@ class PolylineIndex:
         self.h_max = float(0.5 * _norms(self.b - self.a).max())
         mid[:, 0] += self.group * self.GROUP_SPACING
         self._tree = cKDTree(mid, leafsize=16, balanced_tree=False, compact_nodes=False)
+        self._boxes: _OBBTree | None = None  # built by the first large query (_refine)
 
     @classmethod
     def from_polylines(
@@ -413,6 +423,8 @@ class PolylineIndex:
         return out
 
     CHUNK = 4096
+    #: Uncertified points per chunk up to which the ball, not the box tree, finishes a query.
+    SMALL = 64
 
     def _candidates(
         self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, rows: np.ndarray, idx: np.ndarray
@@ -443,23 +455,225 @@ class PolylineIndex:
             U = d.reshape(len(todo), k).min(axis=1)
             done = np.ones(len(todo), bool) if k >= S else U <= dmid[:, -1] - self.h_max
             out[todo[done]] = U[done]
-            # 2. finite but uncertified U: every segment closer than U has its midpoint within
-            # U + h_max, so one ball query gives the exact candidate set.
-            ball = ~done & np.isfinite(U)
-            if ball.any():
-                sub = todo[ball]
-                lists = self._tree.query_ball_point(q[sub], U[ball] + self.h_max + 1e-9)
-                lens = np.fromiter((len(x) for x in lists), np.int64, count=len(sub))
-                flat = np.fromiter((i for x in lists for i in x), np.int64, count=int(lens.sum()))
-                rows = np.repeat(np.arange(len(sub)), lens)
-                d = self._candidates(p[sub], g[sub], None if ex is None else ex[sub], rows, flat)
-                best = np.full(len(sub), np.inf)
-                np.minimum.at(best, rows, d)
-                out[sub] = best
+            # 2. finite but uncertified U (the rule inside a bundle of polylines). A ball of
+            # radius U + h_max holds every closer segment, but ~K h_max / w of them in a
+            # bundle of K polylines of width w; large batches (the fit's leave-one-out
+            # queries) go through the box tree instead, whose work per point grows far more
+            # slowly with K. Small batches (one stream step) keep the ball: two calls instead
+            # of the tree's per-level overhead. Both give the exact minimum.
+            refine = ~done & np.isfinite(U)
+            if refine.any():
+                sub = todo[refine]
+                ex_sub = None if ex is None else ex[sub]
+                if len(sub) > self.SMALL:
+                    out[sub] = self._refine(p[sub], g[sub], ex_sub, U[refine].copy())
+                else:
+                    out[sub] = self._ball(p[sub], q[sub], g[sub], ex_sub, U[refine])
             # 3. no admissible candidate among the k (all of another owner): widen k.
             todo = todo[~done & ~np.isfinite(U)]
             k = min(4 * k, S)
         return out
+
+    def _ball(
+        self, p: np.ndarray, q: np.ndarray, g: np.ndarray, ex: np.ndarray | None, U: np.ndarray
+    ) -> np.ndarray:
+        """Exact minima (N,) from one ball query of radius U + h_max around the shifted q."""
+        lists = self._tree.query_ball_point(q, U + self.h_max + 1e-9)
+        lens = np.fromiter((len(x) for x in lists), np.int64, count=len(p))
+        flat = np.fromiter((i for x in lists for i in x), np.int64, count=int(lens.sum()))
+        rows = np.repeat(np.arange(len(p)), lens)
+        best = np.full(len(p), np.inf)
+        np.minimum.at(best, rows, self._candidates(p, g, ex, rows, flat))
+        return best
+
+    def _refine(
+        self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, U: np.ndarray
+    ) -> np.ndarray:
+        """Exact minima (N,) given upper bounds U (N,) that are admissible distances.
+
+        Level by level, a (point, node) pair survives while the distance to the node's box is
+        at most the point's current U (plus a rounding margin: a box bound computed in floating
+        point may exceed the true distance by a few ulps); leaves give exact distances that
+        lower U for the levels below. The minimum is taken over ``segment_distance`` values,
+        so it is the same number whichever candidates were visited.
+        """
+        if self._boxes is None:
+            self._boxes = _OBBTree(self.a, self.b, self.group)
+        tree = self._boxes
+        tol = 1e-9 * (1.0 + np.abs(p).max(axis=1))  # (N,)
+        r = np.minimum(np.searchsorted(tree.root_group, g), len(tree.root_group) - 1)
+        qi = np.flatnonzero((tree.root_group[r] == g) & np.isfinite(U))
+        node = r[qi]
+        for lev in tree.levels:
+            if not qi.size:
+                break
+            box = lev["box"][node]  # (m, 6)
+            px, py = p[qi, 0], p[qi, 1]
+            pu = px * box[:, 0] + py * box[:, 1]
+            pv = py * box[:, 0] - px * box[:, 1]
+            du = np.maximum(np.maximum(box[:, 2] - pu, pu - box[:, 3]), 0.0)
+            dv = np.maximum(np.maximum(box[:, 4] - pv, pv - box[:, 5]), 0.0)
+            bound = U[qi] + tol[qi]
+            ok = du * du + dv * dv <= bound * bound
+            qi, node = qi[ok], node[ok]
+            # A representative segment of each node: an admissible one's exact distance is an
+            # upper bound that tightens U top-down, before the leaves (a best-first surrogate).
+            rep = tree.perm[lev["start"][node] + lev["size"][node] // 2]
+            np.minimum.at(U, qi, self._candidates(p, g, ex, qi, rep))
+            n_child = lev["n_child"][node]
+            leaf = n_child == 0
+            if leaf.any():
+                lq, ln = qi[leaf], node[leaf]
+                size = lev["size"][ln]
+                segs = tree.perm[_expand(lev["start"][ln], size)]
+                rows = np.repeat(lq, size)
+                np.minimum.at(U, rows, self._candidates(p, g, ex, rows, segs))
+            inner = ~leaf
+            qi, n_child = np.repeat(qi[inner], n_child[inner]), n_child[inner]
+            node = _expand(lev["child"][node[inner]], n_child)
+        return U
+
+
+# ----------------------------------------------------------------------------- segment tree
+def _expand(start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Concatenated ranges ``[start_i, start_i + count_i)``: (n,), (n,) -> (Σ count,)."""
+    total = int(count.sum())
+    offs = np.repeat(start - (np.cumsum(count) - count), count)
+    return offs + np.arange(total)
+
+
+def _range_sums(x: np.ndarray, starts: np.ndarray, ufunc: np.ufunc = np.add) -> np.ndarray:
+    """``ufunc.reduceat`` over contiguous, non-empty ranges beginning at ``starts``."""
+    return ufunc.reduceat(x, starts, axis=0)
+
+
+class _OBBTree:
+    """Oriented-bounding-box tree over segments: exact pruning that does not grow with K.
+
+    Why not the midpoint KD-tree alone: its certificate ``|p - m_s| - h_max`` is loose by a
+    segment half-length. Inside a bundle of K nominal polylines (the leave-one-out queries of
+    Eq. 6, and every nominal test point) the nearest other polyline is ~w/K away (w the bundle
+    width) while h_max is fixed, so the ball that certifies it holds ~K h_max / w polylines: a
+    query is O(K) and the fit O(K^2). Here every node bounds its segments by a box aligned with
+    their mean direction; in a bundle the boxes are thin across the bundle, so a query visits
+    the O(1) nodes within its distance on O(log S) levels.
+
+    Each group (entity) is its own tree. A node holds a contiguous run of ``perm`` and is split
+    into up to ``FAN`` quantile slabs along its box axis (along or across the segments) whose
+    split gives the smaller total child box area; runs of at most ``LEAF`` segments are leaves.
+
+    Shapes::
+
+        a, b (S, 2); group (S,) -> levels of nodes: box (n, 6) = cos, sin, lo_u, hi_u, lo_v,
+        hi_v (u = (cos, sin) the box axis, v its normal); start, size (n,) the run in ``perm``;
+        child (n,) first child in the next level (-1 for a leaf), n_child (n,)
+    """
+
+    FAN = 8
+    LEAF = 2
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, group: np.ndarray) -> None:
+        self.perm = np.argsort(group, kind="stable")
+        g = group[self.perm]
+        roots = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+        self.root_group = g[roots]  # (n_roots,) sorted group ids
+        self.a, self.b = a, b
+        self.levels: list[dict[str, np.ndarray]] = []
+        start, size = roots, np.diff(np.r_[roots, len(g)])
+        while start.size:
+            box = self._boxes(start, size)
+            split = size > self.LEAF
+            child = np.full(len(start), -1, np.int64)
+            n_child = np.zeros(len(start), np.int64)
+            cs, cz, cn = self._split(start[split], size[split], box[split])
+            n_child[split] = cn
+            child[split] = np.cumsum(cn) - cn
+            self.levels.append(
+                {"box": box, "start": start, "size": size, "child": child, "n_child": n_child}
+            )
+            start, size = cs, cz
+
+    def _seg(
+        self, start: np.ndarray, size: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Segment ids of the runs, their end points (in run order)."""
+        idx = self.perm[_expand(start, size)]
+        return idx, self.a[idx], self.b[idx]
+
+    def _boxes(self, start: np.ndarray, size: np.ndarray) -> np.ndarray:
+        """(n, 6) boxes of runs: axis = mean segment direction (orientation tensor), extents."""
+        _, a, b = self._seg(start, size)
+        off = np.cumsum(size) - size
+        d = b - a
+        sxx = _range_sums(d[:, 0] * d[:, 0], off)
+        syy = _range_sums(d[:, 1] * d[:, 1], off)
+        sxy = _range_sums(d[:, 0] * d[:, 1], off)
+        th = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        c, s = np.repeat(np.cos(th), size), np.repeat(np.sin(th), size)
+        au, bu = a[:, 0] * c + a[:, 1] * s, b[:, 0] * c + b[:, 1] * s
+        av, bv = a[:, 1] * c - a[:, 0] * s, b[:, 1] * c - b[:, 0] * s
+        lo_u = _range_sums(np.minimum(au, bu), off, np.minimum)
+        hi_u = _range_sums(np.maximum(au, bu), off, np.maximum)
+        lo_v = _range_sums(np.minimum(av, bv), off, np.minimum)
+        hi_v = _range_sums(np.maximum(av, bv), off, np.maximum)
+        return np.stack([np.cos(th), np.sin(th), lo_u, hi_u, lo_v, hi_v], axis=1)
+
+    def _split(
+        self, start: np.ndarray, size: np.ndarray, box: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cut each run into up to FAN children by log2(FAN) successive median splits.
+
+        Returns the children's starts and sizes (grouped by parent) and each parent's count.
+        """
+        parent = np.arange(len(start))
+        for _ in range(int(np.log2(self.FAN))):
+            start, size, parent = self._halve(start, size, parent, box)
+        n_child = np.bincount(parent, minlength=len(box))
+        return start, size, n_child
+
+    def _halve(
+        self, start: np.ndarray, size: np.ndarray, parent: np.ndarray, box: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reorder each run of two or more by the better key and cut it at its median.
+
+        Keys, in the parent box's frame: the midpoint along u (cuts across the segments), along
+        v (across a bundle), or the orientation (side-by-side segments whose tilts differ make a
+        box as thick as ℓ·Δangle). The key minimising the two halves' summed box area wins.
+        """
+        cut = size > 1
+        if not cut.any():
+            return start, size, parent
+        st, sz = start[cut], size[cut]
+        pos = _expand(st, sz)
+        idx, a, b = self._seg(st, sz)
+        off = np.cumsum(sz) - sz
+        c, s = np.repeat(box[parent[cut], 0], sz), np.repeat(box[parent[cut], 1], sz)
+        m, d = 0.5 * (a + b), b - a
+        mu, mv = m[:, 0] * c + m[:, 1] * s, m[:, 1] * c - m[:, 0] * s
+        du, dv = d[:, 0] * c + d[:, 1] * s, d[:, 1] * c - d[:, 0] * s
+        ang = np.mod(np.arctan2(dv, du) + 0.5 * np.pi, np.pi)  # orientation, sign-free
+        lu = _range_sums(np.abs(du), off) / sz  # mean extent of a segment along u
+        lv = _range_sums(np.abs(dv), off) / sz  # ... and along v
+        ru = _range_sums(mu, off, np.maximum) - _range_sums(mu, off, np.minimum)
+        rv = _range_sums(mv, off, np.maximum) - _range_sums(mv, off, np.minimum)
+        cost = np.stack(
+            [(ru + 2 * lu) * (rv + lv), (ru + lu) * (rv + 2 * lv), (ru + lu) * (2 * rv + lv)]
+        )
+        key = np.choose(np.repeat(np.argmin(cost, axis=0), sz), [mu, mv, ang])
+        order = np.lexsort((key, np.repeat(np.arange(len(st)), sz)))
+        self.perm[pos] = idx[order]
+        half = sz // 2
+        # Each cut run becomes [st, st + half), [st + half, st + sz); the others stay.
+        n_out = np.where(cut, 2, 1)
+        out_start = np.repeat(start, n_out)
+        out_size = np.repeat(size, n_out)
+        out_parent = np.repeat(parent, n_out)
+        first = np.cumsum(n_out) - n_out
+        lo, hi = first[cut], first[cut] + 1
+        out_size[lo] = half
+        out_start[hi] = st + half
+        out_size[hi] = sz - half
+        return out_start, out_size, out_parent
 
 
 # ----------------------------------------------------------------------------- Fréchet
