@@ -10,7 +10,8 @@ Two figures per detector (``--detectors``, each ``name[:preset]``, default ``gnn
   progress and targets; the window baselines: the windows). No model.
 * ``fit_wps``: training windows per second of a whole ``fit`` (``scripts/bench_gnnt.py``'s
   ``windows_per_s``: windows drawn over all epochs / fit wall time), after a warm-up fit in the
-  same process so that imports are not counted.
+  same process so that imports are not counted; ``fit_cpu_wps`` divides by the process's CPU
+  time instead, which other processes on a shared machine disturb less (with ``--threads 1``).
 
 ``--trees A B ...`` runs each source tree (a checkout or ``git worktree`` of this repository)
 in its own subprocess (``PYTHONPATH=tree``), alternating the trees ``--repeats`` times so that
@@ -82,15 +83,18 @@ def _pipeline_wps(det, train: list, reps: int) -> float:
     return statistics.median(rates)
 
 
-def _fit_wps(spec: str, train: list, epochs: int) -> float:
+def _fit_wps(spec: str, train: list, epochs: int) -> tuple[float, float]:
+    """(windows per wall second, windows per CPU second of this process) of one fit."""
     from watchdog.detectors.registry import make_detector
 
     name, _, preset = spec.partition(":")
     make_detector(name, preset=preset or "cpu", epochs=1, progress=False).fit(train[:3])  # warm
     det = make_detector(name, preset=preset or "cpu", epochs=epochs, progress=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     det.fit(train)
-    return sum(h["windows"] for h in det.history_) / (time.perf_counter() - t0)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    windows = sum(h["windows"] for h in det.history_)
+    return windows / wall, windows / cpu
 
 
 def worker(a: argparse.Namespace) -> dict:
@@ -108,7 +112,7 @@ def worker(a: argparse.Namespace) -> dict:
         det = make_detector(name, preset=preset or "cpu", progress=False)
         out[spec] = {"pipeline_wps": _pipeline_wps(det, train, a.reps)}
         if a.fit_epochs:
-            out[spec]["fit_wps"] = _fit_wps(spec, train, a.fit_epochs)
+            out[spec]["fit_wps"], out[spec]["fit_cpu_wps"] = _fit_wps(spec, train, a.fit_epochs)
     return out
 
 
@@ -142,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(row), flush=True)
     table = []
     for spec in a.detectors:
-        for key in ("pipeline_wps", "fit_wps"):
-            if key == "fit_wps" and not a.fit_epochs:
+        for key in ("pipeline_wps", "fit_wps", "fit_cpu_wps"):
+            if key != "pipeline_wps" and not a.fit_epochs:
                 continue
             med = [statistics.median(r[spec][key] for r in runs[t]) for t in a.trees]
             table.append((spec, key, med))

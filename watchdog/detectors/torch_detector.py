@@ -356,23 +356,28 @@ class WindowBatch(dict[str, torch.Tensor]):
     def __missing__(self, key: str) -> torch.Tensor:
         d, idx = self._data, self._idx
         if key in ("fpos", "fvalid", "inv"):
-            uniq, inv = distinct_rows(d.fidx[idx])
-            self.update(fpos=d.pos[uniq], fvalid=d.valid[uniq], inv=inv)
+            uniq, inv = distinct_rows(rows(d.fidx, idx))
+            self.update(fpos=rows(d.pos, uniq), fvalid=rows(d.valid, uniq), inv=inv)
             return self[key]
-        if key == "x":
-            value = d.pos[d.fidx[idx]]
-        elif key == "xv":
-            value = d.valid[d.fidx[idx]]
-        elif key == "y":
-            value = d.pos[d.tidx[idx]]
-        elif key == "yv":
-            value = d.valid[d.tidx[idx]]
+        if key in ("x", "xv"):
+            table, index = (d.pos if key == "x" else d.valid), rows(d.fidx, idx)
+        elif key in ("y", "yv"):
+            table, index = (d.pos if key == "y" else d.valid), rows(d.tidx, idx)
         elif key == "progress":
-            value = d.prog[idx]
+            table, index = d.prog, idx
         else:
             raise KeyError(key)
-        self[key] = value
+        value = self[key] = rows(table, index)
         return value
+
+
+def rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``table[index]`` for an integer index tensor, through ``index_select`` (the same copy,
+    about 2.5x faster than advanced indexing for these small rows on the CPU).
+
+    Shapes: table (R, ...), index (...) -> (*index.shape, ...).
+    """
+    return table.index_select(0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
 
 
 def distinct_rows(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -387,13 +392,13 @@ def distinct_rows(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """
     if f.numel() == 0:
         return f.reshape(0), torch.zeros_like(f)
-    lo = f.min()
-    g = f - lo
-    mark = torch.zeros(int(g.max()) + 1, dtype=torch.bool, device=f.device)
-    mark[g] = True
+    lo, hi = torch.aminmax(f)
+    g = (f - lo).reshape(-1)
+    mark = torch.zeros(int(hi - lo) + 1, dtype=torch.bool, device=f.device)
+    mark.index_fill_(0, g, True)
     uniq = mark.nonzero().squeeze(1) + lo
-    remap = torch.cumsum(mark, 0) - 1
-    return uniq, remap[g]
+    remap = torch.cumsum(mark, 0, dtype=torch.int32) - 1  # exact: spans < 2**31 frames
+    return uniq, remap.index_select(0, g).view(f.shape).long()
 
 
 class TorchDetector(BaseDetector):
