@@ -171,6 +171,7 @@ def baseline_stream(rev: str) -> Any:
     spec = importlib.util.spec_from_file_location(f"gnnt_detector_{rev}", path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up while it loads
     spec.loader.exec_module(mod)
     return mod._GnnTStream
 
@@ -242,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=int, default=100)
     ap.add_argument("--test", type=int, default=10, help="nominal and as many failure episodes")
     ap.add_argument("--latency-steps", type=int, default=300)
+    ap.add_argument("--latency-passes", type=int, default=3, help="passes over the latency episode")
     ap.add_argument(
         "--latency-entities",
         type=int,
@@ -315,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
                 a.seed,
                 a.latency_steps,
                 C=C,
+                passes=a.latency_passes,
                 baseline=base if name.startswith("gnnt") else None,
             )
             for impl, r in res.items():

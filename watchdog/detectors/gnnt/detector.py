@@ -413,10 +413,10 @@ class _GnnTStream:
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         model, L = self.model, self.cfg.horizon
         p = np.asarray(positions, dtype=np.float64) / self.wh  # same op as normalized_positions
-        v = np.asarray(valid, dtype=bool)
+        v = np.array(valid, dtype=bool)  # a copy: kept for entity_scores_, read later
         p = self.frame.push(p, v)  # same op as _positions (to_frame)
         pt = torch.as_tensor(p, dtype=torch.float32)[None]
-        vt = torch.tensor(v)[None]
+        vt = torch.from_numpy(v)[None]
         prog = torch.as_tensor(progress(self.t, self.det.t_max_), dtype=torch.float32)[None]
         with torch.inference_mode():
             # (C, d_h): once per frame, kept in a ring while the frame is in the window
