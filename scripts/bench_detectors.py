@@ -520,6 +520,13 @@ def _kcurve_subprocess(root: Path, name: str, K: int, T: int, C: int, n_tests: i
     return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
 
 
+def _kcurve_line(r: dict) -> str:
+    return (
+        f"fit {r['fit_s']:7.2f} s, step p50 {r['p50_ms']:.3f} p99 {r['p99_ms']:.3f} ms "
+        f"(thread-CPU {r['cpu_p50_ms']:.3f} / {r['cpu_p99_ms']:.3f})"
+    )
+
+
 def bench_kcurve(
     names: list[str],
     Ks: list[int],
@@ -534,26 +541,18 @@ def bench_kcurve(
     for name in names:
         rows = {}
         for K in Ks:
-            row = {"new": _kcurve_subprocess(here, name, K, T, C, n_tests)}
+            rows[K] = row = {"new": _kcurve_subprocess(here, name, K, T, C, n_tests)}
+            print(f"kcurve {name:8s} K={K:5d} T={T} new: {_kcurve_line(row['new'])}", flush=True)
             if baseline is not None and K <= baseline_max_k:
                 row["old"] = _kcurve_subprocess(baseline, name, K, T, C, n_tests)
                 row["identical"] = row["old"]["digest"] == row["new"]["digest"]
-            rows[K] = row
-            new = row["new"]
-            line = (
-                f"kcurve {name:8s} K={K:5d} T={T}: fit {new['fit_s']:7.2f} s, step p50 "
-                f"{new['p50_ms']:.3f} p99 {new['p99_ms']:.3f} ms (thread-CPU "
-                f"{new['cpu_p50_ms']:.3f} / {new['cpu_p99_ms']:.3f})"
-            )
-            if "old" in row:
-                old = row["old"]
-                line += (
-                    f" | old fit {old['fit_s']:7.2f} s, p50 {old['p50_ms']:.3f} p99 "
-                    f"{old['p99_ms']:.3f} ms (thread-CPU {old['cpu_p50_ms']:.3f} / "
-                    f"{old['cpu_p99_ms']:.3f}) | fit new/old {new['fit_s'] / old['fit_s']:.2f}, "
-                    f"identical {row['identical']}"
+                print(
+                    f"kcurve {name:8s} K={K:5d} T={T} old: {_kcurve_line(row['old'])} | fit "
+                    f"new/old {row['new']['fit_s'] / row['old']['fit_s']:.2f}, step p50 new/old "
+                    f"{row['new']['p50_ms'] / row['old']['p50_ms']:.2f}, identical "
+                    f"{row['identical']}",
+                    flush=True,
                 )
-            print(line, flush=True)
         out[name] = rows
     return out
 

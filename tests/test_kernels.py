@@ -209,7 +209,7 @@ def test_polyline_index_leave_one_out_is_the_brute_force_minimum(seed, n_poly, n
     ref = brute_nearest(index, pts, pg, ex)
     np.testing.assert_array_equal(index.query(pts, pg, exclude=ex), ref)  # tree (> SMALL)
     small = K.PolylineIndex(index.a, index.b, index.group, index.owner)
-    small.SMALL = 10**9  # every batch through the ball: the stream's path
+    small.SMALL = 10**9  # every batch through the ball: the stream's path (small index)
     np.testing.assert_array_equal(small.query(pts, pg, exclude=ex), ref)
     big = K.PolylineIndex(index.a, index.b, index.group, index.owner)
     big.SMALL = 0  # every uncertified point through the tree, one step too

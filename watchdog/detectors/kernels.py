@@ -318,9 +318,9 @@ class PolylineIndex:
     exact minimum. Inside a bundle of K polylines (every leave-one-out query of the fit, and
     nominal test points) that certificate fails: the nearest other polyline is ~w/K away (w the
     bundle width), far below ``h_max``. Such points are finished exactly either by one ball
-    query of radius ``U + h_max`` (stream steps: few points, two calls; it holds ~K h_max / w
-    polylines) or, for large batches, by :class:`_OBBTree`, whose oriented boxes are thin across
-    a bundle (docs/performance.md has the K-curve). Points whose k candidates are all
+    query of radius ``U + h_max`` (stream steps of an index of at most ``BALL_MAX_SEGMENTS``:
+    few points, two calls; it holds ~K h_max / w polylines) or else by :class:`_OBBTree`, whose
+    oriented boxes are thin across a bundle (docs/performance.md has the K-curve). Points whose k candidates are all
     inadmissible are re-queried with 4x more neighbours, up to all segments. Whichever path
     runs, the result is the minimum of :func:`segment_distance` over the admissible segments,
     so it is the same number (bit for bit). Long segments are split (collinearly, so the
@@ -425,6 +425,11 @@ class PolylineIndex:
     CHUNK = 4096
     #: Uncertified points per chunk up to which the ball, not the box tree, finishes a query.
     SMALL = 64
+    #: Indexes larger than this finish even small batches in the box tree. Per stream step
+    #: (thread CPU, T = 600, C = 8) the ball costs ~0.12 ms at K = 100 experts (S ~ 63 k
+    #: segments) and ~0.55 ms at K = 1,000 (S ~ 630 k); the tree ~0.24 and ~0.32 ms. Only the
+    #: speed depends on it (docs/performance.md).
+    BALL_MAX_SEGMENTS = 250_000
 
     def _candidates(
         self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, rows: np.ndarray, idx: np.ndarray
@@ -457,15 +462,15 @@ class PolylineIndex:
             out[todo[done]] = U[done]
             # 2. finite but uncertified U (the rule inside a bundle of polylines). A ball of
             # radius U + h_max holds every closer segment, but ~K h_max / w of them in a
-            # bundle of K polylines of width w; large batches (the fit's leave-one-out
-            # queries) go through the box tree instead, whose work per point grows far more
-            # slowly with K. Small batches (one stream step) keep the ball: two calls instead
-            # of the tree's per-level overhead. Both give the exact minimum.
+            # bundle of K polylines of width w; the box tree's work per point grows far more
+            # slowly with K. The ball stays for small batches (one stream step) of a small
+            # index, where two calls beat the tree's per-level overhead. Both give the exact
+            # minimum.
             refine = ~done & np.isfinite(U)
             if refine.any():
                 sub = todo[refine]
                 ex_sub = None if ex is None else ex[sub]
-                if len(sub) > self.SMALL:
+                if len(sub) > self.SMALL or self.n_segments > self.BALL_MAX_SEGMENTS:
                     out[sub] = self._refine(p[sub], g[sub], ex_sub, U[refine].copy())
                 else:
                     out[sub] = self._ball(p[sub], q[sub], g[sub], ex_sub, U[refine])
@@ -504,33 +509,26 @@ class PolylineIndex:
         r = np.minimum(np.searchsorted(tree.root_group, g), len(tree.root_group) - 1)
         qi = np.flatnonzero((tree.root_group[r] == g) & np.isfinite(U))
         node = r[qi]
-        for lev in tree.levels:
+        for box_l, kids_l, segs_l in tree.packed:
             if not qi.size:
                 break
-            box = lev["box"][node]  # (m, 6)
-            px, py = p[qi, 0], p[qi, 1]
-            pu = px * box[:, 0] + py * box[:, 1]
-            pv = py * box[:, 0] - px * box[:, 1]
+            box = box_l[node]  # (m, 6)
+            pp = p[qi]  # (m, 2)
+            pu = pp[:, 0] * box[:, 0] + pp[:, 1] * box[:, 1]
+            pv = pp[:, 1] * box[:, 0] - pp[:, 0] * box[:, 1]
             du = np.maximum(np.maximum(box[:, 2] - pu, pu - box[:, 3]), 0.0)
             dv = np.maximum(np.maximum(box[:, 4] - pv, pv - box[:, 5]), 0.0)
             bound = U[qi] + tol[qi]
             ok = du * du + dv * dv <= bound * bound
             qi, node = qi[ok], node[ok]
-            # A representative segment of each node: an admissible one's exact distance is an
-            # upper bound that tightens U top-down, before the leaves (a best-first surrogate).
-            rep = tree.perm[lev["start"][node] + lev["size"][node] // 2]
-            np.minimum.at(U, qi, self._candidates(p, g, ex, qi, rep))
-            n_child = lev["n_child"][node]
-            leaf = n_child == 0
-            if leaf.any():
-                lq, ln = qi[leaf], node[leaf]
-                size = lev["size"][ln]
-                segs = tree.perm[_expand(lev["start"][ln], size)]
-                rows = np.repeat(lq, size)
-                np.minimum.at(U, rows, self._candidates(p, g, ex, rows, segs))
-            inner = ~leaf
-            qi, n_child = np.repeat(qi[inner], n_child[inner]), n_child[inner]
-            node = _expand(lev["child"][node[inner]], n_child)
+            segs = segs_l[node]  # (m, LEAF), -1 padded; all -1 for inner nodes
+            has = segs >= 0
+            if has.any():
+                rows = np.broadcast_to(qi[:, None], segs.shape)[has]
+                np.minimum.at(U, rows, self._candidates(p, g, ex, rows, segs[has]))
+            kids = kids_l[node]  # (m, FAN), -1 padded; all -1 for leaves
+            has = kids >= 0
+            qi, node = np.broadcast_to(qi[:, None], kids.shape)[has], kids[has]
         return U
 
 
@@ -592,6 +590,19 @@ class _OBBTree:
                 {"box": box, "start": start, "size": size, "child": child, "n_child": n_child}
             )
             start, size = cs, cz
+        # The traversal's form: per level the boxes and -1-padded tables of each node's
+        # children (next level) and, for leaves, segments; three gathers per level.
+        self.packed = [self._tables(lv) for lv in self.levels]
+
+    def _tables(self, lv: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(lv["start"])
+        j = np.arange(self.FAN)
+        kids = np.where(j[None] < lv["n_child"][:, None], lv["child"][:, None] + j[None], -1)
+        leaf = lv["n_child"] == 0
+        k = np.arange(self.LEAF)
+        pos = np.minimum(lv["start"][:, None] + k[None], len(self.perm) - 1)
+        segs = np.where(leaf[:, None] & (k[None] < lv["size"][:, None]), self.perm[pos], -1)
+        return lv["box"], kids.reshape(n, self.FAN), segs.reshape(n, self.LEAF)
 
     def _seg(
         self, start: np.ndarray, size: np.ndarray

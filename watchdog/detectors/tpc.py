@@ -218,7 +218,10 @@ class _TPCBase(BaseDetector):
                 "episodes; its projection statistics cannot be estimated"
             )
         index = PolylineIndex.from_polylines(polylines, groups, owners)
-        # Leave-one-out nearest-expert distances inside the expert set (Eq. 6's μ, σ).
+        # Leave-one-out nearest-expert distances inside the expert set (Eq. 6's μ, σ): one
+        # batch of every expert point, its own expert excluded. Inside the bundle of K experts
+        # the index finishes them in its box tree (work per point ~K^0.4 on the benchmark
+        # task, not the ~K of a ball of radius U + h_max; docs/performance.md).
         grp = np.concatenate(q_grp)
         d = index.query(np.concatenate(q_pts), grp, exclude=np.concatenate(q_own))  # (M,)
         self.mu_ = np.array([d[grp == c].mean() for c in range(C)])
