@@ -20,7 +20,8 @@ Rows, per detector (``--detectors``, each ``name[:preset]``, default ``cpu`` pre
   episodes, for a sanity check of the trained detector (meaningful only for full fits).
 
 A second table gives the latency at every ``--latency-entities`` C (default 5 and 8) with the
-largest |stream − score| over the streamed steps. With ``--baseline-rev REV`` the GnnT stream
+largest |stream − score| over the streamed steps, and the thread CPU time per step
+(``cpu_p50_ms``/``cpu_p99_ms``, which leaves out time preempted by other processes). With ``--baseline-rev REV`` the GnnT stream
 of git revision REV runs on the same fitted model, interleaved step by step, and the
 after/before ratios are printed (one run, same load for both).
 
@@ -183,8 +184,9 @@ def latency(
 
     The stream runs ``passes`` times over the same episode: ``p50_ms``/``p99_ms`` are the raw
     percentiles of all steps, ``p99_min_ms`` the 99th percentile of each step's minimum over
-    the passes, which discounts preemption by other processes on a shared machine.
-    ``max_abs_vs_score`` is the largest |stream − score| over the steps streamed.
+    the passes, which discounts preemption by other processes on a shared machine;
+    ``cpu_p50_ms``/``cpu_p99_ms`` the same percentiles of the thread's CPU time per step
+    (``time.thread_time``: time spent preempted is not counted). ``max_abs_vs_score`` is the largest |stream − score| over the steps streamed.
 
     With ``baseline`` (a stream class taking ``(detector, template)``, e.g. from
     :func:`baseline_stream`), it runs on the same fitted model, interleaved step by step with
@@ -206,6 +208,7 @@ def latency(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     times = {k: np.zeros((passes, n)) for k in makers}
+    cpu = {k: np.zeros((passes, n)) for k in makers}
     out = {k: np.zeros(n) for k in makers}
     try:
         for r in range(passes):
@@ -213,18 +216,22 @@ def latency(
             for k in range(n):
                 order = list(streams) if k % 2 == 0 else list(streams)[::-1]
                 for key in order:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.thread_time()
                     out[key][k] = streams[key].update(ep.positions[k], ep.valid[k])
                     times[key][r, k] = time.perf_counter() - t0
+                    cpu[key][r, k] = time.thread_time() - c0
     finally:
         torch.set_num_threads(threads)
     res = {}
     for key, t in times.items():
         ms = t[:, 5:] * 1e3  # the first steps include lazy initialisation
+        cms = cpu[key][:, 5:] * 1e3
         res[key] = {
             "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)),
             "p99_min_ms": float(np.percentile(ms.min(0), 99)),
+            "cpu_p50_ms": float(np.percentile(cms, 50)),
+            "cpu_p99_ms": float(np.percentile(cms, 99)),
             "max_abs_vs_score": float(np.abs(out[key] - batch).max()),
         }
     return res
@@ -323,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             for impl, r in res.items():
                 lat_rows.append({"detector": name, "preset": preset, "C": C, "stream": impl, **r})
                 print(json.dumps(lat_rows[-1]), flush=True)
-            lat = {k: v for k, v in res["current"].items() if k != "max_abs_vs_score"}
+            lat = {k: res["current"][k] for k in ("p50_ms", "p99_ms", "p99_min_ms")}
         row = {
             "detector": name,
             "preset": preset,
@@ -358,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print("| " + " | ".join(str(r[c]) for c in cols) + " |")
     lcols = ["detector", "preset", "C", "stream", "p50_ms", "p99_ms", "p99_min_ms"]
+    lcols += ["cpu_p50_ms", "cpu_p99_ms"]
     print("\nPer-step stream latency (one thread); max |stream - score| over the steps streamed")
     print("\n| " + " | ".join([*lcols, "max_abs_vs_score"]) + " |\n|" + "---|" * (len(lcols) + 1))
     for r in lat_rows:
@@ -375,7 +383,8 @@ def main(argv: list[str] | None = None) -> int:
                 and (x["detector"], x["preset"], x["C"]) == (r["detector"], r["preset"], r["C"])
             )
             ratios = ", ".join(
-                f"{c} {cur[c] / r[c]:.2f}" for c in ("p50_ms", "p99_ms", "p99_min_ms")
+                f"{c} {cur[c] / r[c]:.2f}"
+                for c in ("p50_ms", "p99_ms", "p99_min_ms", "cpu_p50_ms", "cpu_p99_ms")
             )
             print(f"  {r['detector']}:{r['preset']} C={r['C']}: {ratios}")
     if a.json:
