@@ -41,11 +41,12 @@ until the new one is complete: new shards and videos live under ``.work`` until 
 final renames then replace the old files (split files first, manifest last), and old videos
 that the new manifest does not list are deleted only after that.
 
-Executors: ``executor="process"`` with ``workers=1`` runs in this process; ``workers > 1`` uses
-a local process pool (``forkserver`` start method, ``spawn`` where unavailable), each worker
-keeping its compiled scenes and renderer across episodes (as with any non-fork pool, a script
-calling this with ``workers > 1`` needs the ``if __name__ == "__main__":`` guard: the workers
-import the main module). ``executor="ray"`` runs the same jobs
+Executors: ``executor="process"`` with ``workers=1`` runs in this process; ``workers > 1`` runs
+jobs in this process and in ``workers - 1`` local pool processes (``forkserver`` start method,
+``spawn`` where unavailable), longest jobs first, each process keeping its compiled scenes and
+renderer across episodes (as with any non-fork pool, a script calling this with ``workers > 1``
+needs the ``if __name__ == "__main__":`` guard: the workers import the main module).
+``executor="ray"`` runs the same jobs
 as Ray tasks: a local ``ray.init(num_cpus=workers, include_dashboard=False)`` unless Ray is
 already initialised or ``RAY_ADDRESS`` names a cluster (its workers need this package
 installed). Jobs return the episode (and mp4 bytes) to the driver, which alone writes files, so
@@ -54,6 +55,7 @@ a cluster needs no shared file system. Both give the same episode digests for th
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import dataclasses
 import hashlib
@@ -61,8 +63,10 @@ import json
 import math
 import multiprocessing as mp
 import os
+import queue
 import shutil
 import tempfile
+import threading
 import time
 import warnings
 from collections import Counter
@@ -331,6 +335,29 @@ def _run_serial(jobs: Sequence[Job], cfg: GenConfig, on_result: OnResult) -> Non
         on_result(job, run_job(job, cfg))
 
 
+def _longest_first(jobs: Sequence[Job]) -> list[Job]:
+    """``jobs`` in the order to hand out: the longest expected first, so that the last jobs to
+    finish are short ones and no worker idles for long at the end (longest-processing-time
+    scheduling). A failure job rolls out twice (the episode and its nominal twin, which the
+    onset needs even when rendering), a benign one twice while checked, a nominal one once;
+    the order among equals stays the plan's. Where an episode lands never depends on this."""
+    return sorted(jobs, key=lambda j: 0 if j.failure is not None else 1 if j.benign else 2)
+
+
+# Thread pools inside a worker: the workers already fill the cores, so a library's own
+# threads only compete with them. LP_NUM_THREADS is Mesa llvmpipe's rasteriser threads (read
+# when a worker creates its GL context, on its first render; the pixels do not depend on it);
+# the others apply to libraries a worker loads later (NumPy's is loaded by the preload; its
+# BLAS never sees a matrix large enough to thread here).
+_WORKER_THREADS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _worker_init() -> None:
+    """Pool worker initializer: one thread per library (see :data:`_WORKER_THREADS`)."""
+    for name in _WORKER_THREADS:
+        os.environ.setdefault(name, "1")
+
+
 def _mp_context() -> Any:
     methods = mp.get_all_start_methods()
     if "forkserver" in methods:
@@ -341,15 +368,99 @@ def _mp_context() -> Any:
     return mp.get_context("spawn")
 
 
+_FED = object()  # the feeder thread's last message: nothing more comes from the pool
+FEEDER_THREAD = "watchdog-generate-feeder"
+
+
 def _run_pool(jobs: Sequence[Job], cfg: GenConfig, workers: int, on_result: OnResult) -> None:
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context()) as pool:
-        futures = {pool.submit(run_job, job, cfg): job for job in jobs}
+    """Run ``jobs`` on ``workers - 1`` pool processes and in this process, longest first.
+
+    This process is one of the workers: it starts on the first job at once, while the pool's
+    processes are still starting (the forkserver imports MuJoCo, a second or so), and its
+    scenes and GL context are already warm. A feeder thread keeps each pool process busy with
+    one job at a time from the same queue (so no job waits behind a busy worker while another
+    is free) and passes their results here; :func:`run_job` runs in this (the main) thread,
+    which owns the GL context, and so does ``on_result``: files are written by one thread.
+    """
+    todo = collections.deque(_longest_first(jobs))
+    lock = threading.Lock()
+
+    def take() -> Job | None:
+        with lock:
+            return todo.popleft() if todo else None
+
+    results: queue.Queue[Any] = queue.Queue()
+    stop = threading.Event()
+    with cf.ProcessPoolExecutor(
+        max_workers=workers - 1, mp_context=_mp_context(), initializer=_worker_init
+    ) as pool:
+        feeder = threading.Thread(
+            target=_feed_pool, args=(pool, workers - 1, take, cfg, results, stop),
+            name=FEEDER_THREAD, daemon=True,
+        )  # fmt: skip
+        feeder.start()
         try:
-            for fut in cf.as_completed(futures):
-                on_result(futures[fut], fut.result())
+            while (job := take()) is not None:
+                on_result(job, run_job(job, cfg))
+                _drain(results, on_result, block=False)
+            _drain(results, on_result, block=True)
         except BaseException:
+            stop.set()
             pool.shutdown(wait=True, cancel_futures=True)
             raise
+        finally:
+            stop.set()
+            feeder.join()
+
+
+def _feed_pool(
+    pool: cf.ProcessPoolExecutor,
+    slots: int,
+    take: Callable[[], Job | None],
+    cfg: GenConfig,
+    results: queue.Queue[Any],
+    stop: threading.Event,
+) -> None:
+    """The feeder thread of :func:`_run_pool`: up to ``slots`` jobs in flight on ``pool``;
+    each finished ``(job, future)`` goes to ``results``, then :data:`_FED`."""
+    inflight: dict[cf.Future[dict[str, Any]], Job] = {}
+    try:
+        while True:
+            while len(inflight) < slots and not stop.is_set() and (job := take()) is not None:
+                inflight[pool.submit(_pool_job, job, cfg)] = job
+            if not inflight:
+                return
+            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                results.put((inflight.pop(fut), fut))
+    except BaseException as exc:  # a broken pool: raised in the main thread
+        results.put((None, exc))
+    finally:
+        results.put(_FED)
+
+
+def _pool_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
+    """:func:`run_job` in a pool process (sent by this module-level name: what runs there is
+    the worker's own ``run_job``, whatever this process's name is bound to)."""
+    return run_job(job, cfg)
+
+
+def _drain(results: queue.Queue[Any], on_result: OnResult, *, block: bool) -> None:
+    """Hand the pool's finished jobs to ``on_result`` (``block``: until the feeder is done)."""
+    while True:
+        try:
+            item = results.get(block=block)
+        except queue.Empty:
+            return
+        if item is _FED:
+            if block:
+                return
+            results.put(_FED)  # seen early (this process still has jobs): keep it for the end
+            return
+        job, fut = item
+        if job is None:
+            raise fut
+        on_result(job, fut.result())
 
 
 def _run_ray(jobs: Sequence[Job], cfg: GenConfig, workers: int, on_result: OnResult) -> None:
@@ -361,19 +472,29 @@ def _run_ray(jobs: Sequence[Job], cfg: GenConfig, workers: int, on_result: OnRes
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
         if address:
-            ray.init(address=address, log_to_driver=False)
+            try:
+                ray.init(address=address, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise ConfigError(
+                    f"RAY_ADDRESS={address}: cannot connect to a Ray cluster ({first[:160]})"
+                ) from None
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            # "local": a private instance, even where `ray start` left a cluster (or a stale
+            # /tmp/ray/ray_current_cluster) on this machine, which a bare init would join
+            ray.init(
+                address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False
+            )
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
         cfg_ref = ray.put(cfg)
-        todo = list(jobs)
+        todo = collections.deque(_longest_first(jobs))
         pending: dict[Any, Job] = {}
         window = max(2 * workers, 4)  # bounded in-flight results (mp4 bytes can be large)
         while todo or pending:
             while todo and len(pending) < window:
-                job = todo.pop(0)
+                job = todo.popleft()
                 pending[remote.remote(job, cfg_ref)] = job
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:

@@ -1,27 +1,46 @@
 """Benchmark the simulation testbed (a script, not a test: timings never go into tests).
 
-For each scene it prints:
+Sections (``--sections``, all by default):
 
-* episodes/s of physics-only rollouts (``render=False``),
-* episodes/s with 256² RGB + segmentation, without and with mp4 writing,
-* the raw limit of the same episodes: ``mj_step`` alone for the same number of physics steps
-  plus rendering alone (scene update + RGB pass + segmentation pass + pixel read-back, no
-  decoding) for the same number of frames, and generation speed as a ratio of it,
-* the task-success rate over ``--seeds`` nominal seeds (default 100).
+* ``physics``: episodes/s of physics-only rollouts (``render=False``) per scene.
+* ``render``: episodes/s with 256² RGB + segmentation, without mp4 and with mp4 written two
+  ways: through the encoder thread (``VideoWriter`` with a frame queue, what rollouts use) and
+  inline (``queue_size=0``: each frame piped to ffmpeg by the renderer's thread, as before).
+  Also the raw limit of the same episodes: ``mj_step`` alone for the same number of physics
+  steps plus rendering alone (scene update + RGB pass + segmentation pass + pixel read-back, no
+  decoding) for the same number of frames, and each generation speed as a ratio of it. The
+  four runs are interleaved per seed, so they share the machine's load of that moment, and the
+  mp4s of the two writers are checked byte-identical (sha256).
+* ``success``: the task-success rate over ``--seeds`` nominal seeds (default 100).
+* ``scaling``: ``watchdog generate --workers 1`` against ``--workers 2`` (each a fresh
+  process, as a user runs it) on the ``--workloads``; episodes/s from the summary's
+  ``seconds`` (the whole of ``generate_dataset``: scheduling, workers' start-up, shard and
+  split writing), the speed-up, and the CPU seconds of the run's whole process tree (what
+  the parallel run spends on top of the serial one: start-up, duplicated warm-up). With ``--baseline ROOT`` (an older checkout, e.g. ``git
+  worktree add /tmp/base HEAD``) ROOT's generator runs too, interleaved run by run with this
+  one, and every run's episodes are checked identical to the first's (manifest sha256 of
+  every episode and video).
 
 ``--docs`` also saves the first and last frames of seed 0 as ``docs/sim_<scene>_{first,last}.png``.
 
-Run: ``MUJOCO_GL=egl .venv/bin/python scripts/bench_sim.py``
+Run: ``MUJOCO_GL=egl .venv/bin/python scripts/bench_sim.py``, e.g. ``--sections scaling render
+--baseline /tmp/base --repeats 3``. The machine's load average is printed with the figures:
+worker scaling cannot show on cores that other processes are using.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
+import resource
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -29,8 +48,25 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim_tasks  # noqa: E402  (sets MUJOCO_GL before mujoco is imported)
+import sim_tasks.rollout as sim_rollout  # noqa: E402
 from sim_tasks._gl import mujoco  # noqa: E402
 from sim_tasks.rollout import _renderer  # noqa: E402
+
+SECTIONS = ("physics", "render", "success", "scaling")
+# name -> (task, generate arguments, video)
+WORKLOADS: dict[str, tuple[str, list[str], bool]] = {
+    # 16 episodes: 6 train, 1 calib, 1 test episode of each of the 9 modes
+    "table16": ("table_setting", ["--train", "6", "--calib", "1", "--test-per-mode", "1"], False),
+    # 8 episodes with mp4 and mask perception: 3 train, 1 calib, nominal + 3 modes in test
+    "conveyor8v": (
+        "conveyor_sorting",
+        [
+            *("--train", "3", "--calib", "1", "--test-per-mode", "1"),
+            *("--failures", "drop,swap", "--benign", "lighting"),
+        ],
+        True,
+    ),
+}
 
 
 def raw_limit(
@@ -61,88 +97,195 @@ def raw_limit(
     return phys, rend
 
 
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _timed_video_rollout(scene: sim_tasks.Scene, seed: int, size: int, path: Path, q: int) -> float:
+    """Seconds for one rendered rollout writing its mp4 with an encoder queue of ``q`` frames."""
+    old, sim_rollout.VIDEO_QUEUE_FRAMES = sim_rollout.VIDEO_QUEUE_FRAMES, q
+    try:
+        t0 = time.perf_counter()
+        sim_tasks.rollout(scene, seed, render=True, image_size=(size, size), video_path=path)
+        return time.perf_counter() - t0
+    finally:
+        sim_rollout.VIDEO_QUEUE_FRAMES = old
+
+
+def bench_render(name: str, scene: sim_tasks.Scene, episodes: int, size: int) -> None:
+    """The ``render`` section for one scene (see the module docstring)."""
+    threaded_q = sim_rollout.VIDEO_QUEUE_FRAMES
+    # Per seed, interleaved so that the runs share the machine's load at that moment.
+    gen, inline, threaded, raw, Ts, raw_parts = [], [], [], [], [], []
+    same = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in range(100, 100 + episodes):
+            t0 = time.perf_counter()
+            ep = sim_tasks.rollout(scene, s, render=True, image_size=(size, size))
+            gen.append(time.perf_counter() - t0)
+            a, b = Path(tmp) / f"{s}-inline.mp4", Path(tmp) / f"{s}-thread.mp4"
+            inline.append(_timed_video_rollout(scene, s, size, a, 0))
+            threaded.append(_timed_video_rollout(scene, s, size, b, threaded_q))
+            same &= _sha(a) == _sha(b)
+            p, r = raw_limit(scene, ep.meta["control_steps"], ep.T, size)
+            raw.append(p + r)
+            raw_parts.append((p, r))
+            Ts.append(ep.T)
+    gen_a, inl_a, thr_a, raw_a = map(np.array, (gen, inline, threaded, raw))
+    fps = scene.default_fps
+    T = float(np.mean(Ts))
+    rp, rr = np.mean(raw_parts, axis=0)
+    print(f"\n== {name} render: T = {T:.0f} frames at {fps:g} fps ({T / fps:.1f} s simulated)")
+    rows = [
+        (f"render {size}² rgb+seg", gen_a),
+        (f"+ mp4, encoder thread (queue {threaded_q})", thr_a),
+        ("+ mp4, inline (queue 0, before)", inl_a),
+    ]
+    for label, a in rows:
+        print(
+            f"  {label:36s} {1 / np.median(a):6.2f} episodes/s  ({np.median(a) * 1e3:6.0f} ms)"
+            f"  {np.median(raw_a / a):6.1%} of the raw limit"
+        )
+    print(
+        f"  {'raw limit':36s} {1 / np.median(raw_a):6.2f} episodes/s  "
+        f"(mj_step {rp * 1e3:.0f} ms + render {rr * 1e3:.0f} ms)"
+    )
+    print(
+        f"  medians over {len(gen)} seeds; thread/inline speed {np.median(inl_a / thr_a):.3f}x; "
+        f"mp4 bytes identical: {same}; {_load()}"
+    )
+
+
+# ----------------------------------------------------------------------------- scaling
+def _generate(root: Path, workload: str, workers: int, out: Path) -> dict[str, Any]:
+    """One ``watchdog generate`` run of ``root``'s checkout in a fresh process."""
+    task, extra, video = WORKLOADS[workload]
+    cmd = [sys.executable, "-m", "watchdog.cli", "generate", "--task", task, "--out", str(out)]
+    cmd += ["--seed", "0", *extra, "--workers", str(workers)]
+    cmd += ["--video"] if video else []
+    env = dict(os.environ, PYTHONPATH=str(root), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    t0, c0 = time.perf_counter(), _children_cpu()
+    # cwd=root: ``-m`` puts the working directory first on sys.path, before the installed tree
+    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+    summary = json.loads(proc.stdout)
+    rows = json.loads((out / "manifest.json").read_text())["episodes"]
+    digest = hashlib.sha256(
+        json.dumps([(r["sha256"], r["video_sha256"]) for r in rows]).encode()
+    ).hexdigest()
+    return {"seconds": summary["seconds"], "wall": wall, "cpu": cpu,
+            "episodes": summary["episodes"], "digest": digest, "load": os.getloadavg()[0]}  # fmt: skip
+
+
+def _children_cpu() -> float:
+    """CPU seconds of the reaped descendants: a run's CLI process, its forkserver and pool
+    workers (each reaped by its parent) and their ffmpeg processes."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def bench_scaling(
+    workloads: list[str], workers: list[int], repeats: int, baseline: Path | None
+) -> None:
+    """The ``scaling`` section (see the module docstring)."""
+    roots = [("after", ROOT)] + ([("before", baseline)] if baseline is not None else [])
+    runs: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    digests: dict[str, set[str]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(repeats):
+            for wl in workloads:
+                for tag, root in roots[::-1] if rep % 2 else roots:  # ABBA: no side goes first
+                    for w in workers:
+                        out = Path(tmp) / f"{wl}-{tag}-{w}-{rep}"
+                        r = _generate(root, wl, w, out)
+                        runs.setdefault((wl, tag, w), []).append(r)
+                        digests.setdefault(wl, set()).add(r["digest"])
+    print("\n== worker scaling: watchdog generate, one fresh process per run")
+    for wl in workloads:
+        task, _, video = WORKLOADS[wl]
+        n = runs[(wl, roots[0][0], workers[0])][0]["episodes"]
+        print(f"  {wl}: {task}, {n} episodes, {'mp4 + mask' if video else 'no video'}")
+        for tag, _ in roots:
+            base = runs[(wl, tag, workers[0])]
+            for w in workers:
+                rs = runs[(wl, tag, w)]
+                loads = [r["load"] for r in rs]
+                sec = np.median([r["seconds"] for r in rs])
+                ratio = np.median(
+                    [b["seconds"] / r["seconds"] for b, r in zip(base, rs, strict=True)]
+                )
+                cpu = np.median([r["cpu"] for r in rs])
+                wall = np.median([r["wall"] for r in rs])
+                print(
+                    f"    {tag:6s} --workers {w}: {n / sec:6.2f} episodes/s  ({sec:6.2f} s; "
+                    f"process {wall:6.2f} s, CPU {cpu:6.1f} s = {cpu / wall:4.2f} cores)  "
+                    f"{ratio:5.2f}x of --workers {workers[0]}  "
+                    f"[load {', '.join(f'{x:.1f}' for x in loads)}]"
+                )
+        print(f"    every run's episodes and videos identical: {len(digests[wl]) == 1}")
+    print(f"  medians over {repeats} repeats (speed-up: median of per-repeat ratios); {_load()}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=SECTIONS)
     ap.add_argument("--scenes", nargs="*", default=list(sim_tasks.SCENES))
     ap.add_argument("--seeds", type=int, default=100, help="seeds for the success rate")
     ap.add_argument("--physics-episodes", type=int, default=10)
     ap.add_argument("--render-episodes", type=int, default=3)
     ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--workloads", nargs="*", default=list(WORKLOADS), choices=list(WORKLOADS))
+    ap.add_argument("--workers", nargs="*", type=int, default=[1, 2])
+    ap.add_argument("--repeats", type=int, default=2, help="scaling runs of each setting")
+    ap.add_argument("--baseline", type=Path, default=None, help="older checkout to compare")
     ap.add_argument("--docs", action="store_true", help="save docs/sim_<scene>_{first,last}.png")
     args = ap.parse_args()
     size = args.size
     print(
         f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}  mujoco {mujoco.__version__}  image {size}x{size}"
+        f"  {os.cpu_count()} CPUs  {_load()}"
     )
-    for name in args.scenes:
+    for name in args.scenes if {"physics", "render", "success"} & set(args.sections) else []:
         scene = sim_tasks.make_scene(name)
         sim_tasks.rollout(scene, 0, render=True, image_size=(size, size))  # warm-up: GL context
-
-        t0 = time.perf_counter()
-        eps = [sim_tasks.rollout(scene, s) for s in range(args.physics_episodes)]
-        phys_s = (time.perf_counter() - t0) / len(eps)
-
-        # Per seed, interleaved so that the three runs share the machine's load at that moment:
-        # generation with rendering, generation with rendering + mp4, and the raw limit.
-        gen, vid, raw, Ts, raw_parts = [], [], [], [], []
-        with tempfile.TemporaryDirectory() as tmp:
-            for s in range(100, 100 + args.render_episodes):
-                t0 = time.perf_counter()
-                ep = sim_tasks.rollout(scene, s, render=True, image_size=(size, size))
-                gen.append(time.perf_counter() - t0)
-                t0 = time.perf_counter()
-                sim_tasks.rollout(
-                    scene, s, render=True, image_size=(size, size), video_path=f"{tmp}/{s}.mp4"
-                )
-                vid.append(time.perf_counter() - t0)
-                p, r = raw_limit(scene, ep.meta["control_steps"], ep.T, size)
-                raw.append(p + r)
-                raw_parts.append((p, r))
-                Ts.append(ep.T)
-        gen_a, vid_a, raw_a = np.array(gen), np.array(vid), np.array(raw)
-        fps = scene.default_fps
-        T = float(np.mean(Ts))
-        rp, rr = np.mean(raw_parts, axis=0)
-        print(f"\n== {name}: T = {T:.0f} frames at {fps:g} fps ({T / fps:.1f} s of simulated time)")
-        print(
-            f"  physics only          {1 / phys_s:7.2f} episodes/s  ({phys_s * 1e3:6.1f} ms/episode)"
-        )
-        print(
-            f"  render {size}² rgb+seg   {1 / gen_a.mean():7.2f} episodes/s  "
-            f"({gen_a.mean() * 1e3:6.1f} ms/episode)"
-        )
-        print(
-            f"  render + mp4          {1 / vid_a.mean():7.2f} episodes/s  "
-            f"({vid_a.mean() * 1e3:6.1f} ms/episode)"
-        )
-        print(
-            f"  raw limit             {1 / raw_a.mean():7.2f} episodes/s  "
-            f"(mj_step {rp * 1e3:.1f} ms + render {rr * 1e3:.1f} ms)"
-        )
-        print(
-            f"  ratio to raw limit    rgb+seg {np.median(raw_a / gen_a):5.1%}   "
-            f"with mp4 {np.median(raw_a / vid_a):5.1%}   (median over {len(gen)} seeds)"
-        )
-
-        ok = sum(sim_tasks.rollout(scene, s).meta["success"] for s in range(args.seeds))
-        print(f"  success               {ok}/{args.seeds} nominal seeds ({ok / args.seeds:.0%})")
-
+        if "physics" in args.sections:
+            t0 = time.perf_counter()
+            eps = [sim_tasks.rollout(scene, s) for s in range(args.physics_episodes)]
+            phys_s = (time.perf_counter() - t0) / len(eps)
+            print(f"\n== {name}: physics only {1 / phys_s:7.2f} episodes/s ({phys_s * 1e3:.1f} ms)")
+        if "render" in args.sections:
+            bench_render(name, scene, args.render_episodes, size)
+        if "success" in args.sections:
+            ok = sum(sim_tasks.rollout(scene, s).meta["success"] for s in range(args.seeds))
+            print(f"  success {ok}/{args.seeds} nominal seeds ({ok / args.seeds:.0%})")
         if args.docs:
-            frames: dict[int, np.ndarray] = {}
-            ep = sim_tasks.rollout(
-                scene,
-                0,
-                render=True,
-                image_size=(size, size),
-                on_frame=lambda i, rgb, _ent, keep=frames: keep.__setitem__(i, rgb.copy()),
-            )
-            import mediapy
+            _save_docs_frames(name, scene, size)
+    if "scaling" in args.sections:
+        bench_scaling(args.workloads, args.workers, args.repeats, args.baseline)
 
-            for tag, i in (("first", 0), ("last", ep.T - 1)):
-                path = ROOT / "docs" / f"sim_{name}_{tag}.png"
-                path.parent.mkdir(exist_ok=True)
-                mediapy.write_image(str(path), frames[i])
-                print(f"  wrote {path.relative_to(ROOT)}")
+
+def _save_docs_frames(name: str, scene: sim_tasks.Scene, size: int) -> None:
+    frames: dict[int, np.ndarray] = {}
+    ep = sim_tasks.rollout(
+        scene,
+        0,
+        render=True,
+        image_size=(size, size),
+        on_frame=lambda i, rgb, _ent, keep=frames: keep.__setitem__(i, rgb.copy()),
+    )
+    import mediapy
+
+    for tag, i in (("first", 0), ("last", ep.T - 1)):
+        path = ROOT / "docs" / f"sim_{name}_{tag}.png"
+        path.parent.mkdir(exist_ok=True)
+        mediapy.write_image(str(path), frames[i])
+        print(f"  wrote {path.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

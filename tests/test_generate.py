@@ -1,12 +1,19 @@
 """``watchdog generate``: splits, manifest, seeds, resampling, errors, resume, overwrite, executors.
 
-Physics only and tiny counts (Ray startup alone takes seconds).
+Physics only and tiny counts (Ray startup alone takes seconds; the Ray cluster test, marked
+slow, starts a head on loopback and renders).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import subprocess
+import sys
+import threading
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +25,7 @@ from watchdog.core.errors import ConfigError, UnknownNameError
 from watchdog.io.dataset import load_split
 
 TASK = "conveyor_sorting"  # the shorter episodes
+FEEDER = gen.FEEDER_THREAD
 SMALL = {"n_train": 2, "n_calib": 1, "n_test_per_mode": 1}
 
 
@@ -204,13 +212,87 @@ def test_process_pool_and_ray_give_the_same_digests(tmp_path) -> None:
           "failures": ["drop"], "benign": ["lighting"]}  # fmt: skip
     serial = _quiet(out=tmp_path / "serial", workers=1, **kw)
     pool = _quiet(out=tmp_path / "pool", workers=2, **kw)
+    pool3 = _quiet(out=tmp_path / "pool3", workers=3, **kw)  # this process and two others
     ray_ = _quiet(out=tmp_path / "ray", workers=2, executor="ray", **kw)
-    assert serial["episodes"] == pool["episodes"] == ray_["episodes"] == 6
+    assert serial["episodes"] == pool["episodes"] == pool3["episodes"] == ray_["episodes"] == 6
     ref = _digests(tmp_path / "serial")
     assert _digests(tmp_path / "pool") == ref
+    assert _digests(tmp_path / "pool3") == ref
     assert _digests(tmp_path / "ray") == ref
+    assert FEEDER not in {t.name for t in threading.enumerate()}
     rows = lambda d: json.loads((tmp_path / d / "manifest.json").read_text())["episodes"]  # noqa: E731
     assert [r["sha256"] for r in rows("ray")] == [r["sha256"] for r in rows("serial")]
+
+
+def test_longest_jobs_are_handed_out_first() -> None:
+    jobs = gen.plan_jobs(3, 2, 2, ["drop", "swap"], ["lighting"])
+    order = gen._longest_first(jobs)
+    assert sorted(order, key=jobs.index) == jobs  # a permutation
+    kinds = ["failure" if j.failure else "benign" if j.benign else "nominal" for j in order]
+    assert kinds == ["failure"] * 4 + ["benign"] * 2 + ["nominal"] * 7
+    assert [j for j in order if j.failure is None and not j.benign] == [
+        j for j in jobs if j.mode == "nominal"
+    ]  # equals keep the plan's order
+
+
+def _pool_cfg(**kw):
+    return gen.GenConfig(TASK, 0, "projection", False, **kw)
+
+
+def test_a_failure_in_a_pool_process_stops_the_run(monkeypatch) -> None:
+    """This process's jobs succeed (run_job patched here only); the pool's fail (a bad image
+    size, checked inside the rollout): the pool's error is raised here, the feeder ends."""
+    real, good, here = gen.run_job, _pool_cfg(), []
+
+    def ok_here(job, cfg):
+        here.append(job)
+        return real(job, good)
+
+    monkeypatch.setattr(gen, "run_job", ok_here)
+    got: list = []
+    with pytest.raises(ConfigError, match=r"image_size \(0, 0\) must be within"):
+        gen._run_pool(gen.plan_jobs(8, 0, 0, [], []), _pool_cfg(image_size=(0, 0)), 2,
+                      lambda job, res: got.append(job))  # fmt: skip
+    assert here and got and all(j in here for j in got)  # only this process's came back
+    assert FEEDER not in {t.name for t in threading.enumerate()}
+
+
+def test_a_failure_in_this_process_stops_the_pool(monkeypatch) -> None:
+    def fail(job, cfg):
+        raise gen.GenerationError(f"{job.episode_id}: no episode")
+
+    monkeypatch.setattr(gen, "run_job", fail)
+    with pytest.raises(gen.GenerationError, match="no episode"):
+        gen._run_pool(gen.plan_jobs(4, 0, 0, [], []), _pool_cfg(), 2, lambda job, res: None)
+    assert FEEDER not in {t.name for t in threading.enumerate()}
+
+
+@pytest.mark.slow
+def test_a_local_ray_cluster_through_ray_address_gives_the_local_digests(tmp_path) -> None:
+    """scripts/ray_cluster_check.sh: a Ray head (and worker) started on loopback, ``watchdog
+    generate --executor ray`` sent to it through RAY_ADDRESS, against a local pool run."""
+    pytest.importorskip("ray")
+    if not (Path(sys.executable).parent / "ray").is_file():
+        pytest.skip("no ray command next to this interpreter")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "ray_cluster_check.sh"
+    env = dict(os.environ, PYTHON=sys.executable)
+    env.pop("RAY_ADDRESS", None)
+    proc = subprocess.run(["bash", str(script), str(tmp_path), "--video"], env=env,
+                          capture_output=True, text=True, timeout=900, check=False)  # fmt: skip
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    assert proc.stdout.strip().splitlines()[-1].startswith("identical: 7 episodes, 7 videos")
+    summary = json.loads((tmp_path / "ray.json").read_text())
+    assert summary["executor"] == "ray" and summary["generated"] == 7
+    # checked here too, independently of the script: episodes, manifests and mp4 bytes
+    assert _digests(tmp_path / "ray") == _digests(tmp_path / "local")
+    rows = {d: json.loads((tmp_path / d / "manifest.json").read_text())["episodes"]
+            for d in ("ray", "local")}  # fmt: skip
+    assert [r["video_sha256"] for r in rows["ray"]] == [r["video_sha256"] for r in rows["local"]]
+    for r in rows["ray"]:
+        assert (
+            hashlib.sha256((tmp_path / "ray" / r["video"]).read_bytes()).hexdigest()
+            == (r["video_sha256"])
+        )
 
 
 # ------------------------------------------------------------------ CLI
