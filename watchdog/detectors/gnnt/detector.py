@@ -20,8 +20,16 @@ heads, AdamW 1e-3 / 1e-4, batch 256, 100 epochs), ``cpu`` and ``tiny`` (unit tes
 keeps m = 20 and L = 15 but uses d_h = 32, GATv2 2 × 4 heads, a 2-layer 2-head Transformer,
 every 2nd window in runs of 32 consecutive windows (the GATv2 runs once per distinct frame),
 at most 12,000 windows per epoch and 40 epochs (early stopping, patience 6): 100 simulated
-table-setting episodes (T ≈ 369, C = 5) trained in 306 s on 2 idle cores, and a stream step at
-C = 8 takes ≈ 2.1 ms (p50) / 2.9 ms (p99) on one thread (``scripts/bench_gnnt.py --data``).
+table-setting episodes (T ≈ 369, C = 5) trained in 306 s on 2 idle cores.
+
+Streaming (issue #21) is incremental (:mod:`watchdog.detectors.gnnt.stream`): a frame's GATv2
+encoding is computed once and kept while the frame is in the window, and per step only the
+temporal pass (with its first-layer projections cached per frame and its last layer on the
+current frame's queries only) and the head run. ``scripts/bench_gnnt.py --baseline-rev``
+times it against an older stream on the same model: on a 2-core machine at load ≈ 7, one
+thread, C = 8, thread CPU time per step p50 / p99 went from 6.75 / 10.1 ms to 4.99 / 7.8 ms
+(``paper``) and from 2.33 / 3.65 ms to 1.49 / 2.43 ms (``cpu``); wall time there is mostly
+preemption.
 Twenty epochs, the earlier setting, left the model undertrained (docs/ablation.md).
 
 Failure score (prediction heads). Let ``ŷ_s[k]`` (C, 2) be the positions of step ``s + k``
