@@ -15,8 +15,9 @@ Sections (``--sections``, all by default):
 * ``scaling``: ``watchdog generate --workers 1`` against ``--workers 2`` (each a fresh
   process, as a user runs it) on the ``--workloads``; episodes/s from the summary's
   ``seconds`` (the whole of ``generate_dataset``: scheduling, workers' start-up, shard and
-  split writing), the speed-up, and the CPU seconds of the run's whole process tree (what
-  the parallel run spends on top of the serial one: start-up, duplicated warm-up). With ``--baseline ROOT`` (an older checkout, e.g. ``git
+  split writing), the speed-up, and for ``--workers 1`` the CPU of the run's process tree in
+  cores (ffmpeg and llvmpipe threads let a serial run use more than one core, which bounds
+  the speed-up two workers can give on two cores). With ``--baseline ROOT`` (an older checkout, e.g. ``git
   worktree add /tmp/base HEAD``) ROOT's generator runs too, interleaved run by run with this
   one, and every run's episodes are checked identical to the first's (manifest sha256 of
   every episode and video).
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib
 import json
 import os
 import resource
@@ -48,9 +50,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim_tasks  # noqa: E402  (sets MUJOCO_GL before mujoco is imported)
-import sim_tasks.rollout as sim_rollout  # noqa: E402
 from sim_tasks._gl import mujoco  # noqa: E402
 from sim_tasks.rollout import _renderer  # noqa: E402
+
+# the module (``sim_tasks.rollout`` the attribute is the function)
+sim_rollout = importlib.import_module("sim_tasks.rollout")
 
 SECTIONS = ("physics", "render", "success", "scaling")
 # name -> (task, generate arguments, video)
@@ -190,6 +194,12 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def cores(workers: int, cpu: float, wall: float) -> str:
+    """CPU of a serial run's process tree in cores (its ffmpeg and llvmpipe threads use more
+    than one); a pool run's forkserver outlives the CLI unreaped, so its CPU is not counted."""
+    return f", CPU {cpu:5.1f} s = {cpu / wall:4.2f} cores" if workers == 1 else ""
+
+
 def bench_scaling(
     workloads: list[str], workers: list[int], repeats: int, baseline: Path | None
 ) -> None:
@@ -224,7 +234,7 @@ def bench_scaling(
                 wall = np.median([r["wall"] for r in rs])
                 print(
                     f"    {tag:6s} --workers {w}: {n / sec:6.2f} episodes/s  ({sec:6.2f} s; "
-                    f"process {wall:6.2f} s, CPU {cpu:6.1f} s = {cpu / wall:4.2f} cores)  "
+                    f"process {wall:6.2f} s{cores(w, cpu, wall)})  "
                     f"{ratio:5.2f}x of --workers {workers[0]}  "
                     f"[load {', '.join(f'{x:.1f}' for x in loads)}]"
                 )
