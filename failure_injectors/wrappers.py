@@ -14,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim_tasks.envs.wrappers import _base
+from sim_tasks.envs.env import unwrapped_env
 from sim_tasks.outcome import outcome
 from sim_tasks.rollout import rollout
 
@@ -56,7 +56,7 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
     ) -> None:
         super().__init__(env)
 
-        u = _base(env)
+        u = unwrapped_env(env)
         self.task = u.task
         if (
             mode == "nominal"
@@ -77,7 +77,7 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
 
-        u = _base(self.env)
+        u = unwrapped_env(self.env)
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
         # The very draw make_episode makes, on the env's own scene (its variation merged in).
@@ -118,12 +118,13 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
         twin = self.twin
         if t >= twin.T:
             return True
-        sim = _base(self.env).sim
+        sim = unwrapped_env(self.env).sim
+        assert sim is not None  # called from step(), after reset()
         rec = sim.last_record()
         for f in ("world_positions", "actions", "proprio"):
             if not np.array_equal(rec[f], getattr(twin, f)[t]):
                 return True
-        if _base(self.env).perception == "mask":
+        if unwrapped_env(self.env).perception == "mask":
             return False  # the twin is physics only: the physical arrays decide (onset.py)
         valid = obs["valid"].astype(bool)
         if not np.array_equal(valid, twin.valid[t]):
@@ -133,7 +134,7 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
     def _label(self, ep: Any) -> Any:
         """The finished Episode labelled as ``make_episode`` labels it."""
 
-        u = _base(self.env)
+        u = unwrapped_env(self.env)
         meta = dict(ep.meta)
         meta["outcome"] = outcome(u.scene, ep, self._plan0)
         meta["benign_params"] = self._benign_params

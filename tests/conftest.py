@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from watchdog.core.episode import Episode
-from watchdog.detectors.base import BaseDetector
+from watchdog.detectors.base import BaseDetector, check_detector
 from watchdog.io.dataset import write_split
 from watchdog.testing.toy import toy_dataset
 
@@ -86,6 +86,48 @@ def write_toy_splits(
 # Skip reasons CI accepts (prefix match): a package that cannot be installed next to the
 # project's pinned stack, with the reason spelt out where the test skips.
 CI_ALLOWED_SKIPS = ("lerobot-dataset unavailable:",)
+
+
+def with_gaps(ep: Episode, seed: int = 0) -> Episode:
+    """Mark random stretches invalid and put garbage at those steps (a tracker losing objects)."""
+    rng = np.random.default_rng(seed)
+    valid = ep.valid.copy()
+    pos = ep.positions.copy()
+    for c in range(ep.C):
+        a = int(rng.integers(0, ep.T - 10))
+        valid[a : a + int(rng.integers(3, 10)), c] = False
+    H, W = ep.image_size
+    pos[~valid] = rng.uniform(0, [W, H], size=(int((~valid).sum()), 2))
+    return ep.replace(valid=valid, positions=pos, episode_id=ep.episode_id + "-gaps")
+
+
+def check_frame_options(
+    cls: Any, train: list[Episode], tests: list[Episode], tmp_path: Any, rtol: float, atol: float
+) -> None:
+    """The ``frame`` option of a learned detector (issue #17), asserted the same way for each:
+    the contract holds in the scene and objects frames, and a global workspace shift of a test
+    episode leaves the scene frame's scores unchanged (the image frame's change)."""
+    check_detector(
+        cls(preset="tiny-scene", progress=False),
+        train,
+        test_episodes=tests[:2],
+        tmp_dir=tmp_path,
+        rtol=rtol,
+        atol=atol,
+    )
+    ep = tests[0]
+    shifted = ep.replace(positions=ep.positions + np.array([7.0, -5.0]))
+    scene = cls(preset="tiny-scene", progress=False).fit(train)
+    np.testing.assert_allclose(scene.score(shifted), scene.score(ep), rtol=1e-4, atol=1e-5)
+    image = cls(preset="tiny", progress=False).fit(train)
+    assert not np.allclose(image.score(shifted), image.score(ep), rtol=1e-3, atol=1e-4)
+    check_detector(
+        cls(preset="tiny-objects", progress=False),
+        train,
+        test_episodes=tests[:1],
+        rtol=rtol,
+        atol=atol,
+    )
 
 
 def _in_ci() -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import check_frame_options
 
 torch = pytest.importorskip("torch")
 
@@ -163,24 +164,4 @@ def test_scene_frame_contract_and_shift_invariance(cls, data, tmp_path):
     """frame='scene' (issue #17): the contract holds, and a global workspace shift of a test
     episode leaves its scores unchanged (the image frame does not)."""
     train, tests = data
-    check_detector(
-        cls(preset="tiny-scene", progress=False),
-        train,
-        test_episodes=tests[:2],
-        tmp_dir=tmp_path,
-        rtol=RTOL,
-        atol=ATOL,
-    )
-    ep = tests[0]
-    shifted = ep.replace(positions=ep.positions + np.array([7.0, -5.0]))
-    scene = cls(preset="tiny-scene", progress=False).fit(train)
-    np.testing.assert_allclose(scene.score(shifted), scene.score(ep), rtol=1e-4, atol=1e-5)
-    image = cls(preset="tiny", progress=False).fit(train)
-    assert not np.allclose(image.score(shifted), image.score(ep), rtol=1e-3, atol=1e-4)
-    check_detector(
-        cls(preset="tiny-objects", progress=False),
-        train,
-        test_episodes=tests[:1],
-        rtol=RTOL,
-        atol=ATOL,
-    )
+    check_frame_options(cls, train, tests, tmp_path, RTOL, ATOL)

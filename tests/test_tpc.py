@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import with_gaps
 from sklearn.metrics import average_precision_score
 
 from watchdog.core.errors import ConfigError, UnknownNameError
@@ -14,19 +15,6 @@ from watchdog.detectors.registry import load_detector, make_detector
 from watchdog.detectors.tpc import TPC, TPCCorrelation, TPCProjection
 from watchdog.detectors.trajectory import APRMS
 from watchdog.testing.toy import toy_dataset
-
-
-def with_gaps(ep, seed=0):
-    """Mark random stretches invalid and put garbage at those steps (a tracker losing objects)."""
-    rng = np.random.default_rng(seed)
-    valid = ep.valid.copy()
-    pos = ep.positions.copy()
-    for c in range(ep.C):
-        a = int(rng.integers(0, ep.T - 10))
-        valid[a : a + int(rng.integers(3, 10)), c] = False
-    H, W = ep.image_size
-    pos[~valid] = rng.uniform(0, [W, H], size=(int((~valid).sum()), 2))
-    return ep.replace(valid=valid, positions=pos, episode_id=ep.episode_id + "-gaps")
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import with_gaps
 
 from watchdog.core.errors import ConfigError
 from watchdog.detectors import kernels as K
@@ -12,19 +13,6 @@ from watchdog.detectors.base import check_detector
 from watchdog.detectors.registry import load_detector, make_detector
 from watchdog.detectors.tpc import TPCProjection
 from watchdog.detectors.tpc_time import TPCTime
-
-
-def with_gaps(ep, seed=0):
-    """Random invalid stretches per entity, garbage at those steps (as in test_tpc)."""
-    rng = np.random.default_rng(seed)
-    valid = ep.valid.copy()
-    pos = ep.positions.copy()
-    for c in range(ep.C):
-        a = int(rng.integers(0, ep.T - 10))
-        valid[a : a + int(rng.integers(3, 10)), c] = False
-    H, W = ep.image_size
-    pos[~valid] = rng.uniform(0, [W, H], size=(int((~valid).sum()), 2))
-    return ep.replace(valid=valid, positions=pos, episode_id=ep.episode_id + "-gaps")
 
 
 @pytest.mark.parametrize(

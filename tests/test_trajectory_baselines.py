@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import similaritymeasures
+from conftest import with_gaps
 from tslearn.metrics import soft_dtw as tslearn_soft_dtw
 
 from watchdog.core.errors import ConfigError
@@ -13,17 +14,6 @@ from watchdog.detectors import kernels as K
 from watchdog.detectors.base import check_detector
 from watchdog.detectors.registry import make_detector
 from watchdog.detectors.trajectory import APRMS, APFrechet, SoftDTW
-
-
-def with_gaps(ep, seed=0):
-    rng = np.random.default_rng(seed)
-    valid = ep.valid.copy()
-    for c in range(ep.C):
-        a = int(rng.integers(0, ep.T - 10))
-        valid[a : a + int(rng.integers(3, 10)), c] = False
-    pos = ep.positions.copy()
-    pos[~valid] = rng.uniform(0, 128, size=(int((~valid).sum()), 2))
-    return ep.replace(valid=valid, positions=pos, episode_id=ep.episode_id + "-gaps")
 
 
 def emitted_points(det, ep):

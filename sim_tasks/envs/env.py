@@ -63,7 +63,7 @@ PERCEPTION = ("projection", "mask")
 _ACTION_LOW = np.array([-1.0, -1.0, 0.0, -4.0 * math.pi, 0.0])
 _ACTION_HIGH = np.array([1.0, 1.0, 1.0, 4.0 * math.pi, 0.2])
 
-__all__ = ["EMBODIMENTS", "GRASP_CLOSE_BELOW", "WatchdogEnv"]
+__all__ = ["EMBODIMENTS", "GRASP_CLOSE_BELOW", "WatchdogEnv", "unwrapped_env"]
 
 
 class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
@@ -305,3 +305,15 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "success_breakdown": breakdown,
             "success": all(breakdown.values()),
         }
+
+
+def unwrapped_env(env: gym.Env[Any, Any]) -> WatchdogEnv:
+    """The :class:`WatchdogEnv` under a stack of wrappers (what every wrapper of ours edits).
+
+    Raises:
+        SimError: The innermost env is not a WatchdogEnv.
+    """
+    u = env.unwrapped
+    if not isinstance(u, WatchdogEnv):
+        raise SimError(f"{type(u).__name__} is not a WatchdogEnv")
+    return u

@@ -20,14 +20,7 @@ from watchdog.formats import write_dataset
 from watchdog.online.monitor import OnlineMonitor
 
 from ..errors import SimError
-from .env import WatchdogEnv
-
-
-def _base(env: gym.Env[Any, Any]) -> Any:
-    u = env.unwrapped
-    if not isinstance(u, WatchdogEnv):
-        raise SimError(f"{type(u).__name__} is not a WatchdogEnv")
-    return u
+from .env import unwrapped_env
 
 
 class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
@@ -63,7 +56,7 @@ class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
         self._stopped = False
 
     def _template(self) -> Any:
-        u = _base(self.env)
+        u = unwrapped_env(self.env)
         C = len(u.entity_names)
         return Episode(
             task=u.task,
@@ -96,7 +89,7 @@ class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         if self._stopped:  # alarm on frame 0: stopped at reset, the first step says so
-            u = _base(self.env)
+            u = unwrapped_env(self.env)
             info = u._info()
             info["watchdog"] = dict(self._state)
             return u._observation(), 0.0, False, True, info
@@ -121,7 +114,8 @@ class Watchdog(gym.Wrapper[Any, Any, Any, Any]):
                 alarm_entities=log.alarm_entities,
             )
             if first and self.stop_on_alarm:
-                u = _base(self.env)
+                u = unwrapped_env(self.env)
+                assert u.sim is not None  # step() runs after reset()
                 if not u.sim.finished:
                     u.safe_stop()
                     stop = True
@@ -151,7 +145,7 @@ class RecordEpisodes(gym.Wrapper[Any, Any, Any, Any]):
             raise SimError(f"RecordEpisodes: format {format!r}: choose native or lerobot")
         self.path, self.format, self.split = os.fspath(path), format, split
         self.episodes: list[Any] = []
-        _base(env).episode_listeners.append(self.episodes.append)  # after every finish hook
+        unwrapped_env(env).episode_listeners.append(self.episodes.append)  # after every finish hook
 
     def flush(self) -> dict[str, Any] | None:
         """Write the episodes collected so far; the summary of the writer."""

@@ -21,12 +21,11 @@ def add_parser(sub: Subparsers) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from watchdog.io.dataset import SPLITS, EpisodeFile, is_native
+    from watchdog.formats import info_manifest, native_file_manifest
+    from watchdog.io.dataset import SPLITS, is_native
 
     p = Path(a.path)
     if p.exists() and not is_native(p):
-        from watchdog.formats import info_manifest
-
         return _print_manifest(info_manifest(p), a.json)
     files = (
         [(s, p / f"{s}.h5") for s in SPLITS if (p / f"{s}.h5").is_file()]
@@ -37,15 +36,7 @@ def run(a: argparse.Namespace) -> int:
         raise WatchdogError(f"{p}: no train.h5, calib.h5 or test.h5 in this directory")
     manifest: dict[str, Any] = {"path": str(p), "splits": {}}
     for split, f in files:
-        with EpisodeFile(f) as ef:
-            manifest["splits"][split] = {
-                "file": str(f),
-                "task": ef.task,
-                "entity_names": list(ef.entity_names),
-                "n_episodes": len(ef),
-                "meta": ef.meta,
-                "episodes": [ep.summary() for ep in ef],
-            }
+        manifest["splits"][split] = native_file_manifest(f)
     return _print_manifest(manifest, a.json)
 
 

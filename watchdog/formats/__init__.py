@@ -74,52 +74,26 @@ class Format:
     writes: str
 
 
-def _native_scan(path: Path, task: str | None = None) -> list[Pending]:
-    return native.scan(path, task=task)
-
-
-def _native_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    return native.write(splits, dst, **kw)
-
-
-def _lerobot_scan(path: Path, task: str | None = None) -> list[Pending]:
-    return lerobot.scan(path, task=task)
-
-
-def _lerobot_write(splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any) -> dict[str, Any]:
-    return lerobot.write(splits, dst, **kw)
-
-
-def _robomimic_scan(path: Path, task: str | None = None) -> list[Pending]:
-    return robomimic.scan(path, task=task)
-
-
-def _robomimic_write(
-    splits: Mapping[str, Sequence[Episode]], dst: Path, **kw: Any
-) -> dict[str, Any]:
-    return robomimic.write(splits, dst, **kw)
-
-
 FORMATS: dict[str, Format] = {
     "native": Format(
         "native",
         "robot-watchdog HDF5 split files (train/calib/test .h5)",
-        _native_scan,
-        _native_write,
+        native.scan,
+        native.write,
         "directory",
     ),
     "lerobot": Format(
         "lerobot",
         "LeRobot dataset directory (reads v3.0 and v2.x incl. BotFails; writes v3.0)",
-        _lerobot_scan,
-        _lerobot_write,
+        lerobot.scan,
+        lerobot.write,
         "directory",
     ),
     "robomimic": Format(
         "robomimic",
         "robomimic-style HDF5 file (data/demo_i/{obs, actions, states})",
-        _robomimic_scan,
-        _robomimic_write,
+        robomimic.scan,
+        robomimic.write,
         "file",
     ),
 }
@@ -242,6 +216,20 @@ def write_dataset(
     return f.write(by_split, Path(dst), overwrite=overwrite, **options)
 
 
+def native_file_manifest(path: PathLike) -> dict[str, Any]:
+    """One native split file's entry of the ``watchdog info`` manifest (read without building
+    the episodes' arrays): ``{"file", "task", "entity_names", "n_episodes", "meta", "episodes"}``."""
+    with EpisodeFile(path) as ef:
+        return {
+            "file": str(path),
+            "task": ef.task,
+            "entity_names": list(ef.entity_names),
+            "n_episodes": len(ef),
+            "meta": ef.meta,
+            "episodes": [ep.summary() for ep in ef],
+        }
+
+
 def info_manifest(path: PathLike, *, task: str | None = None) -> dict[str, Any]:
     """The ``watchdog info`` manifest of a dataset in any format.
 
@@ -254,15 +242,7 @@ def info_manifest(path: PathLike, *, task: str | None = None) -> dict[str, Any]:
     manifest: dict[str, Any] = {"path": str(p), "format": fmt, "splits": {}}
     if fmt == "native" and task is None:
         for split, f in native.files(p):
-            with EpisodeFile(f) as ef:
-                manifest["splits"][split or f.stem] = {
-                    "file": str(f),
-                    "task": ef.task,
-                    "entity_names": list(ef.entity_names),
-                    "n_episodes": len(ef),
-                    "meta": ef.meta,
-                    "episodes": [ep.summary() for ep in ef],
-                }
+            manifest["splits"][split or f.stem] = native_file_manifest(f)
         return manifest
     for split, eps in read_splits(p, task=task).items():
         if not eps:
