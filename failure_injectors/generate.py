@@ -76,6 +76,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_tasks.embodiments import get_embodiment
 from watchdog.core.episode import NOMINAL, Episode
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 from watchdog.io.atomic import atomic_path, atomic_write_bytes, atomic_write_json
@@ -187,6 +188,7 @@ class GenConfig:
     fps: float | None = None
     options: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     version: int = GENERATOR_VERSION
+    embodiment: str = "gripper"
 
     @property
     def render(self) -> bool:
@@ -195,6 +197,8 @@ class GenConfig:
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
+        if d["embodiment"] == "gripper":  # the key a gripper dataset's config had before arms
+            del d["embodiment"]
         return json.loads(json.dumps(d))  # options: tuples -> lists
 
     def digest(self) -> str:
@@ -230,6 +234,7 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
         "options": cfg.options,
         "image_size": tuple(cfg.image_size),
         "fps": cfg.fps,
+        "embodiment": cfg.embodiment,
     }
     injected = job.failure is not None or bool(job.benign)
     for reroll in range(MAX_SCENES):
@@ -292,7 +297,8 @@ def _render(
     job: Job, cfg: GenConfig, seed: int, attempt: int, probe: Episode, kw: Mapping[str, Any]
 ) -> tuple[Episode, bytes | None, GroundTruth]:
     """Render the accepted attempt: the episode, its mp4 bytes and its mask ground truth."""
-    recorder = MaskRecorder(len(get_scene(cfg.task).entity_names), min_pixels=MIN_MASK_PIXELS)
+    n_entities = len(get_scene(cfg.task, cfg.embodiment).entity_names)
+    recorder = MaskRecorder(n_entities, min_pixels=MIN_MASK_PIXELS)
     video: bytes | None = None
     with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
         path = os.path.join(tmp, "episode.mp4") if cfg.video else None
@@ -754,6 +760,7 @@ def generate_dataset(
     image_size: tuple[int, int] = (256, 256),
     fps: float | None = None,
     injector_options: Mapping[str, Mapping[str, Any]] | None = None,
+    embodiment: str = "gripper",
 ) -> dict[str, Any]:
     """Generate a train / calib / test dataset of ``task`` under ``out`` (see module docstring).
 
@@ -776,6 +783,8 @@ def generate_dataset(
         fps: Recording rate (None: the scene's).
         injector_options: Per-mode injector options, e.g. ``{"misplacement": {"magnitude":
             (0.05, 0.08)}}``.
+        embodiment: The robot (``gripper``, ``so101``, ``panda``, ``aloha``); ``gripper`` until
+            an arm passes 100/100 nominal episodes on the task.
 
     Returns:
         Summary dict: ``task``, ``out``, ``seed``, ``splits`` (episodes per split), ``modes``
@@ -795,7 +804,7 @@ def generate_dataset(
     t_start = time.perf_counter()
     cfg, fail_modes, ben_modes, notes = _config(
         task, seed, n_train, n_calib, n_test_per_mode, workers, executor, perception, video,
-        failures, benign, injector_options, image_size, fps,
+        failures, benign, injector_options, image_size, fps, embodiment,
     )  # fmt: skip
     for n in notes:
         warnings.warn(n, UserWarning, stacklevel=2)
@@ -804,6 +813,7 @@ def generate_dataset(
     jobs = plan_jobs(int(n_train), int(n_calib), int(n_test_per_mode), fail_modes, ben_modes)
     base = {
         "task": task,
+        "embodiment": cfg.embodiment,
         "out": str(out),
         "seed": int(seed),
         "splits": {s: sum(j.split == s for j in jobs) for s in SPLITS},
@@ -844,6 +854,7 @@ def _config(
     injector_options: Mapping[str, Mapping[str, Any]] | None,
     image_size: tuple[int, int],
     fps: float | None,
+    embodiment: str = "gripper",
 ) -> tuple[GenConfig, list[str], list[str], list[str]]:
     """Check every argument (one clear error each) before anything is written; return the
     config, the failure and benign modes, and the warnings to give (:func:`_check_counts`)."""
@@ -867,7 +878,11 @@ def _config(
     if options:
         for name, opts in options.items():
             make_injector(name, task, **opts)  # validate names and options up front
-    cfg = GenConfig(task, int(seed), perception, bool(video), tuple(image_size), fps, options)  # type: ignore[arg-type]
+    get_embodiment(embodiment).check_task(task)  # unknown robot, missing assets: one line
+    cfg = GenConfig(
+        task, int(seed), perception, bool(video), tuple(image_size), fps, options,  # type: ignore[arg-type]
+        embodiment=embodiment,
+    )  # fmt: skip
     return cfg, fail_modes, ben_modes, notes
 
 

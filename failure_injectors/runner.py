@@ -38,14 +38,14 @@ PERCEPTIONS = ("projection", "mask")
 
 RecordCallback = Callable[[int, np.ndarray, np.ndarray], "bool | None"]
 
-_SCENES: dict[str, Scene] = {}
+_SCENES: dict[tuple[str, str], Scene] = {}
 
 
-def get_scene(task: str) -> Scene:
-    """This process's scene for ``task`` (compiled once, then reused)."""
-    scene = _SCENES.get(task)
+def get_scene(task: str, embodiment: str = "gripper") -> Scene:
+    """This process's scene for ``task`` on ``embodiment`` (compiled once, then reused)."""
+    scene = _SCENES.get((task, embodiment))
     if scene is None:
-        scene = _SCENES[task] = sim_tasks.make_scene(task)
+        scene = _SCENES[task, embodiment] = sim_tasks.make_scene(task, embodiment=embodiment)
     return scene
 
 
@@ -144,6 +144,7 @@ def make_episode(
     on_frame: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
     options: Mapping[str, Mapping[str, Any]] | None = None,
     check: bool = True,
+    embodiment: str = "gripper",
 ) -> Episode:
     """Simulate one labelled episode of ``task``.
 
@@ -170,6 +171,7 @@ def make_episode(
         options: Per-mode injector options, e.g. ``{"misplacement": {"magnitude": (0.05, 0.08)}}``.
         check: Verify the labels: the failure changed the rollout and failed the task; nominal
             and benign episodes succeed with physics identical to the twin.
+        embodiment: The robot (:data:`sim_tasks.EMBODIMENTS`).
 
     Returns:
         An Episode (positions (T, C, 2), valid (T, C), labels (T,) = 1 from ``onset_step`` on,
@@ -187,7 +189,7 @@ def make_episode(
     """
     perception, render = _perception(perception, render, video_path)
     failures, benigns, inj_f, inj_b = _injectors(task, failure, benign, options or {})
-    base = get_scene(task)
+    base = get_scene(task, embodiment)
     draw = sample_injection(base, base.with_variation, seed, attempt, inj_f, inj_b)
     mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
     eid = episode_id or f"{task}-{seed}-{mode}"

@@ -41,6 +41,14 @@ from . import _gl  # noqa: F401  (before anything imports mujoco: it sets MUJOCO
 from .camera import PinholeCamera
 from .controller import PhaseInfo, ScriptedController
 from .conveyor_sorting import ConveyorSorting
+from .embodiments import (
+    DEFAULT_EMBODIMENT,
+    EMBODIMENTS,
+    Embodiment,
+    Hand,
+    available_embodiments,
+    get_embodiment,
+)
 from .errors import SimError
 from .mjcf import Distractor, SceneVariation
 from .plan import PickPlace, Plan
@@ -54,11 +62,14 @@ SCENES: dict[str, type[Scene]] = {
 }
 
 
-def make_scene(name: str, variation: SceneVariation | None = None) -> Scene:
-    """Build a registered scene by name.
+def make_scene(
+    name: str, variation: SceneVariation | None = None, embodiment: str = DEFAULT_EMBODIMENT
+) -> Scene:
+    """Build a registered scene by name, with the robot ``embodiment`` (:data:`EMBODIMENTS`).
 
     Raises:
         watchdog.core.errors.UnknownNameError: ``name`` is not in :data:`SCENES`.
+        SimError: unknown embodiment, its assets missing, or no set-up for this task.
     """
     try:
         cls = SCENES[name]
@@ -66,14 +77,18 @@ def make_scene(name: str, variation: SceneVariation | None = None) -> Scene:
         raise UnknownNameError(
             f"unknown scene {name!r}; known scenes: {', '.join(SCENES)}"
         ) from None
-    return cls(variation)
+    return cls(variation, embodiment)
 
 
 __all__ = [
+    "DEFAULT_EMBODIMENT",
+    "EMBODIMENTS",
     "SCENES",
     "SCENE_STREAM",
     "ConveyorSorting",
     "Distractor",
+    "Embodiment",
+    "Hand",
     "PhaseInfo",
     "PickPlace",
     "PinholeCamera",
@@ -84,6 +99,8 @@ __all__ = [
     "SimError",
     "StepContext",
     "TableSetting",
+    "available_embodiments",
+    "get_embodiment",
     "make_scene",
     "rollout",
     "scene_rng",

@@ -30,8 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .gripper import yaw_of
-from .mjcf import GRIPPER_REACH
+from .embodiments.base import Hand, yaw_of
 from .plan import PickPlace, Plan
 
 if TYPE_CHECKING:
@@ -54,12 +53,13 @@ _LAG = 0.04  # s; the hand trails the mocap target by about this (weld solref) w
 GRASP_CLOSE_BELOW = 0.01
 
 
-def apply_command(gripper: Any, action: np.ndarray) -> tuple[str, str] | None:
-    """Apply one control command to the gripper, with the grasp rule.
+def apply_command(gripper: Hand, action: np.ndarray) -> tuple[str, str] | None:
+    """Apply one control command to the robot, with the grasp rule.
 
     Args:
-        gripper: The scene's :class:`~sim_tasks.gripper.Gripper`.
-        action: (5,) mocap x, y, z (m), mocap yaw (rad), total finger opening command (m).
+        gripper: The scene's :class:`~sim_tasks.embodiments.base.Hand` (``scene.gripper``).
+        action: (5,) end-effector target x, y, z (m, world), yaw (rad), total finger opening
+            command (m). The mocap gripper takes it as its mocap pose; arms by IK.
 
     Returns:
         ``("grasp", obj)`` when a closing command welded ``obj`` (both fingers touch it, objects
@@ -75,8 +75,8 @@ def apply_command(gripper: Any, action: np.ndarray) -> tuple[str, str] | None:
                     gripper.attach(obj)
                     return ("grasp", obj)
         return None
-    obj = gripper.release()
-    return None if obj is None else ("release", obj)
+    released = gripper.release()
+    return None if released is None else ("release", released)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,7 +208,7 @@ class ScriptedController:
         return np.array([p[0], p[1], self.plan.hover_height])
 
     def _grasp_z(self, task: PickPlace) -> float:
-        return self.scene.support_height(task.obj) + task.clearance + GRIPPER_REACH
+        return self.scene.support_height(task.obj) + task.clearance + self.gripper.reach
 
     def _in_region(self, task: PickPlace) -> bool:
         if task.pick_region is None:
@@ -228,6 +228,13 @@ class ScriptedController:
         self._task_index = self.next_task
         self._task = self.plan.tasks[self.next_task]
         self.next_task += 1
+        before = np.array(self.gripper.position)
+        self.gripper.use(self._task.arm)  # bimanual robots: the arm the plan chose
+        if not np.array_equal(before, self.gripper.position):
+            # another end effector took over: its moves start where it is, not where the
+            # previous one was (single-arm robots never get here)
+            self._pos = np.array(self.gripper.position, dtype=float)
+            self._yaw = self.gripper.yaw
         self._phases = PLACE_PHASES if self._task.release == "place" else DROP_PHASES
         self._k = -1
         self._dropped = False

@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import mjcf
+from .embodiments.base import Embodiment
 from .mjcf import SceneVariation
 from .plan import PickPlace, Plan
 from .scene import Scene
@@ -55,9 +56,10 @@ class ConveyorSorting(Scene):
     """Waste sorting from a conveyor belt into two bins (see module docstring)."""
 
     name: ClassVar[str] = "conveyor_sorting"
-    entity_names: ClassVar[tuple[str, ...]] = ("plastic", "can", "gripper")
+    entity_names: tuple[str, ...] = ("plastic", "can", "gripper")
     class_names: ClassVar[tuple[str, ...]] = ("plastic", "metal", "gripper")
-    entity_classes: ClassVar[tuple[int, ...]] = (0, 1, 2)
+    entity_classes: tuple[int, ...] = (0, 1, 2)
+    default_embodiment: ClassVar[str] = "so101"  # the paper's robot (Table 7)
     default_fps: ClassVar[float] = 30.0
     round_objects: ClassVar[frozenset[str]] = frozenset({"can"})
     settle_s: ClassVar[float] = 0.6
@@ -107,15 +109,17 @@ class ConveyorSorting(Scene):
     <geom name="end_stop" type="box" pos="{lx + 0.005} 0 {BELT_TOP + 0.02}" size="0.005 {ly + 0.01} 0.022" rgba="0.9 0.5 0.1 1"/>
     {_bin("plastic_bin", *BINS["plastic_bin"], "0.95 0.8 0.12 1")}
     {_bin("metal_bin", *BINS["metal_bin"], "0.15 0.35 0.8 1")}
-{mjcf.gripper_body(_HOME)}
+{self.robot_xml(_HOME)}
 {objects}
   </worldbody>
-{mjcf.gripper_constraints(self.entity_names[:-1])}</mujoco>
+{self.robot_model_xml()}</mujoco>
 """
         )
 
-    def __init__(self, variation: SceneVariation | None = None) -> None:
-        super().__init__(variation)
+    def __init__(
+        self, variation: SceneVariation | None = None, embodiment: str | Embodiment = "gripper"
+    ) -> None:
+        super().__init__(variation, embodiment)
         self._belt = self.model.geom("belt").id
 
     # ----------------------------------------------------------------- episode
@@ -150,7 +154,7 @@ class ConveyorSorting(Scene):
             self.set_free_pose(obj, (x, y, z), yaw)
         self.set_gripper_home(_HOME)
 
-    def make_plan(self) -> Plan:
+    def nominal_plan(self) -> Plan:
         tasks = []
         for obj in self.params["order"]:
             width, clearance = _GRASP[obj]

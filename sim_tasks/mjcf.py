@@ -264,12 +264,22 @@ class SceneVariation:
             self.edit(spec)
 
 
-def compile_model(xml: str, variation: SceneVariation | None) -> Any:
-    """Parse ``xml``, apply ``variation``, compile. Errors become one-line :class:`SimError`."""
+def compile_model(
+    xml: str,
+    variation: SceneVariation | None,
+    prepare: Callable[[Any], None] | None = None,
+) -> Any:
+    """Parse ``xml``, call ``prepare(spec)``, apply ``variation``, compile.
+
+    ``prepare`` is where an embodiment attaches its robot (before the variation, so distractors
+    stay the last bodies). Errors become one-line :class:`SimError`.
+    """
     try:
         spec = mujoco.MjSpec.from_string(xml)
     except Exception as exc:
         raise SimError(f"scene MJCF does not parse: {str(exc).splitlines()[0]}") from None
+    if prepare is not None:
+        prepare(spec)
     if variation is not None:
         variation.apply(spec)
     try:

@@ -49,6 +49,10 @@ class PickPlace:
             predicted inside this region before descending (objects arriving on a belt).
         open_width: Total finger opening on approach, metres.
         clearance: Fingertip height above the support surface at the grasp, metres.
+        arm: Which end effector picks the object (an entity name such as ``"left_gripper"``);
+            None for single-arm robots. A bimanual embodiment fills it
+            (:meth:`~sim_tasks.embodiments.base.Embodiment.assign_arms`) and the controller calls
+            ``hand.use(arm)`` when the task starts.
     """
 
     obj: str
@@ -59,6 +63,7 @@ class PickPlace:
     pick_region: tuple[float, float, float, float] | None = None
     open_width: float = 0.06
     clearance: float = 0.002
+    arm: str | None = None
 
     def __post_init__(self) -> None:
         target = tuple(float(v) for v in self.target)

@@ -50,6 +50,7 @@ from watchdog.io.video import VideoWriter
 
 from .camera import PinholeCamera
 from .controller import PhaseInfo, ScriptedController, apply_command
+from .embodiments.base import subtree_bodies
 from .errors import SimError
 from .mjcf import SceneVariation
 from .plan import Plan
@@ -119,20 +120,12 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
         if model is scene.model and (r.height, r.width) == (height, width) and r.shadows == shadows:
             return r
         r.close()
-    geom_entity = np.full(scene.model.ngeom, -1, dtype=np.int32)
-    ent_of_body = {int(b): i for i, b in enumerate(scene.entity_bodies[:-1])}
-    for g in range(scene.model.ngeom):
-        body = int(scene.model.geom_bodyid[g])
-        if body in ent_of_body:
-            geom_entity[g] = ent_of_body[body]
-        elif scene.model.body_rootid[body] == scene.gripper.hand:  # palm, wrist, fingers
-            geom_entity[g] = len(scene.entity_names) - 1
     r = FrameRenderer(
         scene.model,
         scene.camera_name,
         height,
         width,
-        geom_entity,
+        geom_entities(scene),
         len(scene.entity_names),
         shadows=shadows,
     )
@@ -141,6 +134,24 @@ def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRend
         _RENDERERS.pop(old_key)[1].close()
     _RENDERERS[key] = (scene.model, r)
     return r
+
+
+def geom_entities(scene: Scene) -> np.ndarray:
+    """(ngeom,) entity index per geom, -1 for none (scenery, arm links: they occlude).
+
+    An object's entity owns its body's geoms; an end effector's owns every geom in the subtree
+    of its ``hand.entity_root_bodies`` body (fingers, palm or gripper housing).
+    """
+    model = scene.model
+    geom_entity = np.full(model.ngeom, -1, dtype=np.int32)
+    entity_of_body = {int(model.body(o).id): i for i, o in enumerate(scene.objects)}
+    n_obj = len(scene.objects)
+    for k, root in enumerate(scene.gripper.entity_root_bodies):
+        for b in subtree_bodies(model, int(root)):
+            entity_of_body.setdefault(b, n_obj + k)
+    for g in range(model.ngeom):
+        geom_entity[g] = entity_of_body.get(int(model.geom_bodyid[g]), -1)
+    return geom_entity
 
 
 VIDEO_QUEUE_FRAMES = 8  # frames the encoder thread may lag behind the renderer (0: inline)
@@ -178,6 +189,7 @@ def rollout(
     max_frames: int | None = None,
     episode_id: str | None = None,
     on_record: RecordCallback | None = None,
+    embodiment: str | None = None,
 ) -> Episode:
     """Simulate one episode of ``scene`` and record it.
 
@@ -210,12 +222,16 @@ def rollout(
             Returning True stops the rollout right there (safe stop): the Episode then ends with
             that frame, ``meta["truncated"]`` and ``meta["stopped_at_frame"]`` are set, and the
             final-state record is skipped.
+        embodiment: Run on this robot (a registered name; the scene is rebuilt for it, cached);
+            None keeps the scene's own (``"gripper"`` unless built otherwise).
 
     Returns:
         A nominal Episode: positions (T, C, 2), valid (T, C), world_positions (T, C, 3),
-        actions (T, 5) [mocap xyz, yaw, finger opening cmd], proprio (T, 6) [palm xyz, yaw,
-        finger opening, holding]; ``meta`` holds the camera, sampled params, plan, events,
-        success and the positions' source.
+        actions (T, A) and proprio (T, P), the robot's own command and state (mocap gripper:
+        A = 5 [mocap xyz, yaw, finger opening cmd], P = 6 [palm xyz, yaw, finger opening,
+        holding]; arms: joint targets and joint positions), named in ``meta["action_names"]``
+        and ``meta["proprio_names"]``; ``meta`` holds the embodiment, camera, sampled params,
+        plan, events, success and the positions' source.
     """
     sim = Simulation(
         scene,
@@ -233,6 +249,7 @@ def rollout(
         max_frames=max_frames,
         episode_id=episode_id,
         on_record=on_record,
+        embodiment=embodiment,
     )
     try:
         while not sim.finished:
@@ -285,6 +302,7 @@ class Simulation:
         max_frames: int | None = None,
         episode_id: str | None = None,
         on_record: RecordCallback | None = None,
+        embodiment: str | None = None,
     ) -> None:
         H, W = (int(v) for v in image_size)
         if H <= 0 or W <= 0 or H > 640 or W > 640:
@@ -300,6 +318,7 @@ class Simulation:
             raise ConfigError(f"rollout: max_frames must be >= 1, got {max_frames}")
         if min_mask_pixels < 1:
             raise ConfigError(f"rollout: min_mask_pixels must be >= 1, got {min_mask_pixels}")
+        scene = scene.with_embodiment(embodiment)
         if variation is not None:
             scene = scene.with_variation(variation)
         self.scene, self.seed, self.fps, self.image_size = scene, int(seed), fps, (H, W)
@@ -497,15 +516,9 @@ class Simulation:
             "variation": None if scene.variation is None else scene.variation.to_json(),
             "min_mask_pixels": self._min_mask if self._render else None,
             "video_path": self._video_path,
-            "action_names": ["mocap_x", "mocap_y", "mocap_z", "mocap_yaw", "finger_opening_cmd"],
-            "proprio_names": [
-                "palm_x",
-                "palm_y",
-                "palm_z",
-                "palm_yaw",
-                "finger_opening",
-                "holding",
-            ],
+            "embodiment": scene.embodiment.name,
+            "action_names": list(scene.embodiment.action_names),
+            "proprio_names": list(scene.embodiment.proprio_names),
         }
         return Episode(
             task=scene.name,

@@ -15,7 +15,11 @@ Its hooks, in the order a rollout calls them:
 6. ``success()`` / ``success_breakdown()`` judge the final state against the *nominal* goals
    drawn at reset, never against the (possibly edited) plan.
 
-Entities are the objects followed by the gripper, always last and named ``gripper``.
+Entities are the objects followed by the embodiment's end effectors (issue 18): ``gripper`` for
+the mocap gripper and the single arms, ``left_gripper`` and ``right_gripper`` for ALOHA. The robot
+comes from :mod:`sim_tasks.embodiments` (``Scene(variation, embodiment="so101")``); the class-level
+``entity_names`` / ``entity_classes`` are those of the default one-gripper embodiment, and each
+instance holds its own.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._gl import mujoco
-from .gripper import Gripper
+from .embodiments import DEFAULT_EMBODIMENT, get_embodiment
+from .embodiments.base import Embodiment, Hand
 from .mjcf import SceneVariation, compile_model
 from .plan import Plan
 
@@ -37,9 +42,12 @@ class Scene(abc.ABC):
 
     Class attributes to set in a subclass:
         name: Registry and ``Episode.task`` name.
-        entity_names: The C entity names, objects first, ``"gripper"`` last.
-        class_names: The scene's coarse class vocabulary.
-        entity_classes: (C,) index into ``class_names`` per entity.
+        entity_names: The entity names with the one-gripper embodiment: objects first,
+            ``"gripper"`` last (an instance's follow its embodiment's end effectors).
+        class_names: The scene's coarse class vocabulary (the last class is the gripper's).
+        entity_classes: (C,) index into ``class_names`` per entity (same convention).
+        default_embodiment: The paper's robot for this task (``rollout`` and ``watchdog
+            generate`` still default to ``"gripper"``).
         default_fps: Recording rate used when ``rollout(fps=None)``.
         round_objects: Objects whose grasp yaw does not matter.
         camera_name: The MJCF camera that renders the episode.
@@ -50,12 +58,15 @@ class Scene(abc.ABC):
 
     Args:
         variation: Benign model changes applied before compilation; None for the nominal model.
+        embodiment: The robot (a registered name or an :class:`Embodiment`).
     """
 
     name: ClassVar[str]
-    entity_names: ClassVar[tuple[str, ...]]
+    # class-level values describe the one-gripper embodiment; __init__ sets the instance's
+    entity_names: tuple[str, ...]
     class_names: ClassVar[tuple[str, ...]]
-    entity_classes: ClassVar[tuple[int, ...]]
+    entity_classes: tuple[int, ...]
+    default_embodiment: ClassVar[str] = DEFAULT_EMBODIMENT
     default_fps: ClassVar[float]
     round_objects: ClassVar[frozenset[str]] = frozenset()
     camera_name: ClassVar[str] = "main"
@@ -64,14 +75,24 @@ class Scene(abc.ABC):
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 60.0
 
-    def __init__(self, variation: SceneVariation | None = None) -> None:
+    def __init__(
+        self,
+        variation: SceneVariation | None = None,
+        embodiment: str | Embodiment = DEFAULT_EMBODIMENT,
+    ) -> None:
+        self.embodiment: Embodiment = get_embodiment(embodiment)
+        self.embodiment.check_task(self.name)
         self.variation = None if variation is None or variation.is_identity else variation
-        self.model = compile_model(self.mjcf(), self.variation)
+        cls = type(self)
+        self.objects: tuple[str, ...] = cls.entity_names[:-1]
+        ees = self.embodiment.end_effectors
+        self.entity_names = (*self.objects, *ees)
+        self.entity_classes = (*cls.entity_classes[:-1], *[cls.entity_classes[-1]] * len(ees))
+        self.model = compile_model(self.mjcf(), self.variation, self._add_robot)
         self.data = mujoco.MjData(self.model)
-        self.objects: tuple[str, ...] = self.entity_names[:-1]
-        self.gripper = Gripper(self.model, self.data, self.objects)
+        self.gripper: Hand = self.embodiment.bind(self.model, self.data, self.objects)
         self.entity_bodies = np.array(
-            [self.model.body(o).id for o in self.objects] + [self.gripper.hand]
+            [self.model.body(o).id for o in self.objects] + list(self.gripper.entity_bodies)
         )  # (C,)
         self._dof = {
             o: int(self.model.jnt_dofadr[self.model.body(o).jntadr[0]]) for o in self.objects
@@ -79,6 +100,7 @@ class Scene(abc.ABC):
         self._eq_data0 = self.model.eq_data.copy()
         self.params: dict[str, Any] = {}
         self._variants: dict[SceneVariation, Scene] = {}
+        self._robots: dict[str, Scene] = {}
 
     # ----------------------------------------------------------------- hooks to implement
     @abc.abstractmethod
@@ -94,8 +116,8 @@ class Scene(abc.ABC):
         """Write sampled parameters into ``self.model`` / ``self.data`` (poses, belt speed, ...)."""
 
     @abc.abstractmethod
-    def make_plan(self) -> Plan:
-        """The nominal plan for the current episode (call after ``reset``)."""
+    def nominal_plan(self) -> Plan:
+        """The scene's nominal plan for the current episode, before the embodiment's arm choice."""
 
     @abc.abstractmethod
     def success_breakdown(self) -> dict[str, bool]:
@@ -106,6 +128,22 @@ class Scene(abc.ABC):
         """World z of the surface an object is picked from (table top, belt)."""
 
     # ----------------------------------------------------------------- lifecycle
+    def _add_robot(self, spec: Any) -> None:
+        self.embodiment.add_to(spec, self.name, self.objects)
+
+    def robot_xml(self, home: Sequence[float]) -> str:
+        """The embodiment's bodies for the scene's ``<worldbody>`` text (mocap gripper only)."""
+        return self.embodiment.worldbody_xml(self.name, home)
+
+    def robot_model_xml(self) -> str:
+        """The embodiment's sections after ``</worldbody>`` (mocap gripper only)."""
+        return self.embodiment.model_xml(self.name, self.objects)
+
+    def make_plan(self) -> Plan:
+        """The nominal plan for the current episode (call after ``reset``): the scene's
+        :meth:`nominal_plan` with the embodiment's arm per task (:meth:`Embodiment.assign_arms`)."""
+        return self.embodiment.assign_arms(self.nominal_plan(), self)
+
     @property
     def control_dt(self) -> float:
         return self.timestep * self.control_substeps
@@ -135,14 +173,26 @@ class Scene(abc.ABC):
     def with_variation(self, variation: SceneVariation | None) -> Scene:
         """This scene type built with ``variation`` (cached per variation)."""
         if variation is None or variation.is_identity:
-            return self if self.variation is None else type(self)()
+            return self if self.variation is None else type(self)(None, self.embodiment)
         if variation == self.variation:
             return self
         if variation not in self._variants:
             if len(self._variants) >= 4:  # keep a few compiled variants, not an unbounded cache
                 self._variants.pop(next(iter(self._variants)))
-            self._variants[variation] = type(self)(variation)
+            self._variants[variation] = type(self)(variation, self.embodiment)
         return self._variants[variation]
+
+    def with_embodiment(self, embodiment: str | Embodiment | None) -> Scene:
+        """This scene type, with this variation, built for ``embodiment`` (cached per name);
+        None keeps this scene."""
+        if embodiment is None:
+            return self
+        emb = get_embodiment(embodiment)
+        if emb.name == self.embodiment.name:
+            return self
+        if emb.name not in self._robots:
+            self._robots[emb.name] = type(self)(self.variation, emb)
+        return self._robots[emb.name]
 
     # ----------------------------------------------------------------- state helpers
     def body_pos(self, obj: str) -> np.ndarray:
@@ -169,10 +219,5 @@ class Scene(abc.ABC):
         self.data.qvel[d : d + 6] = 0.0
 
     def set_gripper_home(self, pos: Sequence[float]) -> None:
-        """Put the hand and its mocap target at ``pos`` (yaw 0, fingers closed)."""
-        j = self.model.body("hand").jntadr[0]
-        a = self.model.jnt_qposadr[j]
-        self.data.qpos[a : a + 3] = pos
-        self.data.qpos[a + 3 : a + 7] = (1.0, 0.0, 0.0, 0.0)
-        self.data.mocap_pos[self.gripper.mocap] = pos
-        self.data.mocap_quat[self.gripper.mocap] = (1.0, 0.0, 0.0, 0.0)
+        """Put the robot in its home configuration with the end effector at ``pos``."""
+        self.gripper.set_home(pos)

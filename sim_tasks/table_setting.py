@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import mjcf
-from .gripper import yaw_of
+from .embodiments.base import yaw_of
 from .plan import PickPlace, Plan
 from .scene import Scene
 
@@ -60,9 +60,10 @@ class TableSetting(Scene):
     """Pick-and-place of four table-setting objects (see module docstring)."""
 
     name: ClassVar[str] = "table_setting"
-    entity_names: ClassVar[tuple[str, ...]] = ("plate", "fork", "knife", "glass", "gripper")
+    entity_names: tuple[str, ...] = ("plate", "fork", "knife", "glass", "gripper")
     class_names: ClassVar[tuple[str, ...]] = ("dish", "utensil", "glass", "gripper")
-    entity_classes: ClassVar[tuple[int, ...]] = (0, 1, 1, 2, 3)
+    entity_classes: tuple[int, ...] = (0, 1, 1, 2, 3)
+    default_embodiment: ClassVar[str] = "aloha"  # the paper's robot (Table 7)
     default_fps: ClassVar[float] = 15.0
     round_objects: ClassVar[frozenset[str]] = frozenset({"plate", "glass"})
     settle_s: ClassVar[float] = 0.6
@@ -105,10 +106,10 @@ class TableSetting(Scene):
     <geom name="floor" class="visual" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
     <geom name="table_top" type="plane" size="0.48 0.36 0.01" material="table"/>
     <geom name="table_edge" class="visual" type="box" pos="0 0 -0.027" size="0.48 0.36 0.025" rgba="0.45 0.32 0.2 1"/>
-{mjcf.gripper_body(_HOME)}
+{self.robot_xml(_HOME)}
 {objects}
   </worldbody>
-{mjcf.gripper_constraints(self.objects_static())}</mujoco>
+{self.robot_model_xml()}</mujoco>
 """
         )
 
@@ -143,7 +144,7 @@ class TableSetting(Scene):
             self.set_free_pose(obj, (x, y, z), yaw)
         self.set_gripper_home(_HOME)
 
-    def make_plan(self) -> Plan:
+    def nominal_plan(self) -> Plan:
         tasks = []
         for obj in self.objects:
             width, clearance = _GRASP[obj]

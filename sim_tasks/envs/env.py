@@ -52,12 +52,15 @@ from gymnasium import spaces
 
 from .. import make_scene
 from ..controller import GRASP_CLOSE_BELOW
+from ..embodiments import EMBODIMENTS as _REGISTRY
 from ..errors import SimError
 from ..mjcf import SceneVariation, merge_variations
 from ..rollout import PlanHook, Simulation, StepCallback, _renderer
 from ..scene import Scene
 
-EMBODIMENTS = ("mocap_gripper",)  # the floating parallel gripper; arms come with issue #18
+#: registered robots (sim_tasks.embodiments), plus the pre-issue-18 name of the mocap gripper
+EMBODIMENTS = (*_REGISTRY, "mocap_gripper")
+_ALIASES = {"mocap_gripper": "gripper"}
 PERCEPTION = ("projection", "mask")
 # action bounds: a box around both scenes' workspaces (the expert's commands stay inside it)
 _ACTION_LOW = np.array([-1.0, -1.0, 0.0, -4.0 * math.pi, 0.0])
@@ -71,7 +74,9 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     Args:
         task: ``table_setting`` or ``conveyor_sorting``.
-        embodiment: The robot; only ``"mocap_gripper"`` exists.
+        embodiment: The robot (:data:`sim_tasks.EMBODIMENTS`; ``"mocap_gripper"`` is the old
+            name of ``"gripper"``). The action stays the (5,) end-effector command for every
+            robot (arms follow it by IK); ``proprio`` is the robot's own (P,) state.
         camera: The MJCF camera the tracks come from (default, and today the only one: the
             scene's ``main``).
         image_size: (H, W) of the camera image.
@@ -90,7 +95,7 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self,
         task: str = "table_setting",
         *,
-        embodiment: str = "mocap_gripper",
+        embodiment: str = "gripper",
         camera: str | None = None,
         image_size: Sequence[int] = (256, 256),
         fps: float | None = None,
@@ -107,8 +112,8 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if render_mode not in (None, "rgb_array"):
             raise SimError(f"render_mode {render_mode!r}: choose None or 'rgb_array'")
         self.task = task
-        self.embodiment = embodiment
-        self.base_scene: Scene = make_scene(task)
+        self.embodiment = _ALIASES.get(embodiment, embodiment)
+        self.base_scene: Scene = make_scene(task, embodiment=self.embodiment)
         cams = [self.base_scene.model.camera(i).name for i in range(self.base_scene.model.ncam)]
         if camera is not None and camera != self.base_scene.camera_name:
             # the scenes have one camera today; a second one needs its own renderer and tracks
@@ -136,7 +141,9 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 dtype=np.float64,
             ),
             "valid": spaces.MultiBinary(C),
-            "proprio": spaces.Box(-np.inf, np.inf, (6,), np.float64),
+            "proprio": spaces.Box(
+                -np.inf, np.inf, (len(self.base_scene.embodiment.proprio_names),), np.float64
+            ),
         }
         if self.images:
             obs["image"] = spaces.Box(0, 255, (H, W, 3), np.uint8)

@@ -14,6 +14,11 @@ def add_parser(sub: Subparsers) -> None:
     g = sub.add_parser("generate", help="generate a simulated nominal + failure dataset")
     g.add_argument("--task", required=True, help="table_setting or conveyor_sorting")
     g.add_argument("--out", required=True, help="output dataset directory")
+    g.add_argument(
+        "--embodiment",
+        default="gripper",
+        help="robot: gripper (default, the floating mocap gripper), so101, panda or aloha",
+    )
     g.add_argument("--seed", type=count, default=0)
     g.add_argument("--train", type=count, default=100, help="nominal training episodes")
     g.add_argument("--calib", type=count, default=30, help="nominal calibration episodes")
@@ -71,6 +76,7 @@ def run(a: argparse.Namespace) -> int:
         resume=a.resume,
         overwrite=a.overwrite,
         progress=True,
+        embodiment=a.embodiment,
     )
     print(json.dumps(summary, indent=2))
     return 0
