@@ -4,7 +4,8 @@ One module per mode; every injector follows the :class:`Injector` protocol (samp
 its own rng -> rollout hooks -> check the effect). Registry::
 
     FAILURES   misplacement, swap, drop, missed_object, wrong_bin, order_violation
-    BENIGN     distractor, camera_shift, lighting
+    BENIGN     distractor, camera_shift, lighting (the default), and opt-in (issue 18 item 5):
+               object_color, object_size, table_texture, light_direction, camera_pose, background
 
 ==================  =============  ================  =========================================
 mode                table_setting  conveyor_sorting  how
@@ -18,6 +19,12 @@ order_violation     yes            -                 plan edit: one task jumps t
 distractor          yes            yes               model edit + step callback (moves)
 camera_shift        yes            yes               model edit: camera moved and re-aimed
 lighting            yes            yes               model edit: key light, tint, headlight
+object_color        yes            yes               model edit: objects recoloured (opt-in)
+object_size         yes            yes               model edit: objects x0.85-1.15 (opt-in)
+table_texture       yes (table)    yes (belt)        model edit: builtin texture (opt-in)
+light_direction     yes            yes               model edit: key light swung, cast (opt-in)
+camera_pose         yes            yes               model edit: camera orbited, rolled (opt-in)
+background          yes            yes               model edit: floor texture (opt-in)
 ==================  =============  ================  =========================================
 
 The nominal workspace shift (±4 cm, table setting) is part of every nominal episode already.
@@ -51,6 +58,7 @@ from .edits import AimShift, LightTint, MocapBody
 from .onset import ALL_FIELDS, PHYSICAL_FIELDS, first_difference
 from .registry import (
     BENIGN,
+    DEFAULT_BENIGN,
     FAILURES,
     TASKS,
     benign_modes,
@@ -63,6 +71,7 @@ from .runner import PERCEPTIONS, get_scene, make_episode
 __all__ = [
     "ALL_FIELDS",
     "BENIGN",
+    "DEFAULT_BENIGN",
     "FAILURES",
     "INJECTOR_STREAM",
     "ORDERED_TASKS",

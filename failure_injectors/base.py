@@ -150,6 +150,9 @@ class BaseInjector:
     kind: ClassVar[Kind] = "failure"
     tasks: ClassVar[tuple[str, ...]] = ()
     options: ClassVar[Mapping[str, Any]] = {}
+    #: A benign variation that changes physics (``object_size``): ``make_episode`` then checks
+    #: only its task outcome, not bit-identity with the plain nominal episode.
+    changes_physics: ClassVar[bool] = False
 
     def __init__(self, task: str, **options: Any) -> None:
         if task not in self.tasks:

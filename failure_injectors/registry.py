@@ -6,23 +6,47 @@ from typing import Any
 
 from watchdog.core.errors import UnknownNameError
 
+from .background import Background
 from .base import BaseInjector
+from .camera_pose import CameraPoseInjector
 from .camera_shift import CameraShift
 from .distractor import DistractorInjector
 from .drop import Drop
+from .light_direction import LightDirection
 from .lighting import Lighting
 from .misplacement import Misplacement
 from .missed_object import MissedObject
+from .object_color import ObjectColor
+from .object_size import ObjectSize
 from .order_violation import OrderViolation
 from .swap import Swap
+from .table_texture import TableTexture
 from .wrong_bin import WrongBin
 
 FAILURES: dict[str, type[BaseInjector]] = {
     c.name: c for c in (Misplacement, Swap, Drop, MissedObject, WrongBin, OrderViolation)
 }
+# Order matters: the default three first (their seeds and datasets are as before); then the
+# domain-randomisation variations of issue 18 item 5 (Colosseum's factors), which are opt-in.
 BENIGN: dict[str, type[BaseInjector]] = {
-    c.name: c for c in (DistractorInjector, CameraShift, Lighting)
+    c.name: c
+    for c in (
+        DistractorInjector,
+        CameraShift,
+        Lighting,
+        ObjectColor,
+        ObjectSize,
+        TableTexture,
+        LightDirection,
+        CameraPoseInjector,
+        Background,
+    )
 }
+# Benign variations a dataset gets when none are named (``generate_dataset(benign=None)``, a
+# suite's ``"benign": null``, ``watchdog generate`` without ``--benign``). The others must be
+# named: adding them to the default would add test episodes (and shift the test split's
+# indices) in every existing default dataset, the demo's included.
+DEFAULT_BENIGN = ("distractor", "camera_shift", "lighting")
 TASKS = ("table_setting", "conveyor_sorting")
 
 
@@ -37,10 +61,13 @@ def failure_modes(task: str) -> tuple[str, ...]:
     return tuple(n for n, c in FAILURES.items() if task in c.tasks)
 
 
-def benign_modes(task: str) -> tuple[str, ...]:
-    """The benign variations valid for ``task``."""
+def benign_modes(task: str, *, opt_in: bool = False) -> tuple[str, ...]:
+    """The default benign variations valid for ``task`` (:data:`DEFAULT_BENIGN`), in registry
+    order; with ``opt_in``, every benign variation valid for it (the opt-in ones after)."""
     _check_task(task)
-    return tuple(n for n, c in BENIGN.items() if task in c.tasks)
+    return tuple(
+        n for n, c in BENIGN.items() if task in c.tasks and (opt_in or n in DEFAULT_BENIGN)
+    )
 
 
 def make_injector(name: str, task: str, **options: Any) -> BaseInjector:
@@ -54,7 +81,7 @@ def make_injector(name: str, task: str, **options: Any) -> BaseInjector:
     _check_task(task)
     cls = FAILURES.get(name) or BENIGN.get(name)
     if cls is None or task not in cls.tasks:
-        valid = [*failure_modes(task), *benign_modes(task)]
+        valid = [*failure_modes(task), *benign_modes(task, opt_in=True)]
         what = "unknown" if cls is None else "not applicable"
         raise UnknownNameError(
             f"{what} failure mode or benign variation {name!r} for task {task!r}; valid: "
@@ -65,7 +92,7 @@ def make_injector(name: str, task: str, **options: Any) -> BaseInjector:
 
 def check_modes(task: str, names: Any, kind: str) -> list[str]:
     """Validate a list of ``kind`` ("failure" or "benign") names for ``task``; keep order."""
-    valid = failure_modes(task) if kind == "failure" else benign_modes(task)
+    valid = failure_modes(task) if kind == "failure" else benign_modes(task, opt_in=True)
     out: list[str] = []
     for n in names:
         if n not in valid:

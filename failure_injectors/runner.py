@@ -194,7 +194,9 @@ def make_episode(
     mode = failures[0] if failures else ("+".join(benigns) or NOMINAL)
     eid = episode_id or f"{task}-{seed}-{mode}"
     kw: dict[str, Any] = {"image_size": image_size, "fps": fps, "episode_id": eid}
-    twin, twin_ok = _roll_twin(base, draw, seed, inj_f is not None, check and bool(inj_b), kw)
+    # a benign variation that changes physics (object_size) has no physically identical twin
+    visual = bool(inj_b) and not any(inj.changes_physics for inj in inj_b)
+    twin, twin_ok = _roll_twin(base, draw, seed, inj_f is not None, check and visual, kw)
     ep = rollout(
         draw.scene,
         seed,

@@ -48,7 +48,7 @@ def test_registry() -> None:
     assert set(fi.FAILURES) == {
         "misplacement", "swap", "drop", "missed_object", "wrong_bin", "order_violation",
     }  # fmt: skip
-    assert set(fi.BENIGN) == {"distractor", "camera_shift", "lighting"}
+    assert fi.DEFAULT_BENIGN == ("distractor", "camera_shift", "lighting")  # + opt-in ones
     assert fi.failure_modes("table_setting") == (
         "misplacement", "swap", "drop", "missed_object", "order_violation",
     )  # fmt: skip
