@@ -14,7 +14,9 @@ the object's extent along its body x, the axis the fingers close along; ``fit_ma
 default 3 mm a side), which caps the plate at about x1.12; no other object reaches its cap.
 Grasps stay real: the fingers close until both touch the scaled object, so the recorded finger
 opening at each grasp follows the object's scaled width (tests/test_benign_variations.py
-checks it). Measured nominal success: see the README's failure-modes paragraph.
+checks it). Measured: 20/20 task successes per task over scene seeds 0-19
+(``scripts/plot_benign.py --success 20``), and 10/10 per task over seeds 0-9 at either extreme
+(``scale`` fixed to 0.85-0.86 or 1.14-1.15).
 
 Unlike the visual variations, this one changes physics (contacts, the grasp pose, the
 trajectories): the episode is not compared with the plain nominal episode (its twin is itself);

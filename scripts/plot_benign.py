@@ -5,7 +5,7 @@ variation, and tiles one frame of each (the frame at ``--time`` seconds) into
 ``docs/benign_variations.png``: one row per seed, the nominal frame first. Each tile is captioned
 with the variation and the drawn parameters that matter.
 
-Run: ``MUJOCO_GL=egl .venv/bin/python scripts/plot_benign.py [--seeds 3 7] [--size 224]``
+Run: ``MUJOCO_GL=egl .venv/bin/python scripts/plot_benign.py [--seeds 3 4] [--size 224]``
 
 ``--success N`` instead measures the task success of ``object_size`` (the one variation that
 changes physics) over scene seeds 0..N-1 of both tasks, next to the nominal episodes of the same
@@ -118,7 +118,7 @@ def success(n: int) -> None:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="table_setting")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 7])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--time", type=float, default=6.0, help="seconds into the episode")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benign_variations.png")

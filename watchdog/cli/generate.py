@@ -34,7 +34,11 @@ def add_parser(sub: Subparsers) -> None:
         help="comma-separated failure modes (default: all of the task's)",
     )
     g.add_argument(
-        "--benign", default=None, help="comma-separated benign variations (default: all)"
+        "--benign",
+        default=None,
+        help="comma-separated benign variations (default: distractor, camera_shift, lighting; "
+        "opt-in: object_color, object_size, table_texture, light_direction, camera_pose, "
+        "background)",
     )
     g.add_argument(
         "--video",
