@@ -354,7 +354,8 @@ class ScriptedController:
         assert task is not None
         if name in ("approach", "wait", "descend", "close"):
             p, v = self._obj_state(task.obj)
-            x, y = p[0] + v[0] * _LAG, p[1] + v[1] * _LAG
+            lag = getattr(self.gripper, "track_lag", _LAG)  # the hand's own lag (arms: ~0)
+            x, y = p[0] + v[0] * lag, p[1] + v[1] * lag
             if name in ("approach", "wait"):
                 if task.pick_region is not None:  # wait at the region's entry, not upstream of it
                     x = min(max(x, task.pick_region[0]), task.pick_region[1])

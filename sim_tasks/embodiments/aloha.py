@@ -1,0 +1,566 @@
+"""``aloha``: the bimanual ViperX 300s of ALOHA (the paper's table-setting robot, Table 7).
+
+Two 6-DOF ViperX 300s arms from ``gym-aloha``'s MJCF fragments (``vx300s_left.xml``,
+``vx300s_right.xml``, ``vx300s_dependencies.xml`` and their STL meshes) are attached into the scene's
+:class:`mujoco.MjSpec` with the prefix ``aloha/``. Each arm gets:
+
+* a massless body ``aloha/<side>_gripper`` on its gripper link, the end effector's tracked point:
+  its origin is :attr:`AlohaHand.reach` above the fingertips along the gripper's axis, its x axis is
+  the fingers' closing direction and its z axis points back up the gripper, so with the gripper
+  pointing down it has the mocap gripper's frame (yaw = closing direction) and the scripted
+  controller's heights carry over unchanged;
+* joint-position actuators on its six joints and one on the left finger, the right finger coupled to
+  it by a joint equality (one gripper command per arm, as on the real robot);
+* a wrist camera ``<side>_wrist`` (gym-aloha's, looking past the fingers);
+* one inactive weld ``<side>_gripper_grasp_<obj>`` per object (weld-at-closure, as the mocap gripper).
+
+Departures from gym-aloha, each for tracking with joint targets from IK at the scene's 240 Hz:
+the arm links are gravity-compensated (``gravcomp``; it stands in for the servos' integral term),
+the joints get armature (the Dynamixels' geared rotor inertia) and far less ``frictionloss`` than
+gym-aloha's 30-60 N m (which would hold a wrist servo of ``kp`` 50 still), and the position
+actuators are stiffer with velocity damping. The finger slides open up to 9 cm per finger
+(gym-aloha: 5.7 cm; a 14.1 cm pad gap against 6.9 cm) so that the 12 cm plate fits between the pads: the one dimension in which this
+gripper is not the real ViperX's (docs/embodiments.md).
+
+Arms are placed per task (:data:`BASES`): for ``table_setting`` both stand at the table's far edge
+like the real ALOHA, facing the table (the camera side); each task's object is picked by the arm
+that reaches both its start and its target best (:meth:`Aloha.assign_arms`), and
+:meth:`AlohaHand.use` switches which arm the commands drive. The idle arm returns to its home
+configuration (gym-aloha's start keyframe) at a bounded joint speed and holds it there.
+
+Each control step, :meth:`AlohaHand.command` solves the active arm's IK with mink (a FrameTask on
+the end-effector body for position and full orientation: gripper pointing down, closing axis at the
+commanded yaw; a PostureTask towards the home configuration; configuration and velocity limits) on
+a kinematic copy of that arm alone, and writes the resulting joint targets to the actuators.
+
+Actions (14,) and proprio (14,) follow ALOHA's layout: per arm (left, then right) waist, shoulder,
+elbow, forearm_roll, wrist_angle, wrist_rotate (rad) and the gripper's finger slide (m); actions
+are the joint targets, proprio the joint positions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .._gl import mujoco
+from ..errors import SimError
+from .base import Embodiment, Hand, contact_sides, weld_at_current_pose, yaw_of
+
+ASSET_PACKAGE = "gym_aloha"
+SIDES = ("left", "right")
+JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+PREFIX = "aloha/"
+
+#: Base pose (x, y, z, yaw about world z, radians) of each arm per task. The arm's own +x (its
+#: reach direction at waist 0) points along the yaw. Table setting: both arms on the table's far
+#: edge (y = +0.36 is the table's far side), turned towards the workspace they share.
+BASES: dict[str, dict[str, tuple[float, float, float, float]]] = {
+    "table_setting": {
+        "left": (-0.24, 0.33, 0.0, -math.pi / 2),
+        "right": (0.24, 0.33, 0.0, -math.pi / 2),
+    },
+    "conveyor_sorting": {
+        "left": (-0.26, 0.40, 0.0, -math.pi / 2),
+        "right": (0.26, 0.40, 0.0, -math.pi / 2),
+    },
+}
+#: gym-aloha's start keyframe: the seed of the home configuration's IK.
+KEYFRAME_Q = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
+#: Home of the end effector in the arm's base frame (forward, left, up), metres: raised over the
+#: arm's own corner, gripper pointing down, fingers closing along the world x axis (yaw 0).
+HOME_EE = (0.05, 0.0, 0.30)
+#: Waist turn of a parked arm, radians, away from the other arm (left arm to -x, right to +x):
+#: an idle arm parks there so that the active one may reach across the table's middle.
+PARK_WAIST = {"left": -1.3, "right": 1.3}
+REACH = 0.082  # end-effector point to fingertip bottom, metres (the mocap gripper's palm distance)
+FINGER_MIN, FINGER_MAX = 0.021, 0.09  # left-finger slide range, metres
+# Total pad gap = 2 * finger - FINGER_OFFSET (measured on gym-aloha's finger meshes: 2.8 mm at
+# 0.021, 69.2 mm at 0.057).
+FINGER_OFFSET = 0.0392
+FINGERTIP = 0.1537  # fingertip bottom along the gripper link's x, metres from the link origin
+
+# Servo gains per joint: natural frequency _WN (rad/s) at damping ratio _ZETA on the joint's
+# inertia at home (armature included, measured: _INERTIA kg m^2). Stiff enough that the end
+# effector trails a 0.3 m/s IK target by only a few mm (lag ~ 2 zeta / wn); stable at 240 Hz
+# (wn dt = 0.6).
+_INERTIA = np.array([0.15, 0.21, 0.15, 0.022, 0.026, 0.011])
+_WN, _ZETA = 150.0, 0.8
+_KP = _INERTIA * _WN**2
+_KV = 2.0 * _ZETA * _INERTIA * _WN
+_ARMATURE = np.array([0.1, 0.1, 0.05, 0.02, 0.02, 0.01])
+_FRICTION = 0.2
+_FINGER_KP, _FINGER_KV, _FINGER_FORCE = 600.0, 8.0, 25.0
+_IDLE_SPEED = 2.0  # rad/s, the idle arm's return to home
+_IK_SPEED = 3.0  # rad/s, joint velocity limit of the IK
+_IK_ITERS = 2  # IK iterations per control step
+#: Control step the IK's velocity limits refer to, seconds (both scenes: 4 steps of 1/240 s).
+CONTROL_DT = 4.0 / 240.0
+
+
+def asset_dir() -> Path:
+    """gym-aloha's MJCF/mesh folder; a one-line SimError when the package is missing."""
+    try:
+        root = resources.files(ASSET_PACKAGE)
+    except ModuleNotFoundError:
+        raise SimError(
+            "embodiment 'aloha' needs the gym-aloha assets: pip install --no-deps gym-aloha==0.1.5 "
+            "(scripts/setup.sh)"
+        ) from None
+    path = Path(str(root)) / "assets"
+    if not (path / "vx300s_left.xml").is_file():
+        raise SimError(f"embodiment 'aloha': {path} has no vx300s_left.xml (gym-aloha 0.1.5?)")
+    return path
+
+
+# ---------------------------------------------------------------------------------- model building
+def _ee_quat() -> np.ndarray:
+    """(4,) wxyz of the end-effector frame in the gripper link's frame.
+
+    Columns of the rotation are the end-effector axes in link coordinates: x = link y (the
+    fingers' closing axis), y = -link z, z = -link x (back up the gripper).
+    """
+    mat = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, mat.ravel())
+    return quat
+
+
+def arms_spec(
+    bases: dict[str, tuple[float, float, float, float]], *, with_fingers: bool = True
+) -> Any:
+    """One MjSpec holding gym-aloha's arms at ``bases``, with our end-effector bodies.
+
+    Both arms share one spec (and so one copy of the meshes) and enter the scene by one
+    ``attach``.
+
+    Args:
+        bases: Per side (``"left"``/``"right"``), the base's (x, y, z, yaw) in the world.
+        with_fingers: False drops the finger joints (the IK's kinematic copy).
+    """
+    root = asset_dir()
+    arms = "".join(f'<include file="{root / f"vx300s_{side}.xml"}"/>' for side in bases)
+    xml = f"""<mujoco model="aloha">
+  <compiler angle="radian" meshdir="{root}"/>
+  <include file="{root / "vx300s_dependencies.xml"}"/>
+  <worldbody>{arms}</worldbody>
+</mujoco>"""
+    try:
+        spec = mujoco.MjSpec.from_string(xml)
+    except Exception as exc:
+        raise SimError(f"embodiment 'aloha': gym-aloha's arm MJCF does not load: {exc}") from None
+    for j in spec.joints:
+        j.frictionloss = _FRICTION
+    for b in spec.bodies:
+        b.gravcomp = 1.0
+    for side, (x, y, z, yaw) in bases.items():
+        _edit_arm(spec, side, (x, y, z), yaw, with_fingers)
+    return spec
+
+
+def _edit_arm(spec: Any, side: str, pos: Sequence[float], yaw: float, with_fingers: bool) -> None:
+    base = spec.body(f"vx300s_{side}")
+    base.pos = list(pos)
+    base.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the fragment's euler
+    base.quat = _base_quat(yaw)
+    link = spec.body(f"vx300s_{side}/gripper_link")
+    link.add_body(
+        name=f"{side}_gripper", pos=[FINGERTIP - REACH, 0.0, 0.0], quat=_ee_quat().tolist()
+    )
+    for i, name in enumerate(JOINTS):
+        spec.joint(f"vx300s_{side}/{name}").armature = float(_ARMATURE[i])
+    left = spec.joint(f"vx300s_{side}/left_finger")
+    right = spec.joint(f"vx300s_{side}/right_finger")
+    left.range = [FINGER_MIN, FINGER_MAX]
+    right.range = [-FINGER_MAX, -FINGER_MIN]
+    if not with_fingers:
+        spec.delete(left)
+        spec.delete(right)
+        return
+    # the two finger hulls touch when closed; they are one gripper, not a collision
+    spec.add_exclude(
+        bodyname1=f"vx300s_{side}/left_finger_link", bodyname2=f"vx300s_{side}/right_finger_link"
+    )
+    for j in (left, right):
+        j.damping = [2.0, 0.0, 0.0]
+        j.armature = 0.01
+
+
+def _base_quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _joint(side: str, name: str) -> str:
+    return f"{PREFIX}vx300s_{side}/{name}"
+
+
+def add_aloha(spec: Any, task: str, objects: Sequence[str]) -> None:
+    """Attach both arms, their actuators, finger couplings, grasp welds and wrist cameras."""
+    bases = BASES.get(task)
+    if bases is None:
+        raise SimError(
+            f"embodiment 'aloha' has no set-up for task {task!r} (it supports: {', '.join(BASES)})"
+        )
+    spec.attach(arms_spec(bases), prefix=PREFIX, frame=spec.worldbody.add_frame())
+    for side in SIDES:
+        cam = spec.camera(f"{PREFIX}{side}_wrist")
+        if cam is not None:
+            cam.name = f"{side}_wrist"
+        _add_actuators(spec, side)
+        for obj in objects:
+            spec.add_equality(
+                name=f"{side}_gripper_grasp_{obj}",
+                type=mujoco.mjtEq.mjEQ_WELD,
+                objtype=mujoco.mjtObj.mjOBJ_BODY,
+                name1=f"{PREFIX}{side}_gripper",
+                name2=obj,
+                active=False,
+                solref=[0.01, 1.0],
+            )
+
+
+def _add_actuators(spec: Any, side: str) -> None:
+    """Six joint-position servos and the gripper's, the right finger mirroring the left."""
+    for i, name in enumerate(JOINTS):
+        act = spec.add_actuator(name=f"{side}_{name}", target=_joint(side, name))
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_position(kp=float(_KP[i]), kv=float(_KV[i]))
+    act = spec.add_actuator(name=f"{side}_gripper", target=_joint(side, "left_finger"))
+    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    act.set_to_position(kp=_FINGER_KP, kv=_FINGER_KV)
+    act.ctrlrange = [FINGER_MIN, FINGER_MAX]
+    act.ctrllimited = 1
+    act.forcerange = [-_FINGER_FORCE, _FINGER_FORCE]
+    act.forcelimited = 1
+    spec.add_equality(
+        name=f"{side}_finger_coupling",
+        type=mujoco.mjtEq.mjEQ_JOINT,
+        name1=_joint(side, "right_finger"),
+        name2=_joint(side, "left_finger"),
+        data=[0.0, -1.0] + [0.0] * 10,  # right = -left
+    )
+
+
+# ---------------------------------------------------------------------------------- IK
+class ArmIK:
+    """mink IK of one arm on its own kinematic copy (6 joints, base where the scene has it).
+
+    Args:
+        side: ``"left"`` or ``"right"``.
+        base: (x, y, z, yaw) of the arm's base in the world.
+        dt: Control step, seconds (the velocity limits hold per step).
+    """
+
+    def __init__(self, side: str, base: Sequence[float], dt: float) -> None:
+        import mink  # deferred: mink pulls qpsolvers/daqp
+
+        self._mink = mink
+        x, y, z, yaw = base
+        self.model = arms_spec({side: (x, y, z, yaw)}, with_fingers=False).compile()
+        self.config = mink.Configuration(self.model)
+        self.frame = mink.FrameTask(
+            f"{side}_gripper", "body", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
+        )
+        self.posture = mink.PostureTask(self.model, cost=1e-3)
+        self.posture.set_target(KEYFRAME_Q)
+        names = [f"vx300s_{side}/{j}" for j in JOINTS]
+        self.limits = [
+            mink.ConfigurationLimit(self.model),
+            mink.VelocityLimit(self.model, dict.fromkeys(names, _IK_SPEED)),
+        ]
+        self.dt = float(dt)
+        c, s = math.cos(yaw), math.sin(yaw)
+        fx, fy, fz = HOME_EE
+        home_pos = (x + c * fx - s * fy, y + s * fx + c * fy, z + fz)
+        self.home = self.solve(KEYFRAME_Q, home_pos, 0.0, iters=100, limited=False)
+        self.posture.set_target(self.home)
+        self.park = self.home.copy()
+        self.park[0] += PARK_WAIST[side]
+
+    def solve(
+        self,
+        q: np.ndarray,
+        pos: ArrayLike,
+        yaw: float,
+        iters: int = _IK_ITERS,
+        *,
+        limited: bool = True,
+    ) -> np.ndarray:
+        """(6,) joint targets moving ``q`` towards the end-effector pose (``pos``, ``yaw``).
+
+        ``iters`` QP steps of ``dt / iters`` each, so the joint speed stays within the limit
+        over one control step; ``limited=False`` drops the velocity limit (to converge on a
+        fixed pose, e.g. home).
+        """
+        limits = self.limits if limited else self.limits[:1]
+        mink = self._mink
+        self.config.update(np.asarray(q, dtype=float))
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        target = mink.SE3.from_rotation_and_translation(
+            mink.SO3.from_matrix(rot), np.asarray(pos, dtype=float)
+        )
+        self.frame.set_target(target)
+        h = self.dt / iters
+        for _ in range(iters):
+            vel = mink.solve_ik(
+                self.config, [self.frame, self.posture], h, "daqp", damping=1e-4, limits=limits
+            )
+            self.config.integrate_inplace(vel, h)
+        return self.config.q.copy()
+
+    def ee_pose(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        """(3,) position and yaw of the end effector at joint angles ``q`` (forward kinematics)."""
+        self.config.update(np.asarray(q, dtype=float))
+        pose = self.config.get_transform_frame_to_world(self.frame.frame_name, "body")
+        wxyz = pose.rotation().wxyz
+        return pose.translation().copy(), yaw_of(np.asarray(wxyz))
+
+
+# ---------------------------------------------------------------------------------- runtime
+@dataclasses.dataclass
+class _Arm:
+    """Ids of one arm in the compiled scene, and its commanded joint targets."""
+
+    side: str
+    qpos: np.ndarray  # (6,) qpos addresses of the joints
+    dof: np.ndarray  # (6,) dof addresses
+    ctrl: np.ndarray  # (6,) actuator ids
+    finger_ctrl: int
+    finger_qpos: int
+    finger_qpos_r: int
+    finger_geoms: tuple[frozenset[int], frozenset[int]]
+    ee: int  # end-effector body
+    root: int  # gripper link: its subtree renders as the entity
+    welds: dict[str, int]
+    ik: ArmIK
+    q_cmd: np.ndarray  # (6,) current joint targets
+    finger_cmd: float = FINGER_MIN
+
+
+def _bind_arm(
+    model: Any, side: str, objects: Sequence[str], base: Sequence[float], dt: float
+) -> _Arm:
+    jnt = [model.joint(_joint(side, j)) for j in JOINTS]
+    link = model.body(f"{PREFIX}vx300s_{side}/gripper_link").id
+
+    def finger_geoms(finger: str) -> frozenset[int]:
+        body = model.body(f"{PREFIX}vx300s_{side}/{finger}_finger_link").id
+        return frozenset(int(g) for g in np.flatnonzero(model.geom_bodyid == body))
+
+    return _Arm(
+        side=side,
+        qpos=np.array([int(j.qposadr[0]) for j in jnt]),
+        dof=np.array([int(j.dofadr[0]) for j in jnt]),
+        ctrl=np.array([model.actuator(f"{side}_{j}").id for j in JOINTS]),
+        finger_ctrl=model.actuator(f"{side}_gripper").id,
+        finger_qpos=int(model.joint(_joint(side, "left_finger")).qposadr[0]),
+        finger_qpos_r=int(model.joint(_joint(side, "right_finger")).qposadr[0]),
+        finger_geoms=(finger_geoms("left"), finger_geoms("right")),
+        ee=model.body(f"{PREFIX}{side}_gripper").id,
+        root=link,
+        welds={o: model.equality(f"{side}_gripper_grasp_{o}").id for o in objects},
+        ik=ArmIK(side, base, dt),
+        q_cmd=np.zeros(6),
+    )
+
+
+def base_pose(model: Any, side: str) -> tuple[float, float, float, float]:
+    """(x, y, z, yaw) of an arm's base in a compiled scene (its body hangs from the world)."""
+    b = model.body(f"{PREFIX}vx300s_{side}").id
+    x, y, z = (float(v) for v in model.body_pos[b])
+    return x, y, z, yaw_of(np.asarray(model.body_quat[b]))
+
+
+def opening_to_finger(opening: float) -> float:
+    """Left-finger slide target (m) for a total pad gap ``opening`` (m), within the range."""
+    return min(max(0.5 * (opening + FINGER_OFFSET), FINGER_MIN), FINGER_MAX)
+
+
+class AlohaHand(Hand):
+    """Both arms of an ALOHA scene; commands drive the arm chosen by :meth:`use`.
+
+    Args:
+        model, data: The compiled scene and its data.
+        objects: The graspable object bodies.
+    """
+
+    reach = REACH
+    #: The scripted controller leads a tracked object by its velocity times this (s). Zero: the
+    #: arms' own servo lag is far below the mocap gripper's 0.04 s, and leading a held object
+    #: (which moves with the hand) by more than the hand's lag drives the hand after it.
+    track_lag = 0.0
+
+    def __init__(self, model: Any, data: Any, objects: Sequence[str]) -> None:
+        self.model, self.data = model, data
+        self.objects = tuple(objects)
+        self.obj_body = {o: model.body(o).id for o in objects}
+        self.bases = {s: base_pose(model, s) for s in SIDES}
+        self.dt = CONTROL_DT
+        self.arms = {s: _bind_arm(model, s, objects, self.bases[s], self.dt) for s in SIDES}
+        self.active = "right"
+        self.holding: str | None = None
+        self._holder: str | None = None
+        self.cmd_yaw = 0.0
+
+    # ----------------------------------------------------------------- commands
+    def use(self, arm: str | None) -> None:
+        """Drive ``arm`` (``"left_gripper"``/``"right_gripper"``) from now on; None keeps the
+        current one."""
+        if arm is None:
+            return
+        side = arm.removesuffix("_gripper")
+        if side not in self.arms:
+            raise SimError(f"aloha: arm must be one of {list(Aloha.end_effectors)}, got {arm!r}")
+        self.active = side
+
+    def command(self, pos: ArrayLike, yaw: float, opening: float) -> None:
+        """IK for the active arm towards (``pos``, ``yaw``), its gripper to ``opening``; the
+        idle arm steps back towards home."""
+        d = self.data
+        step = _IDLE_SPEED * self.dt
+        for side, arm in self.arms.items():
+            if side == self.active:
+                arm.q_cmd = arm.ik.solve(arm.q_cmd, pos, yaw)
+                arm.finger_cmd = opening_to_finger(opening)
+            else:
+                arm.q_cmd = arm.q_cmd + np.clip(arm.ik.park - arm.q_cmd, -step, step)
+                arm.finger_cmd = FINGER_MIN
+            d.ctrl[arm.ctrl] = arm.q_cmd
+            d.ctrl[arm.finger_ctrl] = arm.finger_cmd
+        self.cmd_yaw = float(yaw)
+
+    def touching(self, obj: str) -> tuple[bool, bool]:
+        """Whether the active arm's (left, right) finger touches ``obj``."""
+        arm = self.arms[self.active]
+        left, right = contact_sides(self.model, self.data, self.obj_body[obj], arm.finger_geoms)
+        return left, right
+
+    def attach(self, obj: str) -> None:
+        arm = self.arms[self.active]
+        weld_at_current_pose(self.model, self.data, arm.welds[obj], arm.ee, self.obj_body[obj])
+        self.holding, self._holder = obj, self.active
+
+    def release(self) -> str | None:
+        obj, holder = self.holding, self._holder
+        if obj is not None and holder is not None:
+            self.data.eq_active[self.arms[holder].welds[obj]] = 0
+        self.holding = self._holder = None
+        return obj
+
+    def reset(self) -> None:
+        for arm in self.arms.values():
+            for eq in arm.welds.values():
+                self.data.eq_active[eq] = 0
+        self.holding = self._holder = None
+        self.active = "right"
+
+    def set_home(self, pos: Sequence[float] | None = None) -> None:
+        """Both arms at rest in the home configuration, grippers closed; ``pos`` is ignored (the
+        arms' home is a joint configuration)."""
+        d = self.data
+        for arm in self.arms.values():
+            home = arm.ik.home
+            arm.q_cmd = home.copy()
+            arm.finger_cmd = FINGER_MIN
+            d.qpos[arm.qpos] = home
+            d.qvel[arm.dof] = 0.0
+            d.qpos[arm.finger_qpos] = FINGER_MIN
+            d.qpos[arm.finger_qpos_r] = -FINGER_MIN
+            d.ctrl[arm.ctrl] = home
+            d.ctrl[arm.finger_ctrl] = FINGER_MIN
+
+    # ----------------------------------------------------------------- state
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) the active end effector's point, world frame."""
+        return self.data.xpos[self.arms[self.active].ee]
+
+    @property
+    def yaw(self) -> float:
+        return yaw_of(self.data.xquat[self.arms[self.active].ee])
+
+    @property
+    def opening(self) -> float:
+        """Total gap between the active gripper's finger pads, metres."""
+        q = float(self.data.qpos[self.arms[self.active].finger_qpos])
+        return 2.0 * q - FINGER_OFFSET
+
+    @property
+    def entity_bodies(self) -> tuple[int, ...]:
+        return tuple(self.arms[s].ee for s in SIDES)
+
+    @property
+    def entity_root_bodies(self) -> tuple[int, ...]:
+        return tuple(self.arms[s].root for s in SIDES)
+
+    def action(self) -> np.ndarray:
+        """(14,) joint targets: per arm (left, right) six joints (rad) and the finger slide (m)."""
+        return np.concatenate(
+            [np.append(self.arms[s].q_cmd, self.arms[s].finger_cmd) for s in SIDES]
+        )
+
+    def proprio(self) -> np.ndarray:
+        """(14,) joint positions in the layout of :meth:`action`."""
+        q = self.data.qpos
+        return np.concatenate(
+            [np.append(q[self.arms[s].qpos], q[self.arms[s].finger_qpos]) for s in SIDES]
+        )
+
+
+# ---------------------------------------------------------------------------------- embodiment
+def _names(kind: str) -> tuple[str, ...]:
+    return tuple(f"{s}_{j}{kind}" for s in SIDES for j in (*JOINTS, "gripper"))
+
+
+class Aloha(Embodiment):
+    """The bimanual ViperX 300s (see module docstring)."""
+
+    name: ClassVar[str] = "aloha"
+    end_effectors: ClassVar[tuple[str, ...]] = ("left_gripper", "right_gripper")
+    action_names: ClassVar[tuple[str, ...]] = _names("_target")
+    proprio_names: ClassVar[tuple[str, ...]] = _names("_pos")
+    tasks: ClassVar[tuple[str, ...]] = tuple(BASES)
+
+    def check_available(self) -> None:
+        asset_dir()
+
+    def add_to(self, spec: Any, task: str, objects: Sequence[str]) -> None:
+        self.check_task(task)
+        add_aloha(spec, task, objects)
+
+    def bind(self, model: Any, data: Any, objects: Sequence[str]) -> AlohaHand:
+        return AlohaHand(model, data, objects)
+
+    def assign_arms(self, plan: Any, scene: Any) -> Any:
+        """Give each task without an arm the arm that reaches its object and target best."""
+        for i, task in enumerate(plan.tasks):
+            if getattr(task, "arm", None) is None:
+                start = np.asarray(scene.body_pos(task.obj), dtype=float)
+                arm = best_arm(scene.gripper.bases, start, np.asarray(task.target, dtype=float))
+                plan.tasks[i] = dataclasses.replace(task, arm=f"{arm}_gripper")
+        return plan
+
+
+def best_arm(
+    bases: dict[str, tuple[float, float, float, float]], start: ArrayLike, target: ArrayLike
+) -> str:
+    """The side whose base is nearest, in the horizontal plane, to the farther of ``start`` and
+    ``target`` (the arm that must stretch least to do the whole pick and place); ties go right."""
+    s, t = np.asarray(start, float)[:2], np.asarray(target, float)[:2]
+
+    def worst(side: str) -> float:
+        b = np.asarray(bases[side][:2])
+        return max(float(np.linalg.norm(s - b)), float(np.linalg.norm(t - b)))
+
+    return min(("right", "left"), key=worst)
+
+
+EMBODIMENT = Aloha

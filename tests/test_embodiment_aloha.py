@@ -1,0 +1,178 @@
+"""The bimanual ALOHA embodiment (issue 18): IK per arm, arm choice, fingers, a rollout, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sim_tasks._gl import mujoco
+from sim_tasks.embodiments import get_embodiment
+from sim_tasks.embodiments.aloha import (
+    BASES,
+    FINGER_MAX,
+    FINGER_MIN,
+    FINGER_OFFSET,
+    Aloha,
+    AlohaHand,
+    ArmIK,
+    best_arm,
+    opening_to_finger,
+)
+from sim_tasks.embodiments.base import yaw_of
+from sim_tasks.errors import SimError
+from sim_tasks.plan import PickPlace, Plan
+from sim_tasks.rollout import rollout, scene_rng
+from sim_tasks.table_setting import TableSetting
+
+pytest.importorskip("mink")
+
+
+@pytest.fixture(scope="module")
+def table() -> TableSetting:
+    return TableSetting(embodiment="aloha")
+
+
+@pytest.fixture(scope="module")
+def iks() -> dict[str, ArmIK]:
+    return {s: ArmIK(s, BASES["table_setting"][s], 1 / 60) for s in ("left", "right")}
+
+
+def _fk(ik: ArmIK, q: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics on a fresh MjData (independent of mink's configuration)."""
+    data = mujoco.MjData(ik.model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(ik.model, data)
+    b = ik.model.body(f"{side}_gripper").id
+    return data.xpos[b].copy(), data.xmat[b].reshape(3, 3).copy()
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    side=st.sampled_from(["left", "right"]),
+    fx=st.floats(0.15, 0.40),
+    fy=st.floats(-0.15, 0.15),
+    z=st.floats(0.09, 0.25),
+    yaw=st.floats(-1.0, 1.0),
+)
+def test_ik_reaches_reachable_targets(
+    iks: dict[str, ArmIK], side: str, fx: float, fy: float, z: float, yaw: float
+) -> None:
+    """Targets in front of each arm (0.15-0.40 m ahead of its base, table to hover height) are
+    reached to < 1 mm, gripper pointing down at the commanded yaw, by following a straight path
+    from home with the velocity-limited per-step IK (as in a rollout), checked by forward
+    kinematics."""
+    ik = iks[side]
+    bx, by, _, byaw = BASES["table_setting"][side]
+    c, s = math.cos(byaw), math.sin(byaw)
+    target = np.array([bx + c * fx - s * fy, by + s * fx + c * fy, z])
+    p0, _ = _fk(ik, ik.home, side)
+    q = ik.home.copy()
+    for k in range(150):
+        q = ik.solve(q, p0 + min(1.0, (k + 1) / 100) * (target - p0), yaw)
+    pos, rot = _fk(ik, q, side)
+    assert np.linalg.norm(pos - target) < 1e-3
+    assert rot[2, 2] > 0.999  # end-effector z up: gripper pointing down
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.ravel())
+    assert abs(math.remainder(yaw_of(quat) - yaw, 2 * math.pi)) < 1e-2
+
+
+def test_ik_step_respects_velocity_limit(iks: dict[str, ArmIK]) -> None:
+    """One control step moves no joint faster than the IK's velocity limit, however far the
+    target."""
+    ik = iks["right"]
+    q = ik.solve(ik.home, (-0.3, -0.2, 0.1), 0.5)
+    assert np.max(np.abs(q - ik.home)) <= 3.0 / 60 + 1e-6
+    assert np.any(np.abs(q - ik.home) > 1e-4)  # it does move
+
+
+def test_best_arm_picks_the_nearer_arm() -> None:
+    """A hand-built layout: the arm whose base is nearer to both ends of the move wins; the
+    decisive distance is the farther end (start near one arm, target near the other)."""
+    bases = {"left": (-0.3, 0.3, 0.0, 0.0), "right": (0.3, 0.3, 0.0, 0.0)}
+    assert best_arm(bases, (0.25, 0.1, 0.0), (0.2, 0.0, 0.0)) == "right"
+    assert best_arm(bases, (-0.25, 0.1, 0.0), (-0.2, 0.0, 0.0)) == "left"
+    # start near the right arm but target far on the left: the left arm stretches less overall
+    assert best_arm(bases, (0.05, 0.2, 0.0), (-0.5, 0.0, 0.0)) == "left"
+
+
+def test_assign_arms_fills_every_task(table: TableSetting) -> None:
+    """make_plan gives every task an arm (an end-effector name) chosen by best_arm from the
+    object's start and its target; a task that already names an arm keeps it."""
+    table.reset(scene_rng(0))
+    plan = table.make_plan()
+    hand = table.gripper
+    assert isinstance(hand, AlohaHand)
+    for task in plan.tasks:
+        want = best_arm(hand.bases, table.body_pos(task.obj), task.target)
+        assert task.arm == f"{want}_gripper"
+    fixed = Plan([PickPlace("fork", (0.0, 0.0, 0.004), arm="left_gripper")], (0, 0, 0.2), 0.2)
+    assert Aloha().assign_arms(fixed, table).tasks[0].arm == "left_gripper"
+
+
+def test_use_switches_arm_and_refuses_unknown(table: TableSetting) -> None:
+    """use() drives another end effector (position, entity bodies); an unknown arm is a SimError."""
+    table.reset(scene_rng(0))
+    hand = table.gripper
+    hand.use("left_gripper")
+    left = np.array(hand.position)
+    hand.use("right_gripper")
+    right = np.array(hand.position)
+    assert left[0] < 0 < right[0]  # the left arm's gripper is on the left
+    assert hand.entity_bodies == (hand.arms["left"].ee, hand.arms["right"].ee)
+    with pytest.raises(SimError, match="arm must be one of"):
+        hand.use("middle_gripper")
+
+
+def test_fingers_close_and_open(table: TableSetting) -> None:
+    """The opening command drives the gripper actuator: the measured pad gap follows it (open to
+    the plate's width, closed to the slide's minimum); the right finger mirrors the left."""
+    table.reset(scene_rng(0))
+    hand = table.gripper
+    hand.use("right_gripper")
+    pos = np.array(hand.position)
+    for opening, want in ((0.14, 0.14), (0.0, 2 * FINGER_MIN - FINGER_OFFSET)):
+        for _ in range(60):
+            hand.command(pos, 0.0, opening)
+            table.step()
+        assert hand.opening == pytest.approx(want, abs=2e-3)
+        arm = hand.arms["right"]
+        assert table.data.qpos[arm.finger_qpos_r] == pytest.approx(
+            -table.data.qpos[arm.finger_qpos], abs=1e-3
+        )
+    assert opening_to_finger(1.0) == FINGER_MAX and opening_to_finger(-1.0) == FINGER_MIN
+
+
+def test_nominal_rollout_succeeds_in_joint_space(table: TableSetting) -> None:
+    """Table setting seed 0 on ALOHA: every object at its goal, four grasps, 14-D joint actions
+    and proprio, two end-effector entities."""
+    ep = rollout(table, 0)
+    assert table.success()
+    grasps = [e["obj"] for e in ep.meta["events"] if e["event"] == "grasp"]
+    assert sorted(grasps) == ["fork", "glass", "knife", "plate"]
+    hand = table.gripper
+    assert hand.action().shape == (14,) and hand.proprio().shape == (14,)
+    assert len(Aloha.action_names) == 14 and len(Aloha.proprio_names) == 14
+    assert ep.entity_names[-2:] == ("left_gripper", "right_gripper")
+
+
+def test_same_seed_same_digest(table: TableSetting) -> None:
+    """Two rollouts of one seed (IK state and arm choice restart at reset) give one digest;
+    another seed another."""
+    a = rollout(table, 3, max_frames=60).digest()
+    b = rollout(table, 3, max_frames=60).digest()
+    c = rollout(table, 4, max_frames=60).digest()
+    assert a == b != c
+
+
+def test_registry_and_unknown_task() -> None:
+    """'aloha' resolves lazily with two end effectors; a task without base poses is one line."""
+    emb = get_embodiment("aloha")
+    assert isinstance(emb, Aloha)
+    assert emb.end_effectors == ("left_gripper", "right_gripper")
+    with pytest.raises(SimError, match="aloha"):
+        emb.add_to(mujoco.MjSpec(), "no_such_task", ())
