@@ -29,6 +29,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sim_tasks.mjcf import SceneVariation
+from watchdog.core.errors import ConfigError
 
 from .base import BaseInjector, Hooks, Kind, _range
 from .edits import OrbitLight, orbit_light
@@ -63,6 +64,8 @@ class LightDirection(BaseInjector):
 
     def sample(self, rng: np.random.Generator, scene: Any, plan: Any) -> dict[str, Any]:
         m = scene.model
+        if m.nlight == 0:
+            raise ConfigError(f"light_direction: the {self.task} scene has no light to turn")
         light = m.light(0).name
         aim_z = float(scene.support_height(scene.objects[0]))
         azimuth = float(rng.uniform(*self.config["azimuth"]))
