@@ -49,10 +49,12 @@ from watchdog.io.dataset import write_split
 from ..outcome import outcome
 
 KINDS = ("mlp", "flow")
+FEATURES = ("full", "objects")
 SCHEMA = "robot-watchdog/bc-policy"
 FLOW_STEPS = 10  # Euler steps of the flow-matching sampler
 
 __all__ = [
+    "FEATURES",
     "KINDS",
     "BCPolicy",
     "PolicyConfig",
@@ -64,24 +66,36 @@ __all__ = [
 
 
 def frame_features(
-    tracks: np.ndarray, valid: np.ndarray, proprio: np.ndarray, t_s: np.ndarray, size: Sequence[int]
+    tracks: np.ndarray,
+    valid: np.ndarray,
+    proprio: np.ndarray,
+    t_s: np.ndarray,
+    size: Sequence[int],
+    features: str = "full",
 ) -> np.ndarray:
     """Raw (unstandardised) policy inputs.
 
+    ``features="full"``: every entity's track and validity, the whole proprioception and the
+    time. ``"objects"``: the objects' tracks and validity (the gripper's, the last entity, left
+    out), the holding flag and the time: no input tells the policy where its own hand is, so it
+    cannot copy it (the "copycat" shortcut of behaviour cloning with proprioception, where the
+    next command is mostly the current hand pose and a closed-loop policy freezes in place).
+
     Shapes:
         tracks (..., C, 2) pixels, valid (..., C), proprio (..., 6), t_s (...,) seconds
-        -> (..., 3C + 7)
+        -> (..., 3C + 7) (full) or (..., 3(C - 1) + 2) (objects)
     """
+    if features not in FEATURES:
+        raise ConfigError(f"policy features {features!r}: choose one of {', '.join(FEATURES)}")
     H, W = size
     xy = np.asarray(tracks, np.float64) / np.array([W, H], np.float64)
+    v = np.asarray(valid, np.float64)
+    pr = np.asarray(proprio, np.float64)
+    if features == "objects":
+        xy, v, pr = xy[..., :-1, :], v[..., :-1], pr[..., 5:6]
     lead = xy.shape[:-2]
     return np.concatenate(
-        [
-            xy.reshape(*lead, -1),
-            np.asarray(valid, np.float64).reshape(*lead, -1),
-            np.asarray(proprio, np.float64),
-            np.asarray(t_s, np.float64)[..., None],
-        ],
+        [xy.reshape(*lead, -1), v.reshape(*lead, -1), pr, np.asarray(t_s, np.float64)[..., None]],
         axis=-1,
     )
 
@@ -109,16 +123,25 @@ class PolicyConfig:
     image_size: tuple[int, int] = (256, 256)
     fps: float = 15.0
     n_entities: int = 0
+    features: str = "full"
+    ensemble: float | None = None
 
     def check(self) -> None:
         if self.kind not in KINDS:
             raise ConfigError(f"policy kind {self.kind!r}: choose one of {', '.join(KINDS)}")
+        if self.features not in FEATURES:
+            raise ConfigError(
+                f"policy features {self.features!r}: choose one of {', '.join(FEATURES)}"
+            )
         for name in ("chunk", "hidden", "layers", "steps", "batch"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"policy {name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"policy lr must be > 0, got {self.lr!r}")
+        m = self.ensemble
+        if m is not None and not (math.isfinite(m) and m >= 0):
+            raise ConfigError(f"policy ensemble must be >= 0 (or None: off), got {m!r}")
 
 
 def _net(cfg: PolicyConfig, n_in: int) -> Any:
@@ -157,6 +180,7 @@ class BCPolicy:
         self._goal: np.ndarray | None = None
         self._k = 0
         self._n = 1
+        self._chunks: list[np.ndarray] = []  # the last `chunk` predictions (ensembling)
 
     def predict_chunk(self, features: np.ndarray) -> np.ndarray:
         """(chunk, 5) actions from raw (3C + 7,) features."""
@@ -178,6 +202,27 @@ class BCPolicy:
         # runaway drift in closed loop (the hand trails the mocap target)
         return y.reshape(cfg.chunk, 5) * s["y_std"] + s["y_mean"]
 
+    def _next_goal(self, chunk: np.ndarray) -> np.ndarray:
+        """(5,) the command for the next frame from this frame's (chunk, 5) prediction.
+
+        Without ensembling its first action (receding horizon). With ``ensemble = m``
+        (temporal ensembling, Zhao et al. 2023, ACT): the mean of every stored chunk's
+        prediction for the next frame, the one made ``j`` frames ago weighted ``exp(-m j)``
+        (ACT weights the oldest most; here the newest, so the policy still reacts within a
+        frame, and m = 0 is the plain mean).
+        """
+        m = self.config.ensemble
+        if m is None:
+            return chunk[0]
+        self._chunks = [*self._chunks[-(len(chunk) - 1) :], chunk] if len(chunk) > 1 else [chunk]
+        preds = np.stack([c[j] for j, c in enumerate(reversed(self._chunks))])  # (J, 5)
+        w = np.exp(-m * np.arange(len(preds)))
+        return (w[:, None] * preds).sum(0) / w.sum()
+
+    def set_command(self, action: np.ndarray) -> None:
+        """Note that ``action`` ran instead of the policy's command (an expert took over)."""
+        self._prev = np.asarray(action, np.float64).copy()
+
     def __call__(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         """(5,) the command for this control step."""
         if self._prev is None:
@@ -186,10 +231,10 @@ class BCPolicy:
         if info["recorded"] or self._goal is None:
             f = frame_features(
                 obs["tracks"], obs["valid"], obs["proprio"], info["frame"] / self.config.fps,
-                self.config.image_size,
+                self.config.image_size, self.config.features,
             )  # fmt: skip
             self._start = self._prev
-            self._goal = self.predict_chunk(f)[0]
+            self._goal = self._next_goal(self.predict_chunk(f))
             self._k = 0
             self._n = max(1, round(1.0 / (self.config.fps * info.get("control_dt", 1 / 60))))
         self._k = min(self._k + 1, self._n)
@@ -258,13 +303,15 @@ def _read_record(f: Path, d: Any) -> tuple[PolicyConfig, dict[str, np.ndarray]]:
 
 
 # ----------------------------------------------------------------------------- training
-def _dataset(episodes: Sequence[Episode], chunk: int) -> tuple[np.ndarray, np.ndarray]:
+def _dataset(
+    episodes: Sequence[Episode], chunk: int, features: str = "full"
+) -> tuple[np.ndarray, np.ndarray]:
     xs, ys = [], []
     for ep in episodes:
         if ep.actions is None or ep.proprio is None:
             raise DatasetError(f"episode {ep.episode_id}: no actions/proprio to imitate")
         t_s = np.arange(ep.T) / ep.fps
-        xs.append(frame_features(ep.positions, ep.valid, ep.proprio, t_s, ep.image_size))
+        xs.append(frame_features(ep.positions, ep.valid, ep.proprio, t_s, ep.image_size, features))
         ys.append(_targets(np.asarray(ep.actions, np.float64), chunk).reshape(ep.T, -1))
     return np.concatenate(xs), np.concatenate(ys)
 
@@ -286,6 +333,25 @@ def train_policy(
     """
     import torch
 
+    eps = check_demos(episodes, config, data)
+    t0 = time.perf_counter()
+    x, y = _dataset(eps, config.chunk, config.features)
+    net, stats, losses = fit_arrays(x, y, config)
+    record = {
+        "data": data,
+        "demos": len(eps),
+        "samples": len(x),
+        "seconds": time.perf_counter() - t0,
+        "final_loss": float(np.mean(losses[-50:])),
+        "torch_threads": torch.get_num_threads(),
+    }
+    return BCPolicy(config, net.eval(), stats, record)
+
+
+def check_demos(
+    episodes: Sequence[Episode], config: PolicyConfig, data: str | None = None
+) -> list[Episode]:
+    """The nominal demonstrations of ``episodes``; sets ``config``'s image size, fps and C."""
     config.check()
     eps = [ep for ep in episodes if ep.failure in (None, "nominal")]
     if not eps:
@@ -299,8 +365,19 @@ def train_policy(
     config.n_entities = eps[0].C
     if any(ep.image_size != eps[0].image_size or ep.fps != eps[0].fps for ep in eps):
         raise DatasetError(f"{data or 'episodes'}: demonstrations differ in image size or fps")
-    t0 = time.perf_counter()
-    x, y = _dataset(eps, config.chunk)
+    return eps
+
+
+def fit_arrays(
+    x: np.ndarray, y: np.ndarray, config: PolicyConfig
+) -> tuple[Any, dict[str, np.ndarray], list[float]]:
+    """Fit the policy network on raw samples (deterministic given ``config.seed``).
+
+    Shapes:
+        x (N, F) raw features, y (N, chunk * 5) raw action chunks -> (net, stats, losses)
+    """
+    import torch
+
     y5 = y.reshape(len(y), config.chunk, 5)
     stats = {
         "x_mean": x.mean(0),
@@ -320,28 +397,25 @@ def train_policy(
         losses: list[float] = []
         for _ in range(config.steps):
             idx = torch.from_numpy(rng.integers(0, len(xn), size=min(config.batch, len(xn))))
-            xb, yb = xn[idx], yn[idx]
-            if config.kind == "mlp":
-                loss = ((net(xb) - yb) ** 2).mean()
-            else:
-                z0 = torch.randn(yb.shape, generator=gen, dtype=torch.float64)
-                t = torch.rand((len(yb), 1), generator=gen, dtype=torch.float64)
-                zt = (1 - t) * z0 + t * yb
-                loss = ((net(torch.cat([xb, zt, t], 1)) - (yb - z0)) ** 2).mean()
+            loss = _loss(net, config, xn[idx], yn[idx], gen)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             losses.append(float(loss.detach()))
-    record = {
-        "data": data,
-        "demos": len(eps),
-        "samples": len(x),
-        "seconds": time.perf_counter() - t0,
-        "final_loss": float(np.mean(losses[-50:])),
-        "torch_threads": torch.get_num_threads(),
-    }
-    return BCPolicy(config, net.eval(), stats, record)
+    return net.eval(), stats, losses
+
+
+def _loss(net: Any, config: PolicyConfig, xb: Any, yb: Any, gen: Any) -> Any:
+    """MSE (mlp) or the flow-matching velocity loss (flow) of one batch."""
+    import torch
+
+    if config.kind == "mlp":
+        return ((net(xb) - yb) ** 2).mean()
+    z0 = torch.randn(yb.shape, generator=gen, dtype=torch.float64)
+    t = torch.rand((len(yb), 1), generator=gen, dtype=torch.float64)
+    zt = (1 - t) * z0 + t * yb
+    return ((net(torch.cat([xb, zt, t], 1)) - (yb - z0)) ** 2).mean()
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -353,10 +427,14 @@ def evaluate_policy(
     image_size: Sequence[int],
     fps: float,
     keep: list[Episode] | None = None,
+    env: Any = None,
 ) -> dict[str, Any]:
     """Roll ``policy(obs, info)`` out on scene seeds; success = the generator's task check.
 
     Args:
+        env: The environment to roll out in (e.g. under the stress distribution,
+            :class:`failure_injectors.stress.Stress`); None: the task's plain
+            :class:`~sim_tasks.envs.WatchdogEnv` at ``image_size`` and ``fps``. Closed at the end.
         keep: If given, each rollout's Episode is appended here, labelled with its natural
             failure (``failure`` = the mode, ``onset_step``, labels 1 from the onset on).
 
@@ -371,7 +449,9 @@ def evaluate_policy(
 
     import sim_tasks.envs as envs  # gymnasium, only for rollouts
 
-    env = envs.WatchdogEnv(task, image_size=tuple(image_size), fps=fps)
+    if env is None:
+        env = envs.WatchdogEnv(task, image_size=tuple(image_size), fps=fps)
+    u = env.unwrapped  # the WatchdogEnv under any wrappers
     results = []
     t0 = time.perf_counter()
     for s in seeds:
@@ -382,10 +462,10 @@ def evaluate_policy(
             obs, _, term, trunc, info = env.step(policy(obs, info))
             if term or trunc:
                 break
-        ep = env.episode
-        assert env.sim is not None
-        out = outcome(env.scene, ep, env.sim.plan)
-        natural = envs.natural_failure(ep, env.sim.plan, out)
+        ep = u.episode
+        assert u.sim is not None
+        out = outcome(u.scene, ep, u.sim.plan)
+        natural = envs.natural_failure(ep, u.sim.plan, out)
         results.append(
             {
                 "seed": int(s),
@@ -430,7 +510,13 @@ def _labelled(ep: Episode, out: dict[str, Any], natural: dict[str, Any]) -> Epis
 
 
 def generate_natural(
-    policy: BCPolicy, out: str | Path, seeds: Sequence[int], *, overwrite: bool = False
+    policy: BCPolicy,
+    out: str | Path,
+    seeds: Sequence[int],
+    *,
+    overwrite: bool = False,
+    env: Any = None,
+    distribution: str = "nominal",
 ) -> dict[str, Any]:
     """A natural-failure dataset: the policy's rollouts, labelled by the event rules.
 
@@ -443,7 +529,9 @@ def generate_natural(
         raise ConfigError(f"{out}: output directory exists and is not empty; pass --overwrite")
     cfg = policy.config
     eps: list[Episode] = []
-    res = evaluate_policy(policy, cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps, keep=eps)
+    res = evaluate_policy(
+        policy, cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps, keep=eps, env=env
+    )
     eps = [ep.replace(episode_id=f"test-{i:04d}-{ep.failure}") for i, ep in enumerate(eps)]
     write_split(
         out / "test.h5",
@@ -469,6 +557,7 @@ def generate_natural(
         "schema": "robot-watchdog/natural-manifest",
         "task": cfg.task,
         "policy": dataclasses.asdict(cfg) | {"image_size": list(cfg.image_size)},
+        "distribution": distribution,
         "modes": summary["natural_failures"],
         "evaluation": summary,
         "episodes": rows,

@@ -3,16 +3,23 @@
 ::
 
     watchdog policy train --task table_setting --data DIR --out P [--kind mlp|flow] [--steps N]
+                          [--features full|objects] [--dagger N [--dagger-rollouts 20]]
     watchdog policy eval --policy P [--episodes 20] [--seed 100000] [--json OUT] [--expert]
-    watchdog policy generate --policy P --out DIR [--episodes 20] [--seed 200000]
+                         [--stress] [--ensemble M]
+    watchdog policy generate --policy P --out DIR [--episodes 20] [--seed 200000] [--stress]
 
 ``train`` fits on ``DIR``'s train split (nominal demonstrations, e.g. ``watchdog generate``) and
-writes ``P/policy.json`` + ``P/weights.safetensors``; ``eval`` rolls the policy out in the
+writes ``P/policy.json`` + ``P/weights.safetensors`` (with ``--dagger N``: N rounds of DAgger
+from the scripted expert after the behaviour cloning, :mod:`sim_tasks.policies.dagger`);
+``eval`` rolls the policy out in the
 task's Gymnasium environment on scene seeds ``seed .. seed + episodes - 1`` and prints the
 success rate (the generator's task check), with ``--expert`` the scripted expert's on the same
 seeds next to it. ``generate`` writes a natural-failure dataset: the rollouts in
 ``DIR/test.h5``, each labelled by :func:`sim_tasks.envs.natural_failure`, and
-``DIR/manifest.json`` with the per-mode counts, onsets and digests.
+``DIR/manifest.json`` with the per-mode counts, onsets and digests. ``--stress`` runs every
+episode under the stress distribution (benign variations, object mass and friction:
+:mod:`failure_injectors.stress`); ``--ensemble M`` turns on temporal ensembling of the
+overlapping chunks (weight ``exp(-M j)`` for the chunk predicted ``j`` frames ago).
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from typing import Any, overload
 from watchdog.cli._args import Subparsers
 from watchdog.core.errors import UnknownNameError
 from watchdog.core.params import count, positive_int
+
+_FEATURES = ("full", "objects")  # sim_tasks.policies.FEATURES (not imported: MuJoCo)
 
 
 class _Kinds(Sequence[str]):
@@ -75,6 +84,10 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument("--steps", type=positive_int, default=3000, help="optimiser steps")
     t.add_argument("--batch", type=positive_int, default=256)
     t.add_argument("--seed", type=count, default=0)
+    t.add_argument("--features", choices=_FEATURES, default="full", help="policy inputs")
+    t.add_argument("--ensemble", type=_ensemble, default=None, help="temporal ensembling m")
+    t.add_argument("--dagger", type=count, default=0, help="DAgger iterations after BC")
+    t.add_argument("--dagger-rollouts", type=positive_int, default=20, help="per iteration")
     t.set_defaults(func=run, step=_train)
     e = verbs.add_parser("eval", help="success rate of a policy over scene seeds")
     e.add_argument("--policy", required=True, type=Path)
@@ -82,6 +95,7 @@ def add_parser(sub: Subparsers) -> None:
     e.add_argument("--seed", type=count, default=100000, help="first scene seed")
     e.add_argument("--expert", action="store_true", help="also roll out the scripted expert")
     e.add_argument("--json", type=Path, default=None, help="write the full result here")
+    _rollout_options(e)
     e.set_defaults(func=run, step=_eval)
     g = verbs.add_parser("generate", help="natural-failure dataset of the policy's rollouts")
     g.add_argument("--policy", required=True, type=Path)
@@ -89,12 +103,49 @@ def add_parser(sub: Subparsers) -> None:
     g.add_argument("--episodes", type=positive_int, default=20)
     g.add_argument("--seed", type=count, default=200000, help="first scene seed")
     g.add_argument("--overwrite", action="store_true")
+    _rollout_options(g)
     g.set_defaults(func=run, step=_generate)
+
+
+def _rollout_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stress", action="store_true", help="the stress distribution")
+    p.add_argument(
+        "--ensemble", type=_ensemble, default=None, help="temporal ensembling m (override)"
+    )
+
+
+def _ensemble(v: str) -> float:
+    m = float(v)
+    if not (m >= 0 and m < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {v!r}")
+    return m
+
+
+def _load(ns: argparse.Namespace) -> Any:
+    from sim_tasks.policies import BCPolicy
+
+    policy = BCPolicy.load(ns.policy)
+    if ns.ensemble is not None:
+        policy.config.ensemble = ns.ensemble
+    return policy
+
+
+def _env(ns: argparse.Namespace, cfg: Any) -> Any:
+    """The rollout env: the task's plain one, or under the stress distribution."""
+    import sim_tasks.envs as envs
+
+    env = envs.WatchdogEnv(cfg.task, image_size=cfg.image_size, fps=cfg.fps)
+    if not ns.stress:
+        return env
+    from failure_injectors.stress import Stress
+
+    return Stress(env)
 
 
 def _train(ns: argparse.Namespace) -> dict[str, Any]:
     from sim_tasks import SCENES
     from sim_tasks.policies import PolicyConfig, train_policy
+    from sim_tasks.policies.dagger import train_dagger
     from watchdog.formats import load_episodes
 
     if ns.task not in SCENES:
@@ -102,37 +153,46 @@ def _train(ns: argparse.Namespace) -> dict[str, Any]:
     eps = load_episodes(ns.data, "train")
     cfg = PolicyConfig(
         ns.task, kind=ns.kind, chunk=ns.chunk, hidden=ns.hidden, layers=ns.layers,
-        steps=ns.steps, batch=ns.batch, seed=ns.seed,
+        steps=ns.steps, batch=ns.batch, seed=ns.seed, features=ns.features, ensemble=ns.ensemble,
     )  # fmt: skip
-    policy = train_policy(eps, cfg, data=str(ns.data))
+    if ns.dagger:
+        policy = train_dagger(
+            eps, cfg, iterations=ns.dagger, rollouts=ns.dagger_rollouts, data=str(ns.data)
+        )
+    else:
+        policy = train_policy(eps, cfg, data=str(ns.data))
     policy.save(ns.out)
     return {"policy": str(ns.out), "kind": ns.kind, **policy.record}
 
 
 def _eval(ns: argparse.Namespace) -> dict[str, Any]:
     import sim_tasks.envs as envs
-    from sim_tasks.policies import BCPolicy, evaluate_policy
+    from sim_tasks.policies import evaluate_policy
 
-    policy = BCPolicy.load(ns.policy)
+    policy = _load(ns)
     cfg = policy.config
     seeds = range(ns.seed, ns.seed + ns.episodes)
-    res = evaluate_policy(policy, cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps)
+    kw = {"image_size": cfg.image_size, "fps": cfg.fps}
+    res = evaluate_policy(policy, cfg.task, seeds, env=_env(ns, cfg), **kw)
     res["policy"] = str(ns.policy)
     res["kind"] = cfg.kind
+    res["distribution"] = "stress" if ns.stress else "nominal"
     if ns.expert:
-        ex = evaluate_policy(
-            envs.ExpertPolicy(), cfg.task, seeds, image_size=cfg.image_size, fps=cfg.fps
-        )
+        ex = evaluate_policy(envs.ExpertPolicy(), cfg.task, seeds, env=_env(ns, cfg), **kw)
         res["expert_success_rate"] = ex["success_rate"]
     return res
 
 
 def _generate(ns: argparse.Namespace) -> dict[str, Any]:
-    from sim_tasks.policies import BCPolicy, generate_natural
+    from sim_tasks.policies import generate_natural
 
-    policy = BCPolicy.load(ns.policy)
+    policy = _load(ns)
     seeds = range(ns.seed, ns.seed + ns.episodes)
-    return generate_natural(policy, ns.out, seeds, overwrite=ns.overwrite)
+    dist = "stress" if ns.stress else "nominal"
+    env = _env(ns, policy.config)
+    return generate_natural(
+        policy, ns.out, seeds, overwrite=ns.overwrite, env=env, distribution=dist
+    )
 
 
 def run(ns: argparse.Namespace) -> int:
