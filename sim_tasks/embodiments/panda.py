@@ -87,7 +87,7 @@ HOME_POSTURE = (0.0, -0.6, 0.0, -2.2, 0.0, 0.0, 0.0)
 #: the side away from the scene camera so the arm occludes objects as a real cell's arm does.
 BASE_POSES: dict[str, tuple[tuple[float, float, float], float]] = {
     "table_setting": ((0.06, 0.52, 0.0), -math.pi / 2),
-    "conveyor_sorting": ((0.03, -0.36, 0.0), math.pi / 2),
+    "conveyor_sorting": ((0.03, 0.52, 0.0), -math.pi / 2),
 }
 # A pedestal under the base where the base stands above the floor (table setting: floor at -0.75).
 _PEDESTAL = {"table_setting": -0.75}
