@@ -25,13 +25,22 @@ gripper is not the real ViperX's (docs/embodiments.md).
 Arms are placed per task (:data:`BASES`): for ``table_setting`` both stand at the table's far edge
 like the real ALOHA, facing the table (the camera side); each task's object is picked by the arm
 that reaches both its start and its target best (:meth:`Aloha.assign_arms`), and
-:meth:`AlohaHand.use` switches which arm the commands drive. The idle arm returns to its home
-configuration (gym-aloha's start keyframe) at a bounded joint speed and holds it there.
+:meth:`AlohaHand.use` switches which arm the commands drive. Both arms start at home (gripper
+down, raised 5 cm in front of the base; solved by IK from gym-aloha's start keyframe); the idle
+arm parks at a bounded joint speed with its waist turned outwards (away from the other arm), so
+the active arm may reach across the table's middle. The plan ends between the two homes, not at
+the scene's home in front of the table (an arm reaching there sweeps over the placed objects).
+The table-setting moves span up to 0.67 m (start slots on the right, the fork's place on the far
+left) against a ViperX's ~0.5 m top-down reach, so the bases stand 0.4 m apart near the
+middle of the far edge, where one arm reaches both ends of every move.
 
 Each control step, :meth:`AlohaHand.command` solves the active arm's IK with mink (a FrameTask on
 the end-effector body for position and full orientation: gripper pointing down, closing axis at the
 commanded yaw; a PostureTask towards the home configuration; configuration and velocity limits) on
-a kinematic copy of that arm alone, and writes the resulting joint targets to the actuators.
+a kinematic copy of that arm alone, and writes the resulting joint targets to the actuators. A
+two-finger grasp is the same at yaw and yaw + pi: the hand turns the gripper to whichever keeps
+the wrist nearer its natural angle over the target (:func:`_flip`; never while holding), since
+the wrist turns only +-pi and a far yaw would tilt the gripper or cost reach.
 
 Actions (14,) and proprio (14,) follow ALOHA's layout: per arm (left, then right) waist, shoulder,
 elbow, forearm_roll, wrist_angle, wrist_rotate (rad) and the gripper's finger slide (m); actions
@@ -64,8 +73,8 @@ PREFIX = "aloha/"
 #: edge (y = +0.36 is the table's far side), turned towards the workspace they share.
 BASES: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "table_setting": {
-        "left": (-0.24, 0.33, 0.0, -math.pi / 2),
-        "right": (0.24, 0.33, 0.0, -math.pi / 2),
+        "left": (-0.2, 0.30, 0.0, -math.pi / 2),
+        "right": (0.2, 0.30, 0.0, -math.pi / 2),
     },
     "conveyor_sorting": {
         "left": (-0.26, 0.40, 0.0, -math.pi / 2),
@@ -278,11 +287,12 @@ class ArmIK:
         self.dt = float(dt)
         c, s = math.cos(yaw), math.sin(yaw)
         fx, fy, fz = HOME_EE
-        home_pos = (x + c * fx - s * fy, y + s * fx + c * fy, z + fz)
-        self.home = self.solve(KEYFRAME_Q, home_pos, 0.0, iters=100, limited=False)
+        self.home_pos = np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
+        self.home = self.solve(KEYFRAME_Q, self.home_pos, 0.0, iters=100, limited=False)
         self.posture.set_target(self.home)
         self.park = self.home.copy()
         self.park[0] += PARK_WAIST[side]
+        self.park[5] -= PARK_WAIST[side]  # gripper down: keep the yaw of home (wrist vs waist)
 
     def solve(
         self,
@@ -343,6 +353,7 @@ class _Arm:
     ik: ArmIK
     q_cmd: np.ndarray  # (6,) current joint targets
     finger_cmd: float = FINGER_MIN
+    flip: bool = False  # the IK target's yaw is the commanded one + pi (see AlohaHand.command)
 
 
 def _bind_arm(
@@ -370,6 +381,23 @@ def _bind_arm(
         ik=ArmIK(side, base, dt),
         q_cmd=np.zeros(6),
     )
+
+
+def _flip(base: Sequence[float], pos: ArrayLike, yaw: float, flip: bool) -> bool:
+    """Whether the arm should turn its gripper to ``yaw + pi`` (the same grasp: two fingers).
+
+    The gripper's natural yaw over ``pos`` (wrist_rotate 0) is the direction from the base to
+    ``pos`` plus pi/2; the wrist only turns by +-pi, so a target yaw far from it tilts the
+    gripper or costs reach. The choice keeps the wrist within pi/2 of natural, with a 20 degree
+    hysteresis so that it does not chatter; the hand only changes it while holding nothing, and
+    only 0.2 m or more from the base (nearer, the base's direction says little).
+    """
+    p = np.asarray(pos, dtype=float)
+    if math.hypot(p[0] - base[0], p[1] - base[1]) < 0.2:
+        return flip
+    natural = math.atan2(p[1] - base[1], p[0] - base[0]) + math.pi / 2
+    err = math.remainder(yaw + math.pi * flip - natural, 2 * math.pi)
+    return (not flip) if abs(err) > math.pi / 2 + math.radians(20) else flip
 
 
 def base_pose(model: Any, side: str) -> tuple[float, float, float, float]:
@@ -428,7 +456,9 @@ class AlohaHand(Hand):
         step = _IDLE_SPEED * self.dt
         for side, arm in self.arms.items():
             if side == self.active:
-                arm.q_cmd = arm.ik.solve(arm.q_cmd, pos, yaw)
+                if self.holding is None:
+                    arm.flip = _flip(self.bases[side], pos, yaw, arm.flip)
+                arm.q_cmd = arm.ik.solve(arm.q_cmd, pos, yaw + math.pi * arm.flip)
                 arm.finger_cmd = opening_to_finger(opening)
             else:
                 arm.q_cmd = arm.q_cmd + np.clip(arm.ik.park - arm.q_cmd, -step, step)
@@ -470,6 +500,7 @@ class AlohaHand(Hand):
             home = arm.ik.home
             arm.q_cmd = home.copy()
             arm.finger_cmd = FINGER_MIN
+            arm.flip = False
             d.qpos[arm.qpos] = home
             d.qvel[arm.dof] = 0.0
             d.qpos[arm.finger_qpos] = FINGER_MIN
@@ -540,12 +571,19 @@ class Aloha(Embodiment):
         return AlohaHand(model, data, objects)
 
     def assign_arms(self, plan: Any, scene: Any) -> Any:
-        """Give each task without an arm the arm that reaches its object and target best."""
+        """Give each task without an arm the arm that reaches its object and target best, and
+        end the plan between the two arms' own homes (raised over the far edge, the idle arm
+        parked outwards) instead of the scene's home in front of the table, which an arm reaches
+        only by sweeping over the placed objects. Either arm reaches it, so plan edits that
+        reorder the tasks keep a valid home."""
+        hand = scene.gripper
         for i, task in enumerate(plan.tasks):
             if getattr(task, "arm", None) is None:
                 start = np.asarray(scene.body_pos(task.obj), dtype=float)
-                arm = best_arm(scene.gripper.bases, start, np.asarray(task.target, dtype=float))
+                arm = best_arm(hand.bases, start, np.asarray(task.target, dtype=float))
                 plan.tasks[i] = dataclasses.replace(task, arm=f"{arm}_gripper")
+        mid = 0.5 * (hand.arms["left"].ik.home_pos + hand.arms["right"].ik.home_pos)
+        plan.home = tuple(float(v) for v in mid)
         return plan
 
 
