@@ -265,7 +265,7 @@ class PandaIK:
     """
 
     def __init__(
-        self, base_pos: ArrayLike, base_quat: ArrayLike, dt: float, iterations: int = 2
+        self, base_pos: ArrayLike, base_quat: ArrayLike, dt: float, iterations: int = 1
     ) -> None:
         import mink  # deferred: mink (and its QP solvers) load only for the arms
 
