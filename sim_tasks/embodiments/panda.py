@@ -347,6 +347,7 @@ class PandaHand(Hand):
         self.holding = None
         base = model.body(f"{PREFIX}link0")  # attached to the world: its model pose is the base
         self.ik = PandaIK(base.pos, base.quat, control_dt)
+        self.control_dt = float(control_dt)
         self.palm = model.body(f"{PREFIX}palm").id
         self.hand_body = model.body(f"{PREFIX}hand").id
         self.qadr = np.array([model.joint(f"{PREFIX}{j}").qposadr[0] for j in ARM_JOINTS])  # (7,)
@@ -369,6 +370,11 @@ class PandaHand(Hand):
         self._home: dict[tuple[float, ...], np.ndarray] = {}
         self._grip = 0.0  # finger slide at the grasp, metres
         self._filtered = np.zeros(3)  # (3,) filtered palm target while holding
+
+    def set_control_dt(self, dt: float) -> None:
+        """The scene's control step, seconds: the IK integrates (and limits velocities) over it."""
+        self.control_dt = float(dt)
+        self.ik.dt = float(dt)
 
     # ----------------------------------------------------------------- commands
     def command(self, pos: ArrayLike, yaw: float, opening: float) -> None:
