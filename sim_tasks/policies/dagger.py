@@ -22,6 +22,11 @@ carrying), minus one chunk: past it, the expert's command is no correction. The 
 the expert's commands for frames ``t + 1 .. t + chunk``, exactly as a demonstration's
 ``actions[t + 1 : t + 1 + chunk]`` (:func:`sim_tasks.policies._targets`).
 
+With ``noise`` > 0 the expert's frames are disturbed DART-style (:class:`_Mixture`): the hand
+is pushed off the expert's path by a drifting offset while the labels stay the clean expert
+commands, so even ``beta = 1`` (the expert always drives, its schedule never desyncs) teaches
+the policy to come back instead of copying where its hand is.
+
 Scene seeds of the rollouts: ``DAGGER_SEED0 + 10_000 * seed + rollouts * (i - 1) + j``, away from
 the evaluation (100000...) and natural-dataset (200000...) defaults. Everything is
 deterministic from ``config.seed``.
@@ -55,21 +60,43 @@ __all__ = ["DAGGER_SEED0", "in_sync", "relabelled_rollout", "train_dagger"]
 
 
 class _Mixture:
-    """The policy, with the expert driving whole frames with probability ``beta``."""
+    """The policy, with the (noisy) expert driving whole frames with probability ``beta``.
 
-    def __init__(self, policy: BCPolicy, beta: float, rng: np.random.Generator) -> None:
-        self.policy, self.beta, self.rng = policy, beta, rng
+    ``noise`` (metres): the expert's executed xyz is offset by a slowly drifting Gaussian
+    (AR(1) per recorded frame, coefficient ``_NOISE_AR``, stationary std ``noise``; its yaw by
+    ``_YAW_PER_M * noise`` rad): DART-style disturbances (Laskey et al., 2017), so the hand
+    visits poses off the expert's path while the labels stay the expert's clean commands.
+    """
+
+    def __init__(
+        self, policy: BCPolicy, beta: float, rng: np.random.Generator, noise: float = 0.0
+    ) -> None:
+        self.policy, self.beta, self.rng, self.noise = policy, beta, rng, noise
         self._expert = False
+        self._off = np.zeros(4)
+
+    def reset(self, seed: int = 0) -> None:
+        self.policy.reset(seed)
+        self._off = np.zeros(4)
 
     def __call__(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         if info["recorded"]:
             self._expert = bool(self.rng.random() < self.beta)
+            if self.noise > 0:
+                sd = self.noise * np.array([1.0, 1.0, 1.0, _YAW_PER_M])
+                kick = self.rng.standard_normal(4) * sd * np.sqrt(1 - _NOISE_AR**2)
+                self._off = _NOISE_AR * self._off + kick
         a = self.policy(obs, info)  # always called: it keeps its own receding-horizon state
         if not self._expert:
             return a
         e = np.asarray(info["expert_action"], np.float64).copy()
+        e[:4] += self._off
         self.policy.set_command(e)  # its next interpolation starts from what was executed
         return e
+
+
+_NOISE_AR = 0.9  # per recorded frame: the disturbance drifts over ~10 frames
+_YAW_PER_M = 5.0  # rad of yaw noise per metre of position noise (2 cm -> 0.1 rad)
 
 
 def relabelled_rollout(
@@ -149,6 +176,7 @@ def train_dagger(
     iterations: int,
     rollouts: int = 20,
     beta: float = 0.5,
+    noise: float = 0.0,
     data: str | None = None,
 ) -> BCPolicy:
     """BC on the demonstrations, then ``iterations`` rounds of DAgger (module docstring).
@@ -163,6 +191,8 @@ def train_dagger(
         raise ConfigError(f"dagger iterations must be an integer >= 0, got {iterations!r}")
     if not (0.0 <= beta <= 1.0):
         raise ConfigError(f"dagger beta must be in [0, 1], got {beta!r}")
+    if not (np.isfinite(noise) and noise >= 0.0):
+        raise ConfigError(f"dagger noise must be >= 0 metres, got {noise!r}")
     eps = check_demos(episodes, config, data)
     t0 = time.perf_counter()
     x, y = _dataset(eps, config.chunk, config.features)
@@ -174,7 +204,7 @@ def train_dagger(
     for i in range(1, iterations + 1):
         b = beta**i
         t1 = time.perf_counter()
-        mix = _Mixture(policy, b, rng)
+        mix = _Mixture(policy, b, rng, noise)
         ok = grasps = 0
         for j in range(rollouts):
             s = DAGGER_SEED0 + 10_000 * config.seed + rollouts * (i - 1) + j
@@ -188,6 +218,7 @@ def train_dagger(
             {
                 "iteration": i,
                 "beta": b,
+                "noise": noise,
                 "rollouts": rollouts,
                 "rollout_success": ok / max(rollouts, 1),
                 "rollout_grasps": grasps / max(rollouts, 1),

@@ -88,6 +88,12 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument("--ensemble", type=_ensemble, default=None, help="temporal ensembling m")
     t.add_argument("--dagger", type=count, default=0, help="DAgger iterations after BC")
     t.add_argument("--dagger-rollouts", type=positive_int, default=20, help="per iteration")
+    t.add_argument(
+        "--dagger-beta", type=_unit, default=0.5, help="expert share, iteration i: beta**i"
+    )
+    t.add_argument(
+        "--dagger-noise", type=_ensemble, default=0.0, help="expert disturbance std, metres"
+    )
     t.set_defaults(func=run, step=_train)
     e = verbs.add_parser("eval", help="success rate of a policy over scene seeds")
     e.add_argument("--policy", required=True, type=Path)
@@ -112,6 +118,13 @@ def _rollout_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--ensemble", type=_ensemble, default=None, help="temporal ensembling m (override)"
     )
+
+
+def _unit(v: str) -> float:
+    b = float(v)
+    if not (0.0 <= b <= 1.0):
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {v!r}")
+    return b
 
 
 def _ensemble(v: str) -> float:
@@ -157,8 +170,9 @@ def _train(ns: argparse.Namespace) -> dict[str, Any]:
     )  # fmt: skip
     if ns.dagger:
         policy = train_dagger(
-            eps, cfg, iterations=ns.dagger, rollouts=ns.dagger_rollouts, data=str(ns.data)
-        )
+            eps, cfg, iterations=ns.dagger, rollouts=ns.dagger_rollouts, beta=ns.dagger_beta,
+            noise=ns.dagger_noise, data=str(ns.data),
+        )  # fmt: skip
     else:
         policy = train_policy(eps, cfg, data=str(ns.data))
     policy.save(ns.out)
