@@ -5,7 +5,14 @@ episode's last frame, except ``order_violation``, whose final arrangement can be
 tile shows the frame where the out-of-order object is carried (the failure itself), and says so.
 A small strip under each tile gives the mode, the seed, the onset frame and T.
 
-Run: ``MUJOCO_GL=egl .venv/bin/python scripts/make_mode_grid.py [--tasks ...] [--size 256]``
+``--embodiment NAME`` renders the grid with that robot (issue 18 item 7) into
+``docs/modes_<task>_<NAME>.png`` (the gripper's grids keep their names), for the tasks the robot
+is set up for unless ``--tasks`` says otherwise. ``--sheet`` instead writes one contact sheet
+per task, ``docs/embodiments_<task>.png``: the first frame of the same scene seed with each
+robot of ``--embodiments`` that is set up for the task (default: every installed robot).
+
+Run: ``MUJOCO_GL=egl .venv/bin/python scripts/make_mode_grid.py [--tasks ...] [--size 256]
+[--embodiment panda | --sheet [--embodiments gripper,panda,...]]``
 """
 
 from __future__ import annotations
@@ -21,13 +28,22 @@ sys.path.insert(0, str(ROOT))
 
 import failure_injectors as fi  # noqa: E402  (imports sim_tasks: sets MUJOCO_GL first)
 from failure_injectors.generate import episode_seed  # noqa: E402
+from sim_tasks import rollout  # noqa: E402
+from sim_tasks.embodiments import (  # noqa: E402
+    DEFAULT_EMBODIMENT,
+    available_embodiments,
+    get_embodiment,
+)
+from sim_tasks.errors import SimError  # noqa: E402
 from watchdog.core.episode import Episode  # noqa: E402
+from watchdog.core.errors import WatchdogError  # noqa: E402
 
 RED = (220, 30, 30)
 ORANGE = (245, 150, 20)
 GREY = (90, 90, 90)
 BORDER = 6
 CAPTION = 36
+TITLE = 22
 
 
 class FrameKeeper:
@@ -74,8 +90,10 @@ def describe(mode: str, ep: Episode) -> str:
     return ""
 
 
-def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray, str]:
-    """(H, W, 3) frame of the first valid episode of ``mode`` and its caption."""
+def render_mode(
+    task: str, mode: str, size: int, seed: int, embodiment: str = DEFAULT_EMBODIMENT
+) -> tuple[np.ndarray, str]:
+    """(H, W, 3) frame of the first valid episode of ``mode`` with ``embodiment``, its caption."""
     failure = mode if mode in fi.FAILURES else None
     benign = [mode] if mode in fi.BENIGN else []
     for k in range(20):
@@ -85,7 +103,9 @@ def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray,
             if mode == "order_violation":
                 # the frame the moved object is on its way (from a physics-only probe)
                 try:
-                    probe = fi.make_episode(task, s, failure, benign, attempt=attempt)
+                    probe = fi.make_episode(
+                        task, s, failure, benign, attempt=attempt, embodiment=embodiment
+                    )
                 except fi.InjectionError as exc:
                     if exc.retry == "scene":  # no attempt can pass on this scene seed
                         break
@@ -109,6 +129,7 @@ def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray,
                     image_size=(size, size),
                     attempt=attempt,
                     on_frame=keep,
+                    embodiment=embodiment,
                 )
             except fi.InjectionError as exc:
                 if exc.retry == "scene":
@@ -119,11 +140,20 @@ def render_mode(task: str, mode: str, size: int, seed: int) -> tuple[np.ndarray,
             what = "last frame" if want is None else f"frame {idx}"
             caption = f"{mode}  ({what}, onset {onset}, T {ep.T})\n{describe(mode, ep)}"
             return keep.frames[idx], caption
-    raise RuntimeError(f"{task}/{mode}: no valid episode")
+    raise RuntimeError(f"{task}/{mode} ({embodiment}): no valid episode")
+
+
+def _font():  # type: ignore[no-untyped-def]
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=12)
+    except TypeError:  # Pillow < 10.1
+        return ImageFont.load_default()
 
 
 def tile(img: np.ndarray, caption: str, colour: tuple[int, int, int] | None) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     h, w = img.shape[:2]
     out = Image.new("RGB", (w + 2 * BORDER, h + 2 * BORDER + CAPTION), (255, 255, 255))
@@ -131,47 +161,127 @@ def tile(img: np.ndarray, caption: str, colour: tuple[int, int, int] | None) -> 
         ImageDraw.Draw(out).rectangle([0, 0, w + 2 * BORDER - 1, h + 2 * BORDER - 1], fill=colour)
     out.paste(Image.fromarray(img), (BORDER, BORDER))
     draw = ImageDraw.Draw(out)
-    try:
-        font = ImageFont.load_default(size=12)
-    except TypeError:  # Pillow < 10.1
-        font = ImageFont.load_default()
-    draw.multiline_text((BORDER, h + 2 * BORDER + 2), caption, fill=(0, 0, 0), font=font)
+    draw.multiline_text((BORDER, h + 2 * BORDER + 2), caption, fill=(0, 0, 0), font=_font())
     return np.asarray(out)
 
 
-def grid(task: str, size: int, seed: int, cols: int) -> np.ndarray:
+def mosaic(tiles: list[np.ndarray], cols: int, title: str) -> np.ndarray:
+    """Tiles of one shape in rows of ``cols`` under a one-line title strip.
+
+    Shapes: tiles (th, tw, 3) each -> (TITLE + rows * th, cols * tw, 3) uint8.
+    """
+    from PIL import Image, ImageDraw
+
+    th, tw = tiles[0].shape[:2]
+    cols = min(cols, len(tiles))
+    rows = -(-len(tiles) // cols)
+    canvas = np.full((TITLE + rows * th, cols * tw, 3), 255, dtype=np.uint8)
+    for i, t in enumerate(tiles):
+        r, c = divmod(i, cols)
+        canvas[TITLE + r * th : TITLE + (r + 1) * th, c * tw : (c + 1) * tw] = t
+    out = Image.fromarray(canvas)
+    ImageDraw.Draw(out).text((BORDER, 4), title, fill=(0, 0, 0), font=_font())
+    return np.asarray(out)
+
+
+def grid(
+    task: str, size: int, seed: int, cols: int, embodiment: str = DEFAULT_EMBODIMENT
+) -> np.ndarray:
+    """The mode grid of ``task`` with ``embodiment``: nominal, benign, then failure tiles."""
     modes = ["nominal", *fi.benign_modes(task), *fi.failure_modes(task)]
     tiles = []
     for mode in modes:
-        img, caption = render_mode(task, mode, size, seed)
+        img, caption = render_mode(task, mode, size, seed, embodiment)
         colour = RED if mode in fi.FAILURES else ORANGE if mode in fi.BENIGN else None
         tiles.append(tile(img, caption, colour))
-        print(f"{task}: {caption.splitlines()[0]}", flush=True)
-    th, tw = tiles[0].shape[:2]
-    rows = -(-len(tiles) // cols)
-    canvas = np.full((rows * th, cols * tw, 3), 255, dtype=np.uint8)
-    for i, t in enumerate(tiles):
-        r, c = divmod(i, cols)
-        canvas[r * th : (r + 1) * th, c * tw : (c + 1) * tw] = t
-    return canvas
+        print(f"{task}/{embodiment}: {caption.splitlines()[0]}", flush=True)
+    return mosaic(tiles, cols, f"{task}, {embodiment} (scene seed {seed}, default test modes)")
+
+
+def first_frame(task: str, embodiment: str, seed: int, size: int) -> tuple[np.ndarray, str]:
+    """(size, size, 3) first frame of scene seed ``seed`` with ``embodiment``, and its caption.
+
+    One rendered frame only (``max_frames=1``): the robot at home over the initial props.
+    """
+    out: dict[str, np.ndarray] = {}
+
+    def keep(i: int, rgb: np.ndarray, ent: np.ndarray) -> None:
+        out["rgb"] = rgb.copy()
+
+    scene = fi.get_scene(task, embodiment)
+    ep = rollout(scene, seed, render=True, image_size=(size, size), max_frames=1, on_frame=keep)
+    # entities after the objects are the end effectors (one per arm)
+    effectors = [e for e in ep.entity_names if e.endswith("gripper")]
+    caption = (
+        f"{embodiment}  (actions {ep.actions.shape[1]}-D, proprio {ep.proprio.shape[1]}-D)\n"
+        f"end effectors: {', '.join(effectors)}"
+    )
+    return out["rgb"], caption
+
+
+def sheet(task: str, embodiments: list[str], size: int, seed: int, cols: int) -> np.ndarray:
+    """One first-frame tile per robot of ``embodiments`` that is set up for ``task``.
+
+    A robot that cannot build or roll out the scene is left out with one printed line (the
+    sheet still shows the others).
+    """
+    tiles = []
+    for name in embodiments:
+        emb = get_embodiment(name)
+        if emb.tasks and task not in emb.tasks:
+            continue
+        try:
+            img, caption = first_frame(task, name, seed, size)
+        except WatchdogError as exc:  # a robot still being set up: report it, draw the others
+            print(f"{task}/{name}: left out: {type(exc).__name__}: {exc}", flush=True)
+            continue
+        tiles.append(tile(img, caption, None))
+        print(f"{task}/{name}: {caption.splitlines()[0]}", flush=True)
+    if not tiles:
+        raise SimError(f"{task}: no embodiment could render")
+    return mosaic(tiles, cols, f"{task}: first frame of scene seed {seed} per embodiment")
+
+
+def grid_tasks(tasks: str | None, embodiment: str) -> list[str]:
+    """``--tasks`` as a list, defaulting to the tasks ``embodiment`` is set up for."""
+    if tasks is not None:
+        return [t for t in tasks.split(",") if t]
+    supported = get_embodiment(embodiment).tasks
+    return [t for t in fi.TASKS if not supported or t in supported]
+
+
+def save(canvas: np.ndarray, path: Path) -> None:
+    """Write ``canvas`` as an optimised PNG (via a temporary file: no half-written image)."""
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    Image.fromarray(canvas).save(tmp, format="PNG", optimize=True)
+    tmp.replace(path)
+    print(f"wrote {path} ({path.stat().st_size // 1024} KB)", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", default=",".join(fi.TASKS))
+    ap.add_argument("--tasks", default=None, help="default: the embodiment's tasks")
+    ap.add_argument("--embodiment", default=DEFAULT_EMBODIMENT, help="robot of the mode grid")
+    ap.add_argument("--sheet", action="store_true", help="first frame per embodiment instead")
+    ap.add_argument("--embodiments", default=None, help="--sheet: default every installed one")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cols", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "docs"))
     a = ap.parse_args(argv)
-    from PIL import Image
-
-    for task in [t for t in a.tasks.split(",") if t]:
-        canvas = grid(task, a.size, a.seed, a.cols)
-        path = Path(a.out) / f"modes_{task}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(canvas).save(path, optimize=True)
-        print(f"wrote {path}")
+    out = Path(a.out)
+    if a.sheet:
+        names = a.embodiments.split(",") if a.embodiments else available_embodiments()
+        for task in grid_tasks(a.tasks, DEFAULT_EMBODIMENT):
+            save(sheet(task, names, a.size, a.seed, a.cols), out / f"embodiments_{task}.png")
+        return 0
+    suffix = "" if a.embodiment == DEFAULT_EMBODIMENT else f"_{a.embodiment}"
+    for task in grid_tasks(a.tasks, a.embodiment):
+        canvas = grid(task, a.size, a.seed, a.cols, a.embodiment)
+        save(canvas, out / f"modes_{task}{suffix}.png")
     return 0
 
 
