@@ -12,6 +12,12 @@ Sections (``--sections``, all by default):
   four runs are interleaved per seed, so they share the machine's load of that moment, and the
   mp4s of the two writers are checked byte-identical (sha256).
 * ``success``: the task-success rate over ``--seeds`` nominal seeds (default 100).
+* ``arm`` (issue 18): per scene and ``--embodiments`` robot (those with a set-up for the scene):
+  the bare render rate at ``--size`` (RGB alone, and RGB + segmentation as generation renders),
+  the IK's share of a control step (the arm hand's ``ik.solve`` timed inside a physics-only and
+  a rendered rollout), and episodes/s with and without mp4 with their ratio to the raw
+  physics-plus-render limit (the ``render`` rows). ``physics``, ``render`` and ``success`` also
+  run per embodiment.
 * ``scaling``: ``watchdog generate --workers 1`` against ``--workers 2`` (each a fresh
   process, as a user runs it) on the ``--workloads``; episodes/s from the summary's
   ``seconds`` (the whole of ``generate_dataset``: scheduling, workers' start-up, shard and
@@ -56,7 +62,7 @@ from sim_tasks.rollout import _renderer  # noqa: E402
 # the module (``sim_tasks.rollout`` the attribute is the function)
 sim_rollout = importlib.import_module("sim_tasks.rollout")
 
-SECTIONS = ("physics", "render", "success", "scaling")
+SECTIONS = ("physics", "render", "success", "arm", "scaling")
 # name -> (task, generate arguments, video)
 WORKLOADS: dict[str, tuple[str, list[str], bool]] = {
     # 16 episodes: 6 train, 1 calib, 1 test episode of each of the 9 modes
@@ -164,6 +170,55 @@ def bench_render(name: str, scene: sim_tasks.Scene, episodes: int, size: int) ->
     )
 
 
+# ----------------------------------------------------------------------------- arms
+def bench_arm(name: str, scene: sim_tasks.Scene, size: int, frames: int, seeds: int) -> None:
+    """The ``arm`` section for one scene x embodiment (see the module docstring)."""
+    r = _renderer(scene, size, size, False)
+    scene.reset(sim_tasks.scene_rng(0))
+    d = scene.data
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        r.update(d)
+        r.render_rgb()
+    rgb_s = (time.perf_counter() - t0) / frames
+    _, rend = raw_limit(scene, 0, frames, size)
+    ntri = int(scene.model.nmeshface)
+    print(
+        f"\n== {name} on {scene.embodiment.name}: {ntri} mesh triangles; render {size}²: "
+        f"RGB {1 / rgb_s:6.1f} fps, RGB + segmentation {frames / rend:6.1f} fps"
+    )
+    ik = getattr(scene.gripper, "ik", None)
+    if ik is None or not hasattr(ik, "solve"):
+        print("  (no IK: mocap-driven)")
+        return
+    spent = [0.0]
+    solve = ik.solve
+
+    def timed(*a: Any, **k: Any) -> Any:
+        t = time.perf_counter()
+        try:
+            return solve(*a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    ik.solve = timed
+    try:
+        for render in (False, True):
+            spent[0], wall, steps = 0.0, 0.0, 0
+            for s in range(seeds):
+                t0 = time.perf_counter()
+                ep = sim_tasks.rollout(scene, 200 + s, render=render, image_size=(size, size))
+                wall += time.perf_counter() - t0
+                steps += ep.meta["control_steps"]
+            kind = "rendered" if render else "physics-only"
+            print(
+                f"  IK {spent[0] / steps * 1e3:5.3f} ms per control step = "
+                f"{spent[0] / wall:5.1%} of a {kind} control step ({wall / steps * 1e3:5.2f} ms)"
+            )
+    finally:
+        del ik.solve  # the instance attribute; the class method shows again
+
+
 # ----------------------------------------------------------------------------- scaling
 def _generate(root: Path, workload: str, workers: int, out: Path) -> dict[str, Any]:
     """One ``watchdog generate`` run of ``root``'s checkout in a fresh process."""
@@ -246,6 +301,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=SECTIONS)
     ap.add_argument("--scenes", nargs="*", default=list(sim_tasks.SCENES))
+    ap.add_argument(
+        "--embodiments", nargs="*", default=["gripper"], help="robots (sim_tasks.EMBODIMENTS)"
+    )
+    ap.add_argument("--arm-frames", type=int, default=300, help="frames of the arm render rate")
+    ap.add_argument("--arm-seeds", type=int, default=3, help="rollouts timing the IK share")
     ap.add_argument("--seeds", type=int, default=100, help="seeds for the success rate")
     ap.add_argument("--physics-episodes", type=int, default=10)
     ap.add_argument("--render-episodes", type=int, default=3)
@@ -261,9 +321,20 @@ def main() -> None:
         f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}  mujoco {mujoco.__version__}  image {size}x{size}"
         f"  {os.cpu_count()} CPUs  {_load()}"
     )
-    for name in args.scenes if {"physics", "render", "success"} & set(args.sections) else []:
-        scene = sim_tasks.make_scene(name)
+    per_scene = {"physics", "render", "success", "arm"} & set(args.sections)
+    pairs = [
+        (n, e)
+        for n in (args.scenes if per_scene else [])
+        for e in args.embodiments
+        if not sim_tasks.get_embodiment(e).tasks or n in sim_tasks.get_embodiment(e).tasks
+    ]
+    for name, emb in pairs:
+        scene = sim_tasks.make_scene(name, embodiment=emb)
         sim_tasks.rollout(scene, 0, render=True, image_size=(size, size))  # warm-up: GL context
+        if emb != "gripper":
+            name = f"{name} [{emb}]"
+        if "arm" in args.sections:
+            bench_arm(name, scene, size, args.arm_frames, args.arm_seeds)
         if "physics" in args.sections:
             t0 = time.perf_counter()
             eps = [sim_tasks.rollout(scene, s) for s in range(args.physics_episodes)]
@@ -275,7 +346,9 @@ def main() -> None:
             ok = sum(sim_tasks.rollout(scene, s).meta["success"] for s in range(args.seeds))
             print(f"  success {ok}/{args.seeds} nominal seeds ({ok / args.seeds:.0%})")
         if args.docs:
-            _save_docs_frames(name, scene, size)
+            _save_docs_frames(
+                scene.name if emb == "gripper" else f"{scene.name}_{emb}", scene, size
+            )
     if "scaling" in args.sections:
         bench_scaling(args.workloads, args.workers, args.repeats, args.baseline)
 

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .embodiments.base import Hand, yaw_of
+from .embodiments.base import GRASP_CLOSE_BELOW, Hand, yaw_of
 from .plan import PickPlace, Plan
 
 if TYPE_CHECKING:
@@ -47,10 +47,17 @@ _MOVE_MIN = 0.7
 _WAIT_TIMEOUT = 8.0
 _PLACE_CLEARANCE = 0.004  # released this far above the target so the object settles, metres
 _LAG = 0.04  # s; the hand trails the mocap target by about this (weld solref) when tracking
-#: A commanded finger opening below this (metres) is a closing command: it welds an object both
-#: fingers touch; at or above it, a held object is released. The scripted plan commands 0 to close
-#: and ``task.open_width`` (> this) otherwise.
-GRASP_CLOSE_BELOW = 0.01
+# GRASP_CLOSE_BELOW (from embodiments.base, re-exported): a commanded opening below it is a
+# closing command; the scripted plan commands 0 to close and ``task.open_width`` (> it) otherwise.
+__all__ = [
+    "DROP_PHASES",
+    "GRASP_CLOSE_BELOW",
+    "PLACE_PHASES",
+    "PhaseInfo",
+    "ScriptedController",
+    "apply_command",
+    "minjerk",
+]
 
 
 def apply_command(gripper: Hand, action: np.ndarray) -> tuple[str, str] | None:

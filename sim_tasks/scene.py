@@ -91,6 +91,7 @@ class Scene(abc.ABC):
         self.model = compile_model(self.mjcf(), self.variation, self._add_robot)
         self.data = mujoco.MjData(self.model)
         self.gripper: Hand = self.embodiment.bind(self.model, self.data, self.objects)
+        self.gripper.set_control_dt(self.control_dt)
         self.entity_bodies = np.array(
             [self.model.body(o).id for o in self.objects] + list(self.gripper.entity_bodies)
         )  # (C,)
@@ -219,5 +220,6 @@ class Scene(abc.ABC):
         self.data.qvel[d : d + 6] = 0.0
 
     def set_gripper_home(self, pos: Sequence[float]) -> None:
-        """Put the robot in its home configuration with the end effector at ``pos``."""
-        self.gripper.set_home(pos)
+        """Put the robot in its home configuration with the end effector at ``pos`` (or at the
+        embodiment's own home for this task, :meth:`Embodiment.home`)."""
+        self.gripper.set_home(self.embodiment.home(self.name, pos))

@@ -32,6 +32,10 @@ from numpy.typing import ArrayLike
 from .._gl import mujoco
 from ..errors import SimError
 
+#: A commanded finger opening below this (metres) is a closing command: it welds an object both
+#: fingers touch; at or above it, a held object is released (:func:`sim_tasks.controller.apply_command`).
+GRASP_CLOSE_BELOW = 0.01
+
 
 def yaw_of(quat: np.ndarray) -> float:
     """Yaw (rotation about world z), radians, of a wxyz quaternion."""
@@ -101,6 +105,12 @@ class Hand(abc.ABC):
     objects: tuple[str, ...]
     holding: str | None
     reach: float
+    control_dt: float = 1.0 / 60.0
+
+    def set_control_dt(self, dt: float) -> None:
+        """The scene's control step, seconds (the scene calls it after ``bind``; arms scale
+        their IK velocity limits by it)."""
+        self.control_dt = float(dt)
 
     # ----------------------------------------------------------------- commands
     @abc.abstractmethod
@@ -217,8 +227,21 @@ class Embodiment(abc.ABC):
     def bind(self, model: Any, data: Any, objects: Sequence[str]) -> Hand:
         """The runtime handle on this robot in a compiled scene."""
 
+    def home(self, task: str, default: Sequence[float]) -> tuple[float, float, float]:
+        """The end-effector home position on ``task`` (default: the scene's, ``default``).
+
+        A robot that cannot reach the scene's home (the small SO-101) gives its own; the scene
+        homes the robot there at reset and :meth:`assign_arms` should put it in the plan.
+        """
+        x, y, z = (float(v) for v in default)
+        return (x, y, z)
+
     def assign_arms(self, plan: Any, scene: Any) -> Any:
-        """Fill ``PickPlace.arm`` of a nominal plan (bimanual robots); default: unchanged.
+        """Adapt a nominal plan to the robot; default: unchanged.
+
+        Bimanual robots fill ``PickPlace.arm`` (the arm that reaches each object best); a robot
+        may also set its own motion parameters (``home``, ``hover_height``), never the targets,
+        so the task and its check stay the same.
 
         Args:
             plan: The scene's nominal :class:`~sim_tasks.plan.Plan` (edit it or return a new one).
