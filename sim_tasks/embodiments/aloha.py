@@ -26,9 +26,10 @@ Arms are placed per task (:data:`BASES`): for ``table_setting`` both stand at th
 like the real ALOHA, facing the table (the camera side); each task's object is picked by the arm
 that reaches both its start and its target best (:meth:`Aloha.assign_arms`), and
 :meth:`AlohaHand.use` switches which arm the commands drive. Both arms start at home (gripper
-down, raised 5 cm in front of the base; solved by IK from gym-aloha's start keyframe); the idle
-arm parks at a bounded joint speed with its waist turned outwards (away from the other arm), so
-the active arm may reach across the table's middle. The plan ends between the two homes, not at
+down, raised over a point 5 cm in front of the base; solved by IK from gym-aloha's start
+keyframe), and the idle arm returns there at a bounded joint speed. (Parking the idle arm with its
+waist turned outwards was tried: the arm taking over then swings its waist back while reaching
+out and sweeps low over the objects near its base.) The plan ends between the two homes, not at
 the scene's home in front of the table (an arm reaching there sweeps over the placed objects).
 The table-setting moves span up to 0.67 m (start slots on the right, the fork's place on the far
 left) against a ViperX's ~0.5 m top-down reach, so the bases stand 0.4 m apart near the
@@ -71,14 +72,13 @@ PREFIX = "aloha/"
 #: Base pose (x, y, z, yaw about world z, radians) of each arm per task. The arm's own +x (its
 #: reach direction at waist 0) points along the yaw. Table setting: both arms on the table's far
 #: edge (y = +0.36 is the table's far side), turned towards the workspace they share.
+#: conveyor_sorting is not set up: behind the bins an arm is ~0.6 m from the belt's pick region
+#: (the ViperX reaches ~0.5 m top-down); a base left of the bins (about (-0.35, 0.2)) would
+#: reach the region and the plastic bin but the metal bin only at full stretch (not tried).
 BASES: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "table_setting": {
         "left": (-0.2, 0.30, 0.0, -math.pi / 2),
         "right": (0.2, 0.30, 0.0, -math.pi / 2),
-    },
-    "conveyor_sorting": {
-        "left": (-0.26, 0.40, 0.0, -math.pi / 2),
-        "right": (0.26, 0.40, 0.0, -math.pi / 2),
     },
 }
 #: gym-aloha's start keyframe: the seed of the home configuration's IK.
@@ -86,9 +86,6 @@ KEYFRAME_Q = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
 #: Home of the end effector in the arm's base frame (forward, left, up), metres: raised over the
 #: arm's own corner, gripper pointing down, fingers closing along the world x axis (yaw 0).
 HOME_EE = (0.05, 0.0, 0.30)
-#: Waist turn of a parked arm, radians, away from the other arm (left arm to -x, right to +x):
-#: an idle arm parks there so that the active one may reach across the table's middle.
-PARK_WAIST = {"left": -1.3, "right": 1.3}
 REACH = 0.082  # end-effector point to fingertip bottom, metres (the mocap gripper's palm distance)
 FINGER_MIN, FINGER_MAX = 0.021, 0.09  # left-finger slide range, metres
 # Total pad gap = 2 * finger - FINGER_OFFSET (measured on gym-aloha's finger meshes: 2.8 mm at
@@ -290,9 +287,6 @@ class ArmIK:
         self.home_pos = np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
         self.home = self.solve(KEYFRAME_Q, self.home_pos, 0.0, iters=100, limited=False)
         self.posture.set_target(self.home)
-        self.park = self.home.copy()
-        self.park[0] += PARK_WAIST[side]
-        self.park[5] -= PARK_WAIST[side]  # gripper down: keep the yaw of home (wrist vs waist)
 
     def solve(
         self,
@@ -438,6 +432,13 @@ class AlohaHand(Hand):
         self._holder: str | None = None
         self.cmd_yaw = 0.0
 
+    def set_control_dt(self, dt: float) -> None:
+        """The scene's control step, seconds: the IK's velocity limits and the idle arm's
+        return speed hold per step of this length."""
+        self.dt = self.control_dt = float(dt)
+        for arm in self.arms.values():
+            arm.ik.dt = self.dt
+
     # ----------------------------------------------------------------- commands
     def use(self, arm: str | None) -> None:
         """Drive ``arm`` (``"left_gripper"``/``"right_gripper"``) from now on; None keeps the
@@ -461,7 +462,7 @@ class AlohaHand(Hand):
                 arm.q_cmd = arm.ik.solve(arm.q_cmd, pos, yaw + math.pi * arm.flip)
                 arm.finger_cmd = opening_to_finger(opening)
             else:
-                arm.q_cmd = arm.q_cmd + np.clip(arm.ik.park - arm.q_cmd, -step, step)
+                arm.q_cmd = arm.q_cmd + np.clip(arm.ik.home - arm.q_cmd, -step, step)
                 arm.finger_cmd = FINGER_MIN
             d.ctrl[arm.ctrl] = arm.q_cmd
             d.ctrl[arm.finger_ctrl] = arm.finger_cmd
@@ -572,9 +573,9 @@ class Aloha(Embodiment):
 
     def assign_arms(self, plan: Any, scene: Any) -> Any:
         """Give each task without an arm the arm that reaches its object and target best, and
-        end the plan between the two arms' own homes (raised over the far edge, the idle arm
-        parked outwards) instead of the scene's home in front of the table, which an arm reaches
-        only by sweeping over the placed objects. Either arm reaches it, so plan edits that
+        end the plan between the two arms' own homes (raised over the far edge) instead of the
+        scene's home in front of the table, which an arm reaches only by sweeping over the
+        placed objects. Either arm reaches it, so plan edits that
         reorder the tasks keep a valid home."""
         hand = scene.gripper
         for i, task in enumerate(plan.tasks):
