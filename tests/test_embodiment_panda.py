@@ -59,7 +59,7 @@ def test_ik_reaches_reachable_targets(
     (palm z up) and at the commanded yaw, checked by forward kinematics."""
     ik_table.set_state(HOME_POSTURE)
     ik_table.set_target((x, y, z), yaw)
-    q = ik_table.solve(300)
+    q = ik_table.step(300)
     pos, rot = _palm_pose(ik_table, q)
     assert np.linalg.norm(pos - (x, y, z)) < 1e-3
     assert rot[2, 2] > 0.999  # palm z axis up: the fingers point down
@@ -69,12 +69,12 @@ def test_ik_reaches_reachable_targets(
     assert np.all(q >= lo - 1e-6) and np.all(q <= hi + 1e-6)
 
 
-def test_ik_solve_respects_velocity_limits(ik_table: PandaIK) -> None:
+def test_ik_step_respects_velocity_limits(ik_table: PandaIK) -> None:
     """One control step to a far target moves no joint faster than the Franka's limits."""
     ik_table.set_state(HOME_POSTURE)
-    q0 = ik_table.configuration.q.copy()
+    q0 = ik_table.q.copy()
     ik_table.set_target((0.35, -0.15, 0.1), 1.0)
-    q1 = ik_table.solve()
+    q1 = ik_table.step()
     speed = np.abs(q1 - q0) / (ik_table.dt * ik_table.iterations)
     assert np.all(speed <= np.array([2.175] * 4 + [2.61] * 3) + 1e-6)
     assert np.linalg.norm(ik_table.error()[:3]) > 0.01  # far target: not there in one step

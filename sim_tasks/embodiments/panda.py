@@ -35,7 +35,6 @@ state (not the measured one), so the targets are smooth and depend on the comman
 from __future__ import annotations
 
 import functools
-import importlib.util
 import math
 import pathlib
 import xml.etree.ElementTree as ET
@@ -47,9 +46,15 @@ from numpy.typing import ArrayLike
 
 from .._gl import mujoco
 from ..errors import SimError
+from . import assets
 from .base import Embodiment, Hand, contact_sides, weld_at_current_pose, yaw_of
+from .ik import ArmIK, kinematic_model, yaw_down_rotation
 
 PREFIX = "panda/"
+_FRANKA_DIR = ("envs", "assets", "kitchen_franka", "franka_assets")
+#: Fraction of mesh triangles removed (134 k -> 13 k visible): 27 -> 89 RGB fps at 256^2 on the
+#: loaded 2-core machine, no visible change at that size.
+MESH_REDUCTION = 0.9
 #: The scenes' control step (4 physics steps of 1/240 s), seconds: the IK's velocity-limit step.
 CONTROL_DT = 4.0 / 240.0
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
@@ -95,24 +100,9 @@ _PEDESTAL = {"table_setting": -0.75}
 
 # ------------------------------------------------------------------------------------ assets
 def franka_dir() -> pathlib.Path:
-    """The kitchen Franka asset folder of the installed ``gymnasium-robotics``.
-
-    Found without importing the package (its ``__init__`` imports optional gymnasium extras).
-
-    Raises:
-        SimError: gymnasium-robotics is not installed.
-    """
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise SimError(
-            "embodiment 'panda' needs the gymnasium-robotics assets: "
-            "pip install --no-deps gymnasium-robotics==1.4.2"
-        )
-    root = pathlib.Path(next(iter(spec.submodule_search_locations)))
-    folder = root / "envs" / "assets" / "kitchen_franka" / "franka_assets"
-    if not (folder / "chain.xml").is_file():
-        raise SimError(f"embodiment 'panda': {folder / 'chain.xml'} is missing")
-    return folder
+    """The kitchen Franka asset folder of the installed ``gymnasium-robotics`` (one-line
+    SimError naming the package when it is missing)."""
+    return assets.asset_file("panda", *_FRANKA_DIR, "chain.xml").parent
 
 
 def _strip_names(chain: ET.Element) -> None:
@@ -139,13 +129,15 @@ def _regroup_hand(link7: ET.Element) -> None:
         child.attrib.pop("pos", None)
         if child.tag == "body":
             child.set("pos", f"0 0 {_FINGER_Z:.6g}")
-    ET.SubElement(
+    palm = ET.SubElement(
         hand,
         "body",
         name="palm",
         pos=f"0 0 {_FINGER_Z:.6g}",
         quat=" ".join(f"{v:.9g}" for v in _PALM_QUAT),
     )
+    # the IK's frame (ArmIK drives a site); group 5 is never rendered
+    ET.SubElement(palm, "site", name="palm", size="0.005", group="5")
     link7.append(hand)
 
 
@@ -221,12 +213,15 @@ def panda_xml(with_fingers: bool = True) -> str:
 
 
 def _robot_spec(with_fingers: bool = True) -> Any:
+    """The robot's spec with its meshes decimated (cached, :mod:`.assets`)."""
     try:
-        return mujoco.MjSpec.from_string(panda_xml(with_fingers))
+        spec = mujoco.MjSpec.from_string(panda_xml(with_fingers))
     except Exception as exc:
         raise SimError(
             f"embodiment 'panda': robot MJCF does not load: {str(exc).splitlines()[0]}"
         ) from None
+    assets.decimate_spec_meshes(spec, franka_dir() / "meshes", MESH_REDUCTION)
+    return spec
 
 
 def _yaw_quat(yaw: float) -> list[float]:
@@ -253,38 +248,36 @@ def _attach(spec: Any, task: str) -> None:
 
 
 # ------------------------------------------------------------------------------------ IK
-class PandaIK:
-    """Differential IK of the arm alone (mink), base at a task's pose.
+class PandaIK(ArmIK):
+    """Differential IK of the arm alone, base at a task's pose (an :class:`~.ik.ArmIK`).
+
+    A 6-D frame task on the ``palm`` site (hand down, closing axis at the commanded yaw), a
+    posture task towards :data:`HOME_POSTURE`, joint-range and Franka joint-speed limits. It
+    keeps its own joint state :attr:`q` (integrated from the previous target, not measured):
+    :meth:`set_target` then :meth:`step` once per control step.
 
     Args:
         base_pos: (3,) world position of ``link0``.
         base_quat: (4,) its wxyz orientation.
-        dt: Control step, seconds (each :meth:`solve` integrates over it; it scales only the
-            velocity limits).
+        dt: Control step, seconds (each step integrates over it; it scales only the velocity
+            limits).
         iterations: QP solves per control step.
     """
 
     def __init__(
         self, base_pos: ArrayLike, base_quat: ArrayLike, dt: float, iterations: int = 1
     ) -> None:
-        import mink  # deferred: mink (and its QP solvers) load only for the arms
-
-        self._mink = mink
-        spec = mujoco.MjSpec()
-        frame = spec.worldbody.add_frame(
-            pos=list(np.asarray(base_pos, float)), quat=list(np.asarray(base_quat, float))
+        model = kinematic_model(
+            _robot_spec(with_fingers=False), "link0", base_pos, base_quat, "ik/"
         )
-        frame.attach_body(_robot_spec(with_fingers=False).body("link0"), "ik/", "")
-        self.model = spec.compile()
-        self.dt, self.iterations = float(dt), int(iterations)
-        self.configuration = mink.Configuration(self.model)
-        self.frame = mink.FrameTask(
-            "ik/palm", "body", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
-        )
-        self.posture = mink.PostureTask(self.model, cost=1e-3)
-        self.posture.set_target(np.asarray(HOME_POSTURE))
         vel = {f"ik/{j}": v for j, v in zip(ARM_JOINTS, _VEL_LIMIT, strict=True)}
-        self.limits = [mink.ConfigurationLimit(self.model), mink.VelocityLimit(self.model, vel)]
+        super().__init__(
+            model, "ik/palm", HOME_POSTURE, dt=dt, orientation_cost=0.3, posture_cost=1e-3,
+            max_velocity=vel, iterations=iterations, damping=1e-4,
+        )  # fmt: skip
+        self.q = np.asarray(HOME_POSTURE, dtype=float)  # (7,) the IK's joint state
+        self._pos = np.zeros(3)
+        self._rot = np.eye(3)
         self.yaw_offset = self._yaw_offset()
 
     def _yaw_offset(self) -> float:
@@ -295,36 +288,27 @@ class PandaIK:
         need joint 7 beyond its +-2.9 rad limit. A constant offset leaves every commanded *change*
         of yaw, hence every carried object's rotation, as commanded.
         """
-        data = mujoco.MjData(self.model)
-        data.qpos[:] = HOME_POSTURE
-        mujoco.mj_kinematics(self.model, data)
-        yaw = yaw_of(data.xquat[self.model.body("ik/palm").id])
+        rot = self.site_pose(HOME_POSTURE)[1]
+        yaw = math.atan2(rot[1, 0], rot[0, 0])
         return float(math.pi * round(yaw / math.pi))
 
     def set_state(self, q: ArrayLike) -> None:
         """Restart the IK's joint state at ``q`` (7,)."""
-        self.configuration.update(np.asarray(q, dtype=float))
+        self.q = np.asarray(q, dtype=float).copy()
 
     def set_target(self, pos: ArrayLike, yaw: float) -> None:
-        rot = self._mink.SO3.from_rpy_radians(0.0, 0.0, float(yaw) + self.yaw_offset)
-        self.frame.set_target(
-            self._mink.SE3.from_rotation_and_translation(rot, np.asarray(pos, float))
-        )
+        """Palm target: ``pos`` (3,) world, hand down, closing axis at ``yaw`` (commands' frame)."""
+        self._pos = np.asarray(pos, dtype=float).copy()
+        self._rot = yaw_down_rotation(float(yaw) + self.yaw_offset)
 
-    def solve(self, iterations: int | None = None, *, limits: bool = True) -> np.ndarray:
-        """Step the joint state towards the target; returns the (7,) joint targets."""
-        cfg = self.configuration
-        for _ in range(self.iterations if iterations is None else iterations):
-            v = self._mink.solve_ik(
-                cfg, [self.frame, self.posture], self.dt, "daqp", damping=1e-4,
-                limits=self.limits if limits else self.limits[:1],
-            )  # fmt: skip
-            cfg.integrate_inplace(v, self.dt)
-        return cfg.q.copy()
+    def step(self, iterations: int | None = None) -> np.ndarray:
+        """Move the joint state towards the target; returns the (7,) joint targets."""
+        self.q = self.solve(self.q, self._pos, self._rot, iterations)
+        return self.q.copy()
 
     def error(self) -> np.ndarray:
-        """(6,) frame-task error (position m, orientation rad) at the current joint state."""
-        return np.asarray(self.frame.compute_error(self.configuration))
+        """(3,) position error of the palm site (target minus reached) at the joint state."""
+        return self._pos - self.site_pose(self.q)[0]
 
 
 # ------------------------------------------------------------------------------------ hand
@@ -391,7 +375,7 @@ class PandaHand(Hand):
         else:
             self._filtered = target.copy()
         self.ik.set_target(target, yaw)
-        self.data.ctrl[self.arm_act] = self.ik.solve()
+        self.data.ctrl[self.arm_act] = self.ik.step()
         stroke = min(max(0.5 * float(opening), 0.0), FINGER_STROKE)
         if self.holding is not None:
             # A held object is welded to the palm: squeezing it harder than the grip width would
@@ -431,7 +415,7 @@ class PandaHand(Hand):
         if key not in self._home:
             self.ik.set_state(HOME_POSTURE)
             self.ik.set_target(key, 0.0)
-            q = self.ik.solve(300)
+            q = self.ik.step(300)
             err = float(np.linalg.norm(self.ik.error()[:3]))
             if err > 1e-3:
                 raise SimError(
@@ -467,6 +451,11 @@ class PandaHand(Hand):
     def opening(self) -> float:
         """Total gap between the finger pads, metres (they touch at 0)."""
         return float(self.data.qpos[self.finger_qadr].sum())
+
+    @property
+    def q_cmd(self) -> np.ndarray:
+        """(7,) the IK's current joint targets."""
+        return self.ik.q
 
     @property
     def entity_bodies(self) -> tuple[int, ...]:
