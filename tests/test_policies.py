@@ -108,6 +108,9 @@ def test_object_features_hide_the_hand(demos) -> None:
     assert not np.array_equal(f, frame_features(pos, ep.valid[t], pr, 2.0, SIZE, "objects"))
     with pytest.raises(ConfigError, match="features"):
         frame_features(pos, ep.valid[t], pr, 2.0, SIZE, "pixels")
+    full = frame_features(pos, ep.valid[t], pr, 2.0, SIZE)
+    state = frame_features(pos, ep.valid[t], pr, 2.0, SIZE, "state")
+    np.testing.assert_array_equal(state, full[:-1])  # "state": everything but the clock
     pol = train_policy(demos, _cfg(features="objects"))
     assert len(pol.stats["x_mean"]) == 3 * (C - 1) + 2
 
@@ -132,6 +135,36 @@ def test_temporal_ensembling_weights_the_overlapping_predictions(demos) -> None:
     pol.config.ensemble = -1.0
     with pytest.raises(ConfigError, match="ensemble"):
         pol.config.check()
+
+
+def test_replan_executes_the_chunk_open_loop(demos) -> None:
+    """replan = k: one prediction per k recorded frames, its actions executed in order."""
+    pol = train_policy(demos, _cfg(chunk=4, replan=3))
+    calls: list[int] = []
+
+    def chunk(f: np.ndarray) -> np.ndarray:
+        calls.append(len(calls))
+        return np.full((4, 5), 0.02 * len(calls)) + 0.001 * np.arange(4)[:, None]
+
+    pol.predict_chunk = chunk  # type: ignore[method-assign]
+    env = E.WatchdogEnv(TASK, image_size=SIZE, max_frames=8)
+    obs, info = env.reset(seed=1)
+    pol.reset()
+    goals = []
+    while True:
+        a = pol(obs, info)
+        if info["recorded"]:
+            goals.append(pol._goal.copy())
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    assert len(calls) == 3  # frames 0, 3, 6 (of the 7 acted on)
+    want = [0.02 * (1 + i // 3) + 0.001 * (i % 3) for i in range(len(goals))]
+    np.testing.assert_allclose([g[0] for g in goals], want)
+    with pytest.raises(ConfigError, match="replan"):
+        _cfg(chunk=4, replan=5).check()
+    with pytest.raises(ConfigError, match="ensembling"):
+        _cfg(chunk=4, replan=2, ensemble=0.5).check()
 
 
 # ------------------------------------------------------------------ stress distribution

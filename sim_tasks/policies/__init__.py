@@ -16,10 +16,17 @@ size (W, H), their validity, the proprioception (palm xyz, yaw, opening, holding
 just before it, so frame t's observation is followed by ``actions[t + 1]``), padded with the last
 action, standardised per dimension (absolute world commands).
 
-In the loop (:class:`BCPolicy` as ``policy(obs, info)``) the policy re-plans at every recorded
-frame (receding horizon: the first action of the chunk) and moves the command linearly from the
-last one to it over the frame's control steps; the gripper's grasp rule turns the commanded
-opening into grasps (``sim_tasks.controller.apply_command``).
+In the loop (:class:`BCPolicy` as ``policy(obs, info)``) the policy predicts a chunk at a
+recorded frame and executes its first ``replan`` actions, one per frame, before it predicts the
+next (``replan = 1``: receding horizon, re-planned every frame; ``replan = chunk``: the whole
+chunk open loop, as ACT and Diffusion Policy execute theirs), optionally averaging the
+overlapping predictions (``ensemble``, temporal ensembling, with ``replan = 1``). Between
+frames the command moves linearly from the last one to the frame's action over the frame's
+control steps; the gripper's grasp rule turns the commanded opening into grasps
+(``sim_tasks.controller.apply_command``). Executing chunks matters in closed loop: re-planned
+every frame, a policy that sees its hand's pose mostly predicts "stay near it" for the next
+frame (the copycat shortcut: the next command is nearly the current pose), and freezes; a
+chunk's later actions reach further, so executing them moves on (docs/gym.md, *Measured*).
 
 Training runs on the CPU, deterministically from ``seed`` (a private torch RNG, a fixed batch
 order from numpy's ``default_rng(seed)``; no global seeding). A policy is saved as
@@ -49,7 +56,7 @@ from watchdog.io.dataset import write_split
 from ..outcome import outcome
 
 KINDS = ("mlp", "flow")
-FEATURES = ("full", "objects")
+FEATURES = ("full", "objects", "state")
 SCHEMA = "robot-watchdog/bc-policy"
 FLOW_STEPS = 10  # Euler steps of the flow-matching sampler
 
@@ -80,10 +87,13 @@ def frame_features(
     out), the holding flag and the time: no input tells the policy where its own hand is, so it
     cannot copy it (the "copycat" shortcut of behaviour cloning with proprioception, where the
     next command is mostly the current hand pose and a closed-loop policy freezes in place).
+    ``"state"``: ``full`` without the time: the phase must be read off the scene (where the hand
+    is, what it holds, which objects are placed), not off the expert's clock, which a policy
+    that lags behind the schedule would otherwise follow into closing on nothing.
 
     Shapes:
         tracks (..., C, 2) pixels, valid (..., C), proprio (..., 6), t_s (...,) seconds
-        -> (..., 3C + 7) (full) or (..., 3(C - 1) + 2) (objects)
+        -> (..., 3C + 7) (full), (..., 3(C - 1) + 2) (objects) or (..., 3C + 6) (state)
     """
     if features not in FEATURES:
         raise ConfigError(f"policy features {features!r}: choose one of {', '.join(FEATURES)}")
@@ -94,10 +104,10 @@ def frame_features(
     if features == "objects":
         xy, v, pr = xy[..., :-1, :], v[..., :-1], pr[..., 5:6]
     lead = xy.shape[:-2]
-    return np.concatenate(
-        [xy.reshape(*lead, -1), v.reshape(*lead, -1), pr, np.asarray(t_s, np.float64)[..., None]],
-        axis=-1,
-    )
+    parts = [xy.reshape(*lead, -1), v.reshape(*lead, -1), pr]
+    if features != "state":
+        parts.append(np.broadcast_to(np.asarray(t_s, np.float64)[..., None], (*lead, 1)))
+    return np.concatenate(parts, axis=-1)
 
 
 def _targets(actions: np.ndarray, chunk: int) -> np.ndarray:
@@ -125,6 +135,7 @@ class PolicyConfig:
     n_entities: int = 0
     features: str = "full"
     ensemble: float | None = None
+    replan: int = 1
 
     def check(self) -> None:
         if self.kind not in KINDS:
@@ -142,6 +153,11 @@ class PolicyConfig:
         m = self.ensemble
         if m is not None and not (math.isfinite(m) and m >= 0):
             raise ConfigError(f"policy ensemble must be >= 0 (or None: off), got {m!r}")
+        r = self.replan
+        if isinstance(r, bool) or not isinstance(r, int) or not 1 <= r <= self.chunk:
+            raise ConfigError(f"policy replan must be an integer in [1, chunk], got {r!r}")
+        if r > 1 and m is not None:
+            raise ConfigError("policy: temporal ensembling re-plans every frame (replan 1)")
 
 
 def _net(cfg: PolicyConfig, n_in: int) -> Any:
@@ -181,6 +197,8 @@ class BCPolicy:
         self._k = 0
         self._n = 1
         self._chunks: list[np.ndarray] = []  # the last `chunk` predictions (ensembling)
+        self._plan: np.ndarray | None = None  # the chunk being executed, and its age (frames)
+        self._age = 0
 
     def predict_chunk(self, features: np.ndarray) -> np.ndarray:
         """(chunk, 5) actions from raw (3C + 7,) features."""
@@ -234,7 +252,12 @@ class BCPolicy:
                 self.config.image_size, self.config.features,
             )  # fmt: skip
             self._start = self._prev
-            self._goal = self._next_goal(self.predict_chunk(f))
+            if self._plan is None or self._age + 1 >= self.config.replan:
+                self._plan, self._age = self.predict_chunk(f), 0
+                self._goal = self._next_goal(self._plan)
+            else:  # executing the chunk open loop (ACT / diffusion-policy style)
+                self._age += 1
+                self._goal = self._plan[self._age]
             self._k = 0
             self._n = max(1, round(1.0 / (self.config.fps * info.get("control_dt", 1 / 60))))
         self._k = min(self._k + 1, self._n)

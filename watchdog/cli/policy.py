@@ -5,7 +5,7 @@
     watchdog policy train --task table_setting --data DIR --out P [--kind mlp|flow] [--steps N]
                           [--features full|objects] [--dagger N [--dagger-rollouts 20]]
     watchdog policy eval --policy P [--episodes 20] [--seed 100000] [--json OUT] [--expert]
-                         [--stress] [--ensemble M]
+                         [--stress] [--ensemble M] [--replan K]
     watchdog policy generate --policy P --out DIR [--episodes 20] [--seed 200000] [--stress]
 
 ``train`` fits on ``DIR``'s train split (nominal demonstrations, e.g. ``watchdog generate``) and
@@ -19,7 +19,8 @@ seeds next to it. ``generate`` writes a natural-failure dataset: the rollouts in
 ``DIR/manifest.json`` with the per-mode counts, onsets and digests. ``--stress`` runs every
 episode under the stress distribution (benign variations, object mass and friction:
 :mod:`failure_injectors.stress`); ``--ensemble M`` turns on temporal ensembling of the
-overlapping chunks (weight ``exp(-M j)`` for the chunk predicted ``j`` frames ago).
+overlapping chunks (weight ``exp(-M j)`` for the chunk predicted ``j`` frames ago), ``--replan
+K`` executes K frames of each predicted chunk before predicting the next.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from watchdog.cli._args import Subparsers
 from watchdog.core.errors import UnknownNameError
 from watchdog.core.params import count, positive_int
 
-_FEATURES = ("full", "objects")  # sim_tasks.policies.FEATURES (not imported: MuJoCo)
+_FEATURES = ("full", "objects", "state")  # sim_tasks.policies.FEATURES (not imported: MuJoCo)
 
 
 class _Kinds(Sequence[str]):
@@ -86,6 +87,7 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument("--seed", type=count, default=0)
     t.add_argument("--features", choices=_FEATURES, default="full", help="policy inputs")
     t.add_argument("--ensemble", type=_ensemble, default=None, help="temporal ensembling m")
+    t.add_argument("--replan", type=positive_int, default=1, help="frames per predicted chunk")
     t.add_argument("--dagger", type=count, default=0, help="DAgger iterations after BC")
     t.add_argument("--dagger-rollouts", type=positive_int, default=20, help="per iteration")
     t.add_argument(
@@ -118,6 +120,7 @@ def _rollout_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--ensemble", type=_ensemble, default=None, help="temporal ensembling m (override)"
     )
+    p.add_argument("--replan", type=positive_int, default=None, help="frames per chunk (override)")
 
 
 def _unit(v: str) -> float:
@@ -140,6 +143,9 @@ def _load(ns: argparse.Namespace) -> Any:
     policy = BCPolicy.load(ns.policy)
     if ns.ensemble is not None:
         policy.config.ensemble = ns.ensemble
+    if ns.replan is not None:
+        policy.config.replan = ns.replan
+    policy.config.check()  # one line for a bad combination (replan > chunk, ensemble + replan)
     return policy
 
 
@@ -167,6 +173,7 @@ def _train(ns: argparse.Namespace) -> dict[str, Any]:
     cfg = PolicyConfig(
         ns.task, kind=ns.kind, chunk=ns.chunk, hidden=ns.hidden, layers=ns.layers,
         steps=ns.steps, batch=ns.batch, seed=ns.seed, features=ns.features, ensemble=ns.ensemble,
+        replan=ns.replan,
     )  # fmt: skip
     if ns.dagger:
         policy = train_dagger(
