@@ -52,6 +52,7 @@ ROWS: dict[str, dict[str, Any]] = {
     "window-40": {"window": 40},
     "edge-weight-0": {"score_edge_weight": 0.0},
     "epochs-80": {"epochs": 80},
+    "scene+epochs-80": {"frame": "scene", "epochs": 80},  # the best two rows together
 }
 DEFAULT_ROWS = ("cpu", "edge-weight-0", "window-40", "epochs-80")
 
