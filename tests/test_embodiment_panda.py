@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from sim_tasks._gl import mujoco
 from sim_tasks.conveyor_sorting import ConveyorSorting
 from sim_tasks.embodiments import get_embodiment
-from sim_tasks.embodiments.base import yaw_of
+from sim_tasks.embodiments.base import subtree_bodies, yaw_of
 from sim_tasks.embodiments.panda import (
     BASE_POSES,
     FINGER_STROKE,
@@ -164,3 +164,16 @@ def test_grasp_weld_follows_palm(sorting: ConveyorSorting) -> None:
     assert np.linalg.norm(rel) == pytest.approx(np.linalg.norm(rel0), abs=3e-3)
     assert hand.release() == obj and hand.holding is None
     np.testing.assert_array_equal(sc.model.geom_contype[hand.obj_geoms[obj]], contype0)
+
+
+def test_gripper_mask_is_hand_and_fingers_not_arm(sorting: ConveyorSorting) -> None:
+    """The gripper entity's mask bodies (entity_root_bodies subtrees) are the hand, the fingers
+    and the palm; the arm links are not in it (they render as occluders)."""
+    m = sorting.model
+    (root,) = sorting.gripper.entity_root_bodies
+    names = {m.body(b).name for b in subtree_bodies(m, root)}
+    assert names == {"panda/hand", "panda/leftfinger", "panda/rightfinger", "panda/palm"}
+    visible = [g for g in range(m.ngeom) if m.geom_group[g] < 3]
+    owners = {m.body(int(m.geom_bodyid[g])).name for g in visible}
+    assert {f"panda/link{i}" for i in range(8)} <= owners  # the arm is drawn
+    assert sorting.entity_bodies[-1] == m.body("panda/palm").id

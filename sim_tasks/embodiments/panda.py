@@ -16,7 +16,9 @@ shipped. What this module changes, and why:
   Panda's controller compensates gravity, so the links get ``gravcomp``; the joints get the
   reflected rotor inertia (armature 0.1) and stiffer, critically damped position servos (kp
   4500 / 2000, the gains of MuJoCo Menagerie's Panda), which track a moving target within a few
-  millimetres.
+  millimetres (a few centimetres of lag at the peak speed of a carry, taken back at its end).
+* **Meshes** decimated by 90 % (:data:`MESH_REDUCTION`, cached by :mod:`.assets`): 134 k -> 13 k
+  visible triangles, about 3x the render rate at 256^2 with no visible change at that size.
 * **Finger stroke.** Each finger slides up to 75 mm (the real hand: 40 mm), so the 12 cm plate
   fits between the pads; the one dimension in which this hand is not a Franka Hand (the ALOHA
   module widens its gripper the same way).
@@ -25,11 +27,18 @@ shipped. What this module changes, and why:
   and armature are lowered so a closure takes ~0.2 s instead of ~1 s.
 
 Commands are end-effector targets (:meth:`PandaHand.command`); each control step they become
-joint targets by damped least-squares IK (mink: a 6-D frame task on ``palm`` with the hand
-pointing down and the commanded yaw about world z, a posture task, joint-position and velocity
-limits, solver daqp), solved on a separate arm-only model whose base sits at the same pose, so
-the objects' free joints and the contacts never enter the IK. The IK integrates its own joint
-state (not the measured one), so the targets are smooth and depend on the commands only.
+joint targets by differential IK (:class:`PandaIK`, the shared :class:`~.ik.ArmIK`: a 6-D frame
+task on the ``palm`` site with the hand pointing down and the commanded yaw about world z, a
+posture task, joint-position and velocity limits, one daqp iteration), solved on a kinematic
+copy of the arm whose base sits at the same pose, so the objects' free joints and the contacts
+never enter the IK. The IK integrates its own joint state (not the measured one), so the targets
+are smooth and depend on the commands only.
+
+Grasps are the weld-at-closure rule of every embodiment, with two rules that keep the stiff arm
+stable while it holds a welded object (:meth:`PandaHand.attach`, :meth:`PandaHand.command`): the
+held object leaves the fingers' collision bit, and the palm target is low-pass filtered. The
+scenes' elliptic friction cones are replaced by pyramidal ones (:meth:`Panda.add_to`). The
+numbers are in docs/embodiments.md ("panda").
 """
 
 from __future__ import annotations
