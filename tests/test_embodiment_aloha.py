@@ -19,10 +19,12 @@ from sim_tasks.embodiments.aloha import (
     Aloha,
     AlohaHand,
     ArmIK,
+    _flip,
     best_arm,
     opening_to_finger,
 )
 from sim_tasks.embodiments.base import yaw_of
+from sim_tasks.embodiments.ik import yaw_down_rotation
 from sim_tasks.errors import SimError
 from sim_tasks.plan import PickPlace, Plan
 from sim_tasks.rollout import rollout, scene_rng
@@ -72,7 +74,7 @@ def test_ik_reaches_reachable_targets(
     p0, _ = _fk(ik, ik.home, side)
     q = ik.home.copy()
     for k in range(150):
-        q = ik.solve(q, p0 + min(1.0, (k + 1) / 100) * (target - p0), yaw)
+        q = ik.solve_yaw(q, p0 + min(1.0, (k + 1) / 100) * (target - p0), yaw)
     pos, rot = _fk(ik, q, side)
     assert np.linalg.norm(pos - target) < 1e-3
     assert rot[2, 2] > 0.999  # end-effector z up: gripper pointing down
@@ -85,7 +87,7 @@ def test_ik_step_respects_velocity_limit(iks: dict[str, ArmIK]) -> None:
     """One control step moves no joint faster than the IK's velocity limit, however far the
     target."""
     ik = iks["right"]
-    q = ik.solve(ik.home, (-0.3, -0.2, 0.1), 0.5)
+    q = ik.solve_yaw(ik.home, (-0.3, -0.2, 0.1), 0.5)
     assert np.max(np.abs(q - ik.home)) <= 3.0 / 60 + 1e-6
     assert np.any(np.abs(q - ik.home) > 1e-4)  # it does move
 
@@ -176,3 +178,36 @@ def test_registry_and_unknown_task() -> None:
     assert emb.end_effectors == ("left_gripper", "right_gripper")
     with pytest.raises(SimError, match="aloha"):
         emb.add_to(mujoco.MjSpec(), "no_such_task", ())
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_ik_joints_put_the_gripper_on_target_in_the_scene_model(
+    table: TableSetting, side: str
+) -> None:
+    """Cross-check of the IK's kinematic copy against MuJoCo's forward kinematics of the scene
+    model (arms attached, with meshes and fingers): the same joints put the scene's end-effector
+    body on the target."""
+    table.reset(scene_rng(0))
+    hand = table.gripper
+    arm = hand.arms[side]
+    target = np.array(hand.arms[side].ik.home_pos) + np.array([0.05, -0.12, -0.1])
+    q = arm.ik.converge(arm.ik.home, target, yaw_down_rotation(0.3), tol=1e-5)
+    d = table.data
+    d.qpos[arm.qpos] = q
+    mujoco.mj_kinematics(table.model, d)
+    np.testing.assert_allclose(d.xpos[arm.ee], target, atol=1e-3)
+    assert abs(math.remainder(yaw_of(d.xquat[arm.ee]) - 0.3, 2 * math.pi)) < 1e-2
+
+
+def test_flip_keeps_the_wrist_near_its_natural_angle() -> None:
+    """_flip turns the gripper by pi when the commanded yaw is more than 110 degrees from the
+    natural one over the target (base-to-target direction + pi/2), keeps its choice inside the
+    20 degree hysteresis band, and never decides within 0.2 m of the base."""
+    base = (0.0, 0.0, 0.0, 0.0)
+    far = (0.0, -0.4, 0.1)  # straight ahead at -y: natural yaw = -pi/2 + pi/2 = 0
+    assert _flip(base, far, 0.0, False) is False
+    assert _flip(base, far, math.pi, False) is True  # yaw pi is the same grasp turned back
+    assert _flip(base, far, math.radians(120), False) is True
+    assert _flip(base, far, math.radians(100), False) is False  # inside the band: no change
+    assert _flip(base, far, math.radians(100), True) is True  # ... either way
+    assert _flip(base, (0.05, -0.1, 0.3), math.pi, False) is False  # near the base

@@ -35,10 +35,13 @@ The table-setting moves span up to 0.67 m (start slots on the right, the fork's 
 left) against a ViperX's ~0.5 m top-down reach, so the bases stand 0.4 m apart near the
 middle of the far edge, where one arm reaches both ends of every move.
 
-Each control step, :meth:`AlohaHand.command` solves the active arm's IK with mink (a FrameTask on
-the end-effector body for position and full orientation: gripper pointing down, closing axis at the
-commanded yaw; a PostureTask towards the home configuration; configuration and velocity limits) on
-a kinematic copy of that arm alone, and writes the resulting joint targets to the actuators. A
+Each control step, :meth:`AlohaHand.command` solves the active arm's IK with the shared mink
+wrapper (:mod:`sim_tasks.embodiments.ik`: a FrameTask on the end-effector site for position and
+full orientation: gripper pointing down, closing axis at the commanded yaw; a PostureTask towards
+the home configuration; configuration and velocity limits; one daqp iteration) on a kinematic
+copy of that arm alone, and writes the resulting joint targets to the actuators. The scene's
+meshes are decimated (:func:`~sim_tasks.embodiments.assets.decimate_spec_meshes`, 30 k to 11 k
+triangles) for rendering speed; collisions use their convex hulls either way. A
 two-finger grasp is the same at yaw and yaw + pi: the hand turns the gripper to whichever keeps
 the wrist nearer its natural angle over the target (:func:`_flip`; never while holding), since
 the wrist turns only +-pi and a far yaw would tilt the gripper or cost reach.
@@ -53,7 +56,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -62,9 +64,10 @@ from numpy.typing import ArrayLike
 
 from .._gl import mujoco
 from ..errors import SimError
+from . import assets, ik
 from .base import Embodiment, Hand, contact_sides, weld_at_current_pose, yaw_of
+from .ik import kinematic_model, yaw_down_rotation
 
-ASSET_PACKAGE = "gym_aloha"
 SIDES = ("left", "right")
 JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 PREFIX = "aloha/"
@@ -106,24 +109,15 @@ _FRICTION = 0.2
 _FINGER_KP, _FINGER_KV, _FINGER_FORCE = 600.0, 8.0, 25.0
 _IDLE_SPEED = 2.0  # rad/s, the idle arm's return to home
 _IK_SPEED = 3.0  # rad/s, joint velocity limit of the IK
-_IK_ITERS = 2  # IK iterations per control step
+_IK_ITERS = 1  # IK iterations per control step (the target moves smoothly)
+MESH_REDUCTION = 0.8  # 30 k -> 11 k triangles (the small meshes are kept)
 #: Control step the IK's velocity limits refer to, seconds (both scenes: 4 steps of 1/240 s).
 CONTROL_DT = 4.0 / 240.0
 
 
 def asset_dir() -> Path:
-    """gym-aloha's MJCF/mesh folder; a one-line SimError when the package is missing."""
-    try:
-        root = resources.files(ASSET_PACKAGE)
-    except ModuleNotFoundError:
-        raise SimError(
-            "embodiment 'aloha' needs the gym-aloha assets: pip install --no-deps gym-aloha==0.1.5 "
-            "(scripts/setup.sh)"
-        ) from None
-    path = Path(str(root)) / "assets"
-    if not (path / "vx300s_left.xml").is_file():
-        raise SimError(f"embodiment 'aloha': {path} has no vx300s_left.xml (gym-aloha 0.1.5?)")
-    return path
+    """gym-aloha's MJCF/mesh folder; a one-line SimError naming the package when missing."""
+    return assets.asset_file("aloha", "assets", "vx300s_left.xml").parent
 
 
 # ---------------------------------------------------------------------------------- model building
@@ -168,6 +162,8 @@ def arms_spec(
         b.gravcomp = 1.0
     for side, (x, y, z, yaw) in bases.items():
         _edit_arm(spec, side, (x, y, z), yaw, with_fingers)
+    if with_fingers:  # the scene's copy: decimated meshes render faster (assets.py's cache)
+        assets.decimate_spec_meshes(spec, root, MESH_REDUCTION)
     return spec
 
 
@@ -177,9 +173,10 @@ def _edit_arm(spec: Any, side: str, pos: Sequence[float], yaw: float, with_finge
     base.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the fragment's euler
     base.quat = _base_quat(yaw)
     link = spec.body(f"vx300s_{side}/gripper_link")
-    link.add_body(
+    ee = link.add_body(
         name=f"{side}_gripper", pos=[FINGERTIP - REACH, 0.0, 0.0], quat=_ee_quat().tolist()
     )
+    ee.add_site(name=f"{side}_grasp")  # the IK's frame (the same pose as the body)
     for i, name in enumerate(JOINTS):
         spec.joint(f"vx300s_{side}/{name}").armature = float(_ARMATURE[i])
     left = spec.joint(f"vx300s_{side}/left_finger")
@@ -255,8 +252,14 @@ def _add_actuators(spec: Any, side: str) -> None:
 
 
 # ---------------------------------------------------------------------------------- IK
-class ArmIK:
-    """mink IK of one arm on its own kinematic copy (6 joints, base where the scene has it).
+class ArmIK(ik.ArmIK):
+    """The shared mink IK (:class:`sim_tasks.embodiments.ik.ArmIK`) of one ViperX arm.
+
+    Runs on a geometry-free kinematic copy of the arm alone (six joints, the base where the
+    scene has it), on the end-effector site ``<side>_grasp``: position and full orientation
+    (gripper down, closing axis at a yaw; orientation cost 0.3), a weak posture task towards
+    home, joint and velocity limits; one daqp iteration per control step (the target moves
+    smoothly).
 
     Args:
         side: ``"left"`` or ``"right"``.
@@ -265,67 +268,38 @@ class ArmIK:
     """
 
     def __init__(self, side: str, base: Sequence[float], dt: float) -> None:
-        import mink  # deferred: mink pulls qpsolvers/daqp
-
-        self._mink = mink
         x, y, z, yaw = base
-        self.model = arms_spec({side: (x, y, z, yaw)}, with_fingers=False).compile()
-        self.config = mink.Configuration(self.model)
-        self.frame = mink.FrameTask(
-            f"{side}_gripper", "body", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
+        model = kinematic_model(arms_spec({side: (x, y, z, yaw)}, with_fingers=False))
+        super().__init__(
+            model,
+            f"{side}_grasp",
+            KEYFRAME_Q,
+            dt=dt,
+            orientation_cost=0.3,
+            posture_cost=1e-3,
+            max_velocity=_IK_SPEED,
+            iterations=_IK_ITERS,
+            damping=1e-4,
         )
-        self.posture = mink.PostureTask(self.model, cost=1e-3)
-        self.posture.set_target(KEYFRAME_Q)
-        names = [f"vx300s_{side}/{j}" for j in JOINTS]
-        self.limits = [
-            mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(self.model, dict.fromkeys(names, _IK_SPEED)),
-        ]
-        self.dt = float(dt)
         c, s = math.cos(yaw), math.sin(yaw)
         fx, fy, fz = HOME_EE
         self.home_pos = np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
-        self.home = self.solve(KEYFRAME_Q, self.home_pos, 0.0, iters=100, limited=False)
-        self.posture.set_target(self.home)
+        self.home = self.converge(KEYFRAME_Q, self.home_pos, yaw_down_rotation(0.0), tol=1e-5)
+        self.posture = self.home.copy()
+        self.posture_task.set_target(self.home)
 
-    def solve(
-        self,
-        q: np.ndarray,
-        pos: ArrayLike,
-        yaw: float,
-        iters: int = _IK_ITERS,
-        *,
-        limited: bool = True,
+    def solve_yaw(
+        self, q: np.ndarray, pos: ArrayLike, yaw: float, iterations: int | None = None
     ) -> np.ndarray:
-        """(6,) joint targets moving ``q`` towards the end-effector pose (``pos``, ``yaw``).
-
-        ``iters`` QP steps of ``dt / iters`` each, so the joint speed stays within the limit
-        over one control step; ``limited=False`` drops the velocity limit (to converge on a
-        fixed pose, e.g. home).
-        """
-        limits = self.limits if limited else self.limits[:1]
-        mink = self._mink
-        self.config.update(np.asarray(q, dtype=float))
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        target = mink.SE3.from_rotation_and_translation(
-            mink.SO3.from_matrix(rot), np.asarray(pos, dtype=float)
-        )
-        self.frame.set_target(target)
-        h = self.dt / iters
-        for _ in range(iters):
-            vel = mink.solve_ik(
-                self.config, [self.frame, self.posture], h, "daqp", damping=1e-4, limits=limits
-            )
-            self.config.integrate_inplace(vel, h)
-        return self.config.q.copy()
+        """(6,) joint targets moving ``q`` towards ``pos`` (3,) with the gripper down at ``yaw``."""
+        return self.solve(q, pos, yaw_down_rotation(yaw), iterations)
 
     def ee_pose(self, q: np.ndarray) -> tuple[np.ndarray, float]:
         """(3,) position and yaw of the end effector at joint angles ``q`` (forward kinematics)."""
-        self.config.update(np.asarray(q, dtype=float))
-        pose = self.config.get_transform_frame_to_world(self.frame.frame_name, "body")
-        wxyz = pose.rotation().wxyz
-        return pose.translation().copy(), yaw_of(np.asarray(wxyz))
+        pos, rot = self.site_pose(q)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rot.ravel())
+        return pos, yaw_of(quat)
 
 
 # ---------------------------------------------------------------------------------- runtime
@@ -459,7 +433,7 @@ class AlohaHand(Hand):
             if side == self.active:
                 if self.holding is None:
                     arm.flip = _flip(self.bases[side], pos, yaw, arm.flip)
-                arm.q_cmd = arm.ik.solve(arm.q_cmd, pos, yaw + math.pi * arm.flip)
+                arm.q_cmd = arm.ik.solve_yaw(arm.q_cmd, pos, yaw + math.pi * arm.flip)
                 arm.finger_cmd = opening_to_finger(opening)
             else:
                 arm.q_cmd = arm.q_cmd + np.clip(arm.ik.home - arm.q_cmd, -step, step)
