@@ -115,3 +115,49 @@ def test_stac_refuses_what_it_cannot_score(flow_and_episode) -> None:
         STAC(pol, bandwidth=-1.0).fit(demos)
     with pytest.raises(ConfigError, match="fit"):
         STAC(pol).score(demos[0])
+
+
+def test_natural_vs_injected_script_end_to_end(tmp_path, flow_and_episode) -> None:
+    """The benchmark script on a tiny injected dataset and two natural rollouts of the flow
+    policy: both sets share the negatives, STAC is scored, the correlation is Spearman's."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from scipy.stats import spearmanr
+
+    from failure_injectors.generate import generate_dataset
+    from sim_tasks.policies import generate_natural
+
+    data = tmp_path / "D"
+    with pytest.warns(UserWarning, match="n_calib"):  # alpha 0.5 below needs only 1
+        generate_dataset(
+            "conveyor_sorting", data, seed=2, n_train=2, n_calib=2, n_test_per_mode=1,
+            failures=["drop", "wrong_bin"], benign=["lighting"], image_size=SIZE,
+        )  # fmt: skip
+    pol, _ = flow_and_episode
+    nat = tmp_path / "N"
+    generate_natural(pol, nat, [5, 6])
+    script = Path(__file__).parents[1] / "scripts" / "natural_vs_injected.py"
+    spec = importlib.util.spec_from_file_location("natural_vs_injected", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    pol.save(tmp_path / "P")
+    out = tmp_path / "r.json"
+    argv = ["--data", str(data), "--natural", str(nat), "--policy", str(tmp_path / "P")]
+    argv += ["--detectors", "tpc,tpc-time,soft-dtw", "--alpha", "0.5", "--out", str(out)]
+    assert mod.main(argv) == 0
+    res = json.loads(out.read_text())
+    negatives = 2  # the nominal and the lighting test episodes
+    assert res["sizes"] == {"injected": negatives + 2, "natural": negatives + 2}
+    assert set(res["results"]) == {"tpc", "tpc-time", "soft-dtw", "stac"}
+    for r in res["results"].values():
+        assert set(r) >= {"threshold", "injected", "natural", "fit_seconds"}
+        assert 0.0 <= r["injected"]["aupr"] <= 1.0
+    names = ["tpc", "tpc-time", "soft-dtw"]
+    a = [res["results"][n]["injected"]["aupr"] for n in names]
+    b = [res["results"][n]["natural"]["aupr"] for n in names]
+    if np.isfinite(res["spearman"]["aupr"]["rho"]):
+        assert res["spearman"]["aupr"]["rho"] == pytest.approx(spearmanr(a, b).statistic)
+    assert mod.main(["--data", str(tmp_path / "nope"), "--natural", str(nat)]) == 1
