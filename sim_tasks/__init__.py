@@ -13,6 +13,10 @@ Typical use::
 Scenes (:data:`SCENES`): ``table_setting`` (plate, fork, knife, glass, gripper; 15 fps, ~20-30 s)
 and ``conveyor_sorting`` (plastic, can, gripper; 30 fps, ~9-14 s).
 
+Robots (:data:`EMBODIMENTS`, :mod:`sim_tasks.embodiments`): ``make_scene(name, embodiment="so101")``
+or ``rollout(scene, seed, embodiment=...)``; ``"gripper"`` (the floating mocap gripper) is the
+default, ``available_embodiments()`` lists the robots whose asset packages are installed.
+
 Hooks for failure injectors and benign variations (no scene edits needed):
 
 * plan edits -- ``rollout(..., plan_hook=fn)``; ``fn(plan, scene)`` edits the

@@ -4,6 +4,8 @@ reset, driven by IK and checked against the same contract (a dm_control-style su
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,10 +15,12 @@ from hypothesis import strategies as st
 import failure_injectors as fi
 import sim_tasks
 from sim_tasks import SimError, make_scene, rollout
+from sim_tasks._gl import mujoco
 from sim_tasks.controller import apply_command
 from sim_tasks.embodiments import EMBODIMENTS, assets, available_embodiments, get_embodiment
 from sim_tasks.embodiments.base import Hand, yaw_of
 from sim_tasks.embodiments.ik import ArmIK, yaw_down_rotation
+from sim_tasks.envs import WatchdogEnv
 from sim_tasks.rollout import geom_entities
 from watchdog import cli
 
@@ -70,8 +74,6 @@ def test_unknown_embodiment_is_one_line(call, tmp_path, capsys) -> None:
         elif call == "scene":
             make_scene("conveyor_sorting", embodiment="ur5")
         else:
-            from sim_tasks.envs import WatchdogEnv
-
             WatchdogEnv("conveyor_sorting", embodiment="ur5")
     msg = str(exc.value)
     assert "ur5" in msg and "\n" not in msg
@@ -171,7 +173,6 @@ def test_ik_joint_targets_put_the_site_on_target_in_the_scene_model(scenes, emb,
     q = ik.converge(hand.q_cmd, target, yaw_down_rotation(0.2))
     d = scene.data
     d.qpos[hand.qadr[: len(q)]] = q[: len(hand.qadr)]
-    mujoco = sim_tasks.scene.mujoco
     mujoco.mj_kinematics(scene.model, d)
     np.testing.assert_allclose(hand.position, target, atol=2e-3)
 
@@ -231,9 +232,6 @@ def test_stl_round_trip(data) -> None:
     pts, n = data
     verts = np.asarray(pts, dtype=np.float64)
     faces = np.arange(3 * n).reshape(n, 3)
-    import tempfile
-    from pathlib import Path
-
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "m.stl"
         p.write_bytes(assets.stl_bytes(verts, faces))
@@ -260,11 +258,9 @@ def test_decimated_mesh_is_cached_and_smaller(tmp_path, monkeypatch) -> None:
 
 
 def test_yaw_down_rotation_matches_yaw_of() -> None:
-    import sim_tasks.scene as sc
-
     for yaw in np.linspace(-3, 3, 7):
         R = yaw_down_rotation(float(yaw))
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         q = np.zeros(4)
-        sc.mujoco.mju_mat2Quat(q, R.reshape(-1))
+        mujoco.mju_mat2Quat(q, R.reshape(-1))
         assert abs(yaw_of(q) - yaw) < 1e-9

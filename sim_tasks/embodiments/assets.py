@@ -17,7 +17,8 @@ naming the robot and the install command.
 
 Meshes: the SO-101's STL files hold 323 k triangles and render at 21 fps at 256^2, far from the
 100 fps of issue 18. :func:`decimate_spec_meshes` replaces every mesh file of a spec by a
-decimated copy (``fast-simplification``, quadric edge collapse) kept under the user cache dir
+decimated copy (``fast-simplification``'s quadric edge collapse, then vertex clustering where
+it stalls) kept under the user cache dir
 (``$WATCHDOG_CACHE_DIR``, else ``$XDG_CACHE_HOME/robot-watchdog``, else
 ``~/.cache/robot-watchdog``), keyed by the source file's sha256 and the reduction, and written
 atomically, so concurrent workers and interrupted runs never see a partial file. Collision
@@ -114,20 +115,45 @@ def stl_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
     return header + np.uint32(len(faces)).tobytes() + rec.tobytes()
 
 
-def decimated_stl(src: Path, reduction: float, min_faces: int = 200) -> Path:
-    """A cached copy of STL ``src`` with about ``reduction`` of its triangles removed.
+def cluster_vertices(
+    verts: np.ndarray, faces: np.ndarray, cell: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering: merge the vertices in each ``cell``-sized voxel into their mean and
+    drop the triangles that collapse (or repeat). Shapes: verts (V, 3), faces (F, 3)."""
+    key = np.floor(verts / cell).astype(np.int64)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    n = int(inv.max()) + 1
+    out = np.zeros((n, 3))
+    np.add.at(out, inv, verts)
+    out /= np.bincount(inv, minlength=n)[:, None]
+    f = inv[faces]  # (F, 3)
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    f = f[keep]
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return out, f[np.sort(first)]
 
-    Meshes with at most ``min_faces`` triangles are returned as they are.
+
+def decimated_stl(src: Path, reduction: float, cell: float = 0.0, min_faces: int = 200) -> Path:
+    """A cached copy of STL ``src``, simplified in two passes.
+
+    First quadric edge collapse (``fast-simplification``) removes about ``reduction`` of the
+    triangles; it stalls on CAD meshes with many small disconnected parts (the SO-101's stop at
+    ~30 %), so then, with ``cell`` > 0, vertex clustering on a ``cell``-metre grid
+    (:func:`cluster_vertices`). Meshes with at most ``min_faces`` triangles are returned as
+    they are.
     """
-    if not 0.0 <= reduction < 1.0:
-        raise SimError(f"mesh reduction must be in [0, 1), got {reduction!r}")
+    if not 0.0 <= reduction < 1.0 or cell < 0:
+        raise SimError(
+            f"mesh decimation: reduction must be in [0, 1) and cell >= 0, got {reduction!r}, {cell!r}"
+        )
     data = src.read_bytes()
     key = hashlib.sha256(data).hexdigest()[:20]
-    out = cache_dir() / "meshes" / f"{src.stem}-{key}-r{reduction:.3f}.stl"
+    out = cache_dir() / "meshes" / f"{src.stem}-{key}-r{reduction:.3f}-c{cell * 1000:.2f}mm.stl"
     if out.is_file():
         return out
     verts, faces = read_stl(src)
-    if len(faces) <= min_faces or reduction == 0.0:
+    if len(faces) <= min_faces or (reduction == 0.0 and cell == 0.0):
         return src
     try:  # deferred: only a cache miss needs the simplifier
         import fast_simplification
@@ -135,19 +161,26 @@ def decimated_stl(src: Path, reduction: float, min_faces: int = 200) -> Path:
         raise SimError(
             "decimating robot meshes needs fast-simplification: pip install fast-simplification"
         ) from None
-    target = min(reduction, 1.0 - min_faces / len(faces))
-    v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=target)
-    atomic_write_bytes(out, stl_bytes(np.asarray(v2, float), np.asarray(f2, np.int64)))
+    if reduction > 0.0:
+        target = min(reduction, 1.0 - min_faces / len(faces))
+        v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=target)
+        verts, faces = np.asarray(v2, float), np.asarray(f2, np.int64)
+    if cell > 0.0:
+        v3, f3 = cluster_vertices(verts, faces, cell)
+        if len(f3) >= min_faces:  # a tiny part keeps its shape
+            verts, faces = v3, f3
+    atomic_write_bytes(out, stl_bytes(verts, faces))
     return out
 
 
-def decimate_spec_meshes(spec: Any, meshdir: Path, reduction: float) -> int:
+def decimate_spec_meshes(spec: Any, meshdir: Path, reduction: float, cell: float = 0.0) -> int:
     """Point every STL mesh of ``spec`` at its decimated cached copy (absolute paths).
 
     Args:
         spec: A :class:`mujoco.MjSpec` (the robot's, before it is attached).
         meshdir: Directory the spec's relative mesh files are in.
-        reduction: Fraction of triangles to remove.
+        reduction: Fraction of triangles the quadric pass removes.
+        cell: Vertex-clustering grid, metres (0: none).
 
     Returns:
         The number of meshes replaced.
@@ -158,6 +191,6 @@ def decimate_spec_meshes(spec: Any, meshdir: Path, reduction: float) -> int:
         if f.suffix.lower() != ".stl":
             continue
         src = f if f.is_absolute() else meshdir / f
-        mesh.file = str(decimated_stl(src, reduction))
+        mesh.file = str(decimated_stl(src, reduction, cell))
         n += 1
     return n

@@ -59,7 +59,8 @@ PREFIX = "so101/"
 ARM_XML = ("assets", "so101_new_calib.xml")
 JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 ARM_JOINTS = JOINTS[:5]
-MESH_REDUCTION = 0.93  # 323 k -> ~23 k triangles: >= 100 fps at 256^2 (scripts/bench_sim.py)
+MESH_REDUCTION = 0.7  # quadric pass (it stalls near 0.7 on these CAD meshes), then
+MESH_CELL = 0.002  # vertex clustering on a 2 mm grid (unscaled): 323 k -> 23 k triangles
 # grasp point in the gripper body frame: between the pads, at their height (the pads sit at
 # z = -0.097; the moving one swings up as the jaw opens, the fixed one stays)
 GRASP_POINT = (0.0235, -0.0002, -0.095)
@@ -74,7 +75,7 @@ PAD_HALF = (0.00525, 0.0045)  # half thickness of the fixed and moving pads alon
 POSTURE = (0.0, -0.5, 0.6, 1.47, 0.0, 0.0)
 MAX_VELOCITY = 4.0  # rad/s, about the STS3215's no-load speed
 KP = 150.0  # position gain of the arm servos (N m / rad); the file's 17.8 is tuned for hardware
-IK_ITERATIONS = 2
+IK_ITERATIONS = 1
 ORIENTATION_COST = (0.5, 0.5, 0.2)  # tool axis (x, y: pointing down) over yaw (z)
 POSTURE_COST = 1e-3
 
@@ -115,7 +116,7 @@ def arm_spec(scale: float = 1.0) -> Any:
     xml = assets.asset_file("so101", *ARM_XML)
     arm = mujoco.MjSpec.from_file(str(xml))
     meshdir = xml.parent / arm.meshdir
-    assets.decimate_spec_meshes(arm, meshdir, MESH_REDUCTION)
+    assets.decimate_spec_meshes(arm, meshdir, MESH_REDUCTION, MESH_CELL)
     arm.meshdir = str(meshdir)
     for name in ("fixed_jaw_pad", "moving_jaw_pad"):
         pad = arm.geom(name)
@@ -339,7 +340,7 @@ class SO101(Embodiment):
         spec.worldbody.add_geom(
             name="so101_pedestal",
             type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[0.045 * s.scale, 0.04 * s.scale, bz / 2],
+            size=[0.03 * s.scale, 0.03 * s.scale, bz / 2],
             pos=[bx, by, bz / 2],
             rgba=[0.25, 0.25, 0.28, 1],
         )

@@ -15,8 +15,9 @@ Spaces (C entities, objects first, the gripper last; (H, W) the camera image)::
                before its first): exactly what ``rollout(on_record=...)`` sees
       valid    MultiBinary(C)          entity observed in that frame (projects inside the image,
                or its mask has >= 4 pixels with ``perception="mask"``)
-      proprio  Box(-inf, inf, (6,))    palm x, y, z (m), palm yaw (rad), finger opening (m),
-               holding flag (the Episode's ``proprio``)
+      proprio  Box(-inf, inf, (P,))    the robot's own state, the Episode's ``proprio``: for the
+               mocap gripper (P = 6) palm x, y, z (m), palm yaw (rad), finger opening (m),
+               holding flag; for an arm its joint positions (``embodiment=``)
       image    Box(0, 255, (H, W, 3), uint8)   with ``images=True``: the last frame's RGB
     action   Box((5,), float64)        mocap target x, y, z (m, world), mocap yaw (rad), total
              finger opening command (m): the Episode's ``actions``. A command opening below
