@@ -143,13 +143,12 @@ def test_registry_and_unknown_task() -> None:
 
 
 def test_grasp_weld_follows_palm(sorting: ConveyorSorting) -> None:
-    """attach() welds at the current relative pose; the object keeps it while the arm moves,
-    and release() restores the object's collisions."""
+    """attach() welds at the current relative pose; the object keeps it while the arm moves
+    and turns; release() lets go."""
     sc = sorting
     sc.reset(np.random.default_rng(1))
     hand = sc.gripper
     obj = "can"
-    contype0 = sc.model.geom_contype[hand.obj_geoms[obj]].copy()
     sc.set_free_pose(obj, hand.position - np.array([0.0, 0.0, 0.06]), 0.0)
     mujoco.mj_forward(sc.model, sc.data)
     rel0 = sc.body_pos(obj) - hand.position
@@ -163,7 +162,7 @@ def test_grasp_weld_follows_palm(sorting: ConveyorSorting) -> None:
     rel = sc.body_pos(obj) - hand.position
     assert np.linalg.norm(rel) == pytest.approx(np.linalg.norm(rel0), abs=3e-3)
     assert hand.release() == obj and hand.holding is None
-    np.testing.assert_array_equal(sc.model.geom_contype[hand.obj_geoms[obj]], contype0)
+    assert not sc.data.eq_active[hand.weld[obj]]
 
 
 def test_gripper_mask_is_hand_and_fingers_not_arm(sorting: ConveyorSorting) -> None:

@@ -34,10 +34,10 @@ copy of the arm whose base sits at the same pose, so the objects' free joints an
 never enter the IK. The IK integrates its own joint state (not the measured one), so the targets
 are smooth and depend on the commands only.
 
-Grasps are the weld-at-closure rule of every embodiment, with two rules that keep the stiff arm
-stable while it holds a welded object (:meth:`PandaHand.attach`, :meth:`PandaHand.command`): the
-held object leaves the fingers' collision bit, and the palm target is low-pass filtered. The
-scenes' elliptic friction cones are replaced by pyramidal ones (:meth:`Panda.add_to`). The
+Grasps are the weld-at-closure rule of every embodiment; while an object is held the fingers
+keep their grasp width and the palm target is low-pass filtered (:meth:`PandaHand.command`), and
+the scenes' elliptic friction cones are replaced by pyramidal ones (:meth:`Panda.add_to`): both
+keep the stiff arm stable with a welded object. The
 numbers are in docs/embodiments.md ("panda").
 """
 
@@ -71,15 +71,6 @@ ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 #: that the 12 cm plate fits between the pads (module docstring).
 FINGER_STROKE = 0.075
 _HOLD_FILTER_S = 0.1  # time constant of the palm-target filter while holding, seconds
-_SQUEEZE = 0.0  # finger slide past the grasp width while holding, metres
-# Collision bits. Finger geoms have contype _FINGER_CONTYPE and conaffinity 1, so they touch
-# every ordinary geom (contype 1) but not a geom whose contype is _HELD_CONTYPE: a welded object
-# gets that contype while held (it still touches the table, the other objects and the arm links
-# through their conaffinity 1). Without it the fingers' contacts on an object welded to the palm
-# close a stiff loop through the weld and the arm's servos, which went unstable (the arm flew
-# 15 cm off within 0.2 s of a grasp); with the weld the fingers hold the object rigidly anyway.
-_FINGER_CONTYPE = 4
-_HELD_CONTYPE = 2
 #: Palm point (finger bases) to the fingertips' bottom, metres (collision capsules, when closed).
 PANDA_REACH = 0.0945
 # Hand frame: link7 z offset and the -45 deg turn of the file's housing and fingers.
@@ -89,7 +80,8 @@ _FINGER_Z = 0.1654 - 0.107  # finger bodies in the hand frame
 # palm frame in the hand frame: x = the fingers' slide axis (hand y), z = -hand z (up when the
 # hand points down); a half turn about (1, 1, 0) / sqrt(2).
 _PALM_QUAT = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)
-# Menagerie Panda gains: (kp, armature) per arm joint; kv comes from dampratio = 1.
+# Menagerie Panda stiffnesses per arm joint (N m/rad) and the Franka's torque limits (N m); the
+# servos' damping comes from dampratio = 1.
 _KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
 _FORCE = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 _ARMATURE = 0.1
@@ -155,12 +147,6 @@ def _tune(chain: ET.Element) -> None:
     for b in chain.iter("body"):
         if b.get("name") != "link0":
             b.set("gravcomp", "1")
-    for b in chain.iter("body"):
-        if b.get("name", "").endswith("finger"):
-            for g in b.iter("geom"):
-                if g.get("class") != "panda_viz":
-                    g.set("contype", str(_FINGER_CONTYPE))
-                    g.set("conaffinity", "1")
     for j in chain.iter("joint"):
         if j.get("name", "").startswith("finger"):
             j.set("range", f"0 {FINGER_STROKE:g}")
@@ -356,10 +342,6 @@ class PandaHand(Hand):
         )
         self.obj_body = {o: model.body(o).id for o in self.objects}
         self.weld = {o: model.equality(f"grasp_{o}").id for o in self.objects}
-        self.obj_geoms = {
-            o: np.flatnonzero(model.geom_bodyid == b) for o, b in self.obj_body.items()
-        }
-        self._contype0 = {o: model.geom_contype[g].copy() for o, g in self.obj_geoms.items()}
         self._home: dict[tuple[float, ...], np.ndarray] = {}
         self._grip = 0.0  # finger slide at the grasp, metres
         self._filtered = np.zeros(3)  # (3,) filtered palm target while holding
@@ -388,9 +370,9 @@ class PandaHand(Hand):
         stroke = min(max(0.5 * float(opening), 0.0), FINGER_STROKE)
         if self.holding is not None:
             # A held object is welded to the palm: squeezing it harder than the grip width would
-            # only fight the weld (the arm jerks), so the fingers stop _SQUEEZE past the contact,
-            # like the real hand's grasp at a set width and force.
-            stroke = max(stroke, self._grip - _SQUEEZE)
+            # only fight the weld, so the fingers hold the width they had at the grasp, like the
+            # real hand's grasp at a set width.
+            stroke = max(stroke, self._grip)
         self.data.ctrl[self.finger_act] = stroke
 
     def touching(self, obj: str) -> tuple[bool, bool]:
@@ -401,21 +383,17 @@ class PandaHand(Hand):
         weld_at_current_pose(self.model, self.data, self.weld[obj], self.palm, self.obj_body[obj])
         self.holding = obj
         self._grip = float(self.data.qpos[self.finger_qadr[0]])
-        # The welded object leaves the fingers' collision bit (see _HELD_CONTYPE).
-        self.model.geom_contype[self.obj_geoms[obj]] = _HELD_CONTYPE
 
     def release(self) -> str | None:
         obj = self.holding
         if obj is not None:
             self.data.eq_active[self.weld[obj]] = 0
-            self.model.geom_contype[self.obj_geoms[obj]] = self._contype0[obj]
             self.holding = None
         return obj
 
     def reset(self) -> None:
-        for obj, eq in self.weld.items():
+        for eq in self.weld.values():
             self.data.eq_active[eq] = 0
-            self.model.geom_contype[self.obj_geoms[obj]] = self._contype0[obj]
         self.holding = None
 
     def home_configuration(self, pos: Sequence[float]) -> np.ndarray:
