@@ -354,7 +354,7 @@ class PandaHand(Hand):
     # ----------------------------------------------------------------- commands
     def command(self, pos: ArrayLike, yaw: float, opening: float) -> None:
         """IK towards the palm target (``pos`` world, ``yaw`` about world z, hand down); finger
-        actuator to half the total ``opening`` (clipped to the hand's 80 mm)."""
+        actuator to half the total ``opening`` (clipped to the 150 mm stroke)."""
         target = np.asarray(pos, dtype=float)
         if self.holding is not None:
             # The controller's grasp goal follows the object, which is welded to the palm: a
