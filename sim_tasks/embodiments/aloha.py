@@ -196,6 +196,14 @@ def _edit_arm(spec: Any, side: str, pos: Sequence[float], yaw: float, with_finge
         j.armature = 0.01
 
 
+def home_position(base: Sequence[float]) -> np.ndarray:
+    """(3,) world position of an arm's home end-effector point (:data:`HOME_EE` in its frame)."""
+    x, y, z, yaw = base
+    c, s = math.cos(yaw), math.sin(yaw)
+    fx, fy, fz = HOME_EE
+    return np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
+
+
 def _base_quat(yaw: float) -> list[float]:
     return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
@@ -281,9 +289,7 @@ class ArmIK(ik.ArmIK):
             iterations=_IK_ITERS,
             damping=1e-4,
         )
-        c, s = math.cos(yaw), math.sin(yaw)
-        fx, fy, fz = HOME_EE
-        self.home_pos = np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
+        self.home_pos = home_position(base)
         self.home = self.converge(KEYFRAME_Q, self.home_pos, yaw_down_rotation(0.0), tol=1e-5)
         self.posture = self.home.copy()
         self.posture_task.set_target(self.home)
@@ -545,6 +551,13 @@ class Aloha(Embodiment):
     def bind(self, model: Any, data: Any, objects: Sequence[str]) -> AlohaHand:
         return AlohaHand(model, data, objects)
 
+    def home(self, task: str, default: Sequence[float]) -> tuple[float, float, float]:
+        """Between the two arms' homes (raised over the far edge): where the plan ends."""
+        self.check_task(task)
+        mid = 0.5 * (home_position(BASES[task]["left"]) + home_position(BASES[task]["right"]))
+        x, y, z = (float(v) for v in mid)
+        return (x, y, z)
+
     def assign_arms(self, plan: Any, scene: Any) -> Any:
         """Give each task without an arm the arm that reaches its object and target best, and
         end the plan between the two arms' own homes (raised over the far edge) instead of the
@@ -557,8 +570,7 @@ class Aloha(Embodiment):
                 start = np.asarray(scene.body_pos(task.obj), dtype=float)
                 arm = best_arm(hand.bases, start, np.asarray(task.target, dtype=float))
                 plan.tasks[i] = dataclasses.replace(task, arm=f"{arm}_gripper")
-        mid = 0.5 * (hand.arms["left"].ik.home_pos + hand.arms["right"].ik.home_pos)
-        plan.home = tuple(float(v) for v in mid)
+        plan.home = self.home(scene.name, plan.home)
         return plan
 
 
