@@ -69,10 +69,10 @@ FIXED_FACE_X = -0.0015  # x of the fixed pad's inner face in the gripper frame (
 # The jaw is asymmetric (only one finger moves), so the object's centre is put where the closing
 # moving jaw presses it against the fixed one without pushing it along (a pushed bottle swings
 # into its neighbour on the belt): half the approach opening minus this from the fixed face.
-CENTRE_MARGIN = 0.011
+CENTRE_MARGIN = 0.0125
 PAD_HALF = (0.00525, 0.0045)  # half thickness of the fixed and moving pads along the closing axis
 # home posture of the IK (rad): arm raised over its base, tool down, yaw 0
-POSTURE = (0.0, -0.5, 0.6, 1.47, 0.0, 0.0)
+POSTURE = (0.0, 0.9, 0.5, 0.17, 0.0, 0.0)
 MAX_VELOCITY = 4.0  # rad/s, about the STS3215's no-load speed
 KP = 150.0  # position gain of the arm servos (N m / rad); the file's 17.8 is tuned for hardware
 IK_ITERATIONS = 1
@@ -219,7 +219,10 @@ class SO101Hand(Hand):
         want = roll + _wrap(yaw + self._flip - tool)
         if not ROLL_LIMITS[0] <= want <= ROLL_LIMITS[1]:
             self._flip = math.pi - self._flip
-        return yaw + self._flip
+        # turn towards it at the wrist's speed: a half-turn asked at once would be a pi error
+        # the QP also spends the other joints on (the pan swings off the position target)
+        step = 0.8 * MAX_VELOCITY * self.control_dt
+        return tool + min(max(_wrap(yaw + self._flip - tool), -step), step)
 
     def command(self, pos: ArrayLike, yaw: float, opening: float) -> None:
         """IK to the grasp-point target (tool down, ``yaw``) and the jaw to ``opening``.
