@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import failure_injectors as fi
 from sim_tasks._gl import mujoco
 from sim_tasks.embodiments import get_embodiment
 from sim_tasks.embodiments.aloha import (
@@ -211,3 +212,13 @@ def test_flip_keeps_the_wrist_near_its_natural_angle() -> None:
     assert _flip(base, far, math.radians(100), False) is False  # inside the band: no change
     assert _flip(base, far, math.radians(100), True) is True  # ... either way
     assert _flip(base, (0.05, -0.1, 0.3), math.pi, False) is False  # near the base
+
+
+def test_drop_failure_is_exact_on_aloha() -> None:
+    """A drop (the controller lets go mid-carry, through the holding arm's weld) on ALOHA passes
+    make_episode's checks: identical to the nominal twin before the onset, the task check
+    failing after, the label starting at the onset."""
+    ep = fi.make_episode("table_setting", 0, failure="drop", embodiment="aloha")
+    assert ep.failure == "drop" and ep.onset_step is not None
+    assert ep.labels[: ep.onset_step].sum() == 0 and ep.labels[ep.onset_step :].all()
+    assert not ep.meta["success"]

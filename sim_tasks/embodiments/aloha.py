@@ -506,6 +506,11 @@ class AlohaHand(Hand):
         return 2.0 * q - FINGER_OFFSET
 
     @property
+    def iks(self) -> tuple[ArmIK, ...]:
+        """Both arms' IK (left, right), e.g. to time ``solve`` in a benchmark."""
+        return tuple(self.arms[s].ik for s in SIDES)
+
+    @property
     def entity_bodies(self) -> tuple[int, ...]:
         return tuple(self.arms[s].ee for s in SIDES)
 
