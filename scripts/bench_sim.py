@@ -187,21 +187,26 @@ def bench_arm(name: str, scene: sim_tasks.Scene, size: int, frames: int, seeds: 
         f"\n== {name} on {scene.embodiment.name}: {ntri} mesh triangles; render {size}²: "
         f"RGB {1 / rgb_s:6.1f} fps, RGB + segmentation {frames / rend:6.1f} fps"
     )
-    ik = getattr(scene.gripper, "ik", None)
-    if ik is None or not hasattr(ik, "solve"):
+    hand = scene.gripper
+    iks = list(getattr(hand, "iks", ()) or [getattr(hand, "ik", None)])  # ALOHA: one per arm
+    iks = [ik for ik in iks if ik is not None and hasattr(ik, "solve")]
+    if not iks:
         print("  (no IK: mocap-driven)")
         return
     spent = [0.0]
-    solve = ik.solve
 
-    def timed(*a: Any, **k: Any) -> Any:
-        t = time.perf_counter()
-        try:
-            return solve(*a, **k)
-        finally:
-            spent[0] += time.perf_counter() - t
+    def timed(solve: Any) -> Any:
+        def run(*a: Any, **k: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return solve(*a, **k)
+            finally:
+                spent[0] += time.perf_counter() - t
 
-    ik.solve = timed
+        return run
+
+    for ik in iks:
+        ik.solve = timed(ik.solve)
     try:
         for render in (False, True):
             spent[0], wall, steps = 0.0, 0.0, 0
@@ -216,7 +221,8 @@ def bench_arm(name: str, scene: sim_tasks.Scene, size: int, frames: int, seeds: 
                 f"{spent[0] / wall:5.1%} of a {kind} control step ({wall / steps * 1e3:5.2f} ms)"
             )
     finally:
-        del ik.solve  # the instance attribute; the class method shows again
+        for ik in iks:
+            del ik.solve  # the instance attribute; the class method shows again
 
 
 # ----------------------------------------------------------------------------- scaling
