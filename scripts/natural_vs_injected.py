@@ -21,7 +21,7 @@ calibrator on the same calibration episodes; it is listed with the others, and l
 correlation (on injected episodes no policy acts, so it measures something else there).
 
     python scripts/natural_vs_injected.py --data D --natural N [N2 ...] [--policy P]
-        [--detectors tpc,tpc-time,...] [--alpha 0.05] [--out results.json]
+        [--detectors tpc,tpc-time,...] [--alpha 0.05] [--train-limit N] [--out results.json]
 """
 
 from __future__ import annotations
@@ -58,12 +58,24 @@ def _row(record: dict[str, Any]) -> dict[str, float]:
         "max_mcc": st["max_mcc"],
         "detection_rate": ep["detection_rate"],
         "false_alarm_rate": ep["false_alarm_rate"],
+        "early_alarm_rate": ep["early_alarm_rate"],  # of the failure episodes: before onset
+        "negative_false_alarm_rate": _negative_far(ep),
         "median_delay_s": ep["median_delay_s"],
         "per_mode": {
             m: {"aupr": b["step"]["aupr"], "detection_rate": b["episode"]["detection_rate"]}
             for m, b in record["per_failure"].items()
         },
     }
+
+
+def _negative_far(ep: dict[str, Any]) -> float:
+    """Alarms on the episodes without failure (nominal and benign), pooled."""
+    n = ep["n_nominal"] + ep["n_benign"]
+    k = (
+        ep["nominal_false_alarm_rate"] * ep["n_nominal"]
+        + ep["benign_false_alarm_rate"] * ep["n_benign"]
+    )
+    return float(k / n) if n else float("nan")
 
 
 def _evaluate(scorer: Any, calib: list[Episode], sets: dict[str, list[Episode]], alpha: float):
@@ -101,6 +113,12 @@ def _stac(policy_dir: Path, train: list[Episode], k: int, seed: int) -> Any:
     return STAC(BCPolicy.load(policy_dir), n_samples=k, seed=seed).fit(train[:10])
 
 
+def _positive_fraction(episodes: Sequence[Episode]) -> float:
+    """The fraction of failure steps: a random score's step AUPR."""
+    y = np.concatenate([np.asarray(ep.labels) for ep in episodes])
+    return float(y.mean())
+
+
 def _spearman(results: dict[str, Any], names: list[str], metric: str) -> dict[str, Any]:
     a = [results[n]["injected"][metric] for n in names]
     b = [results[n]["natural"][metric] for n in names]
@@ -114,13 +132,18 @@ def _spearman(results: dict[str, Any], names: list[str], metric: str) -> dict[st
 
 
 def _table(results: dict[str, Any], which: str) -> str:
-    head = "| detector | step AUPR | step max-MCC | detection rate | false-alarm rate | η |"
-    lines = [head, "|---|---|---|---|---|---|"]
+    head = (
+        "| detector | step AUPR | step max-MCC | detection rate | early alarms | "
+        "false-alarm rate | FAR on negatives | η |"
+    )
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
         row = r[which]
         lines.append(
             f"| {name} | {row['aupr']:.3f} | {row['max_mcc']:.3f} | "
-            f"{row['detection_rate']:.3f} | {row['false_alarm_rate']:.3f} | {r['threshold']:.3g} |"
+            f"{row['detection_rate']:.3f} | {row['early_alarm_rate']:.3f} | "
+            f"{row['false_alarm_rate']:.3f} | {row['negative_false_alarm_rate']:.3f} | "
+            f"{r['threshold']:.3g} |"
         )
     return "\n".join(lines)
 
@@ -134,6 +157,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--stac-samples", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0, help="detector and STAC seed")
+    ap.add_argument(
+        "--train-limit", type=int, default=None,
+        help="fit every detector on the first N train episodes (tpc-time's fit is O(N^2))",
+    )  # fmt: skip
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     try:
@@ -145,10 +172,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(a: argparse.Namespace) -> int:
     train, calib, sets = _sets(a.data, a.natural)
+    if a.train_limit is not None:
+        train = train[: a.train_limit]
     pos = {k: Counter(ep.failure for ep in v if ep.onset_step is not None) for k, v in sets.items()}
     print(f"train {len(train)}, calib {len(calib)}; test sets: "
           + "; ".join(f"{k}: {len(v)} episodes, failures {dict(pos[k])}" for k, v in sets.items()),
           file=sys.stderr)  # fmt: skip
+    chance = {k: _positive_fraction(v) for k, v in sets.items()}
     results: dict[str, Any] = {}
     names = [s for s in a.detectors.split(",") if s]
     for spec in names:
@@ -170,8 +200,9 @@ def _run(a: argparse.Namespace) -> int:
             "fit_seconds": time.perf_counter() - t0
         }
     corr = {m: _spearman(results, names, m) for m in ("aupr", "detection_rate", "max_mcc")}
-    print("## Injected failures\n\n" + _table(results, "injected") + "\n")
-    print("## Natural failures\n\n" + _table(results, "natural") + "\n")
+    for k in sets:
+        print(f"## {k.capitalize()} failures (step AUPR of chance: {chance[k]:.3f})\n")
+        print(_table(results, k) + "\n")
     print("## Rank correlation (Spearman, detectors without STAC)\n")
     for m, c in corr.items():
         print(f"- {m}: rho = {c['rho']:.3f}, p = {c['p']:.3g} (n = {c['n']})")
@@ -183,7 +214,9 @@ def _run(a: argparse.Namespace) -> int:
                 "natural": [str(p) for p in a.natural],
                 "policy": None if a.policy is None else str(a.policy),
                 "alpha": a.alpha,
+                "train_episodes": len(train),
                 "sizes": {k: len(v) for k, v in sets.items()},
+                "positive_step_fraction": chance,
                 "failures": {k: dict(v) for k, v in pos.items()},
                 "results": results,
                 "spearman": corr,
