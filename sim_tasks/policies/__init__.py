@@ -11,7 +11,9 @@ the scripted expert's episodes) and run in the loop of :mod:`sim_tasks.envs`:
 
 Input features of frame ``t`` (:func:`frame_features`): the C entity tracks divided by the image
 size (W, H), their validity, the proprioception (palm xyz, yaw, opening, holding) and the time
-``t / fps`` in seconds; standardised with the training mean and standard deviation. Targets:
+``t / fps`` in seconds (``features="full"``; ``"objects"`` and ``"state"`` leave out the hand or
+the clock, see :func:`frame_features`); standardised with the training mean and standard
+deviation. Targets:
 ``actions[t + 1 : t + 1 + chunk]`` (the Episode's ``actions`` at frame t is the command applied
 just before it, so frame t's observation is followed by ``actions[t + 1]``), padded with the last
 action, standardised per dimension (absolute world commands).
@@ -23,7 +25,9 @@ chunk open loop, as ACT and Diffusion Policy execute theirs), optionally averagi
 overlapping predictions (``ensemble``, temporal ensembling, with ``replan = 1``). Between
 frames the command moves linearly from the last one to the frame's action over the frame's
 control steps; the gripper's grasp rule turns the commanded opening into grasps
-(``sim_tasks.controller.apply_command``). Executing chunks matters in closed loop: re-planned
+(``sim_tasks.controller.apply_command``). DAgger from the scripted expert:
+:mod:`sim_tasks.policies.dagger`; Sentinel's STAC score of the flow policy:
+:mod:`sim_tasks.policies.stac`. Executing chunks matters in closed loop: re-planned
 every frame, a policy that sees its hand's pose mostly predicts "stay near it" for the next
 frame (the copycat shortcut: the next command is nearly the current pose), and freezes; a
 chunk's later actions reach further, so executing them moves on (docs/gym.md, *Measured*).
