@@ -355,6 +355,26 @@ def test_scene_frame_contract_and_shift_invariance(cls, data, tmp_path):
     check_frame_options(cls, train, tests, tmp_path, RTOL, ATOL)
 
 
+def test_cpu_scene_preset_is_cpu_in_the_scene_frame_with_twice_the_epochs(data, tmp_path):
+    """``cpu-scene`` (issue #17, docs/sensitivity.md section 5) differs from ``cpu`` only in the
+    frame and the 80-epoch budget; the other frame twins keep their base preset's epochs; the
+    preset's architecture passes the detector contract (2 epochs to keep it fast)."""
+    cpu, scene = GnnT(preset="cpu").resolved_config(), GnnT(preset="cpu-scene").resolved_config()
+    assert (cpu.frame, cpu.epochs, scene.frame, scene.epochs) == ("image", 40, "scene", 80)
+    assert replace(scene, frame="image", epochs=40) == cpu
+    assert GnnT(preset="cpu-objects").resolved_config().epochs == 40
+    assert GnnT(preset="paper-scene").resolved_config().epochs == 100
+    train, tests = data
+    check_detector(
+        GnnT(preset="cpu-scene", epochs=2, progress=False),
+        train,
+        test_episodes=tests,
+        tmp_dir=tmp_path,
+        rtol=RTOL,
+        atol=ATOL,
+    )
+
+
 # ---------------------------------------------------------------- incremental stream (issue #21)
 def _gappy(ep: Episode) -> Episode:
     """``ep`` with an interior gap of entity 0, a stretch longer than m with no valid entity at

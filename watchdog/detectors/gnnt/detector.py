@@ -20,7 +20,11 @@ heads, AdamW 1e-3 / 1e-4, batch 256, 100 epochs), ``cpu`` and ``tiny`` (unit tes
 keeps m = 20 and L = 15 but uses d_h = 32, GATv2 2 × 4 heads, a 2-layer 2-head Transformer,
 every 2nd window in runs of 32 consecutive windows (the GATv2 runs once per distinct frame),
 at most 12,000 windows per epoch and 40 epochs (early stopping, patience 6): 100 simulated
-table-setting episodes (T ≈ 369, C = 5) trained in 306 s on 2 idle cores.
+table-setting episodes (T ≈ 369, C = 5) trained in 306 s on 2 idle cores. Every preset has
+``-scene`` and ``-objects`` frame twins; ``cpu-scene`` also doubles the budget to 80 epochs
+(not in the paper, issue #17): in the scene frame the 40-epoch model is undertrained, and the
+GnnT ablation (docs/sensitivity.md section 5) chose the pair on tuning seed 7 and confirmed it
+on held-out seed 5151.
 
 Streaming (issue #21) is incremental (:mod:`watchdog.detectors.gnnt.stream`): a frame's GATv2
 encoding is computed once and kept while the frame is in the window, and per step only the
@@ -252,6 +256,11 @@ PRESETS |= {
     for k, v in list(PRESETS.items())
     for frame in ("scene", "objects")
 }
+# Issue #17, docs/sensitivity.md section 5: in the scene frame, 2x the cpu budget (all 80 epochs
+# run; held-out loss still falling at 40) lifted table-setting step AUPR on tuning seed 7 from
+# 0.74 (40 epochs) to 0.81, and held-out seed 5151 confirmed it against ``cpu``. In the image
+# frame 80 epochs added only 0.01, so ``cpu`` keeps 40.
+PRESETS["cpu-scene"] = {**PRESETS["cpu-scene"], "epochs": 80}
 
 
 def _errors_at(
