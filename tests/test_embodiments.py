@@ -33,6 +33,9 @@ PAIRS = [
     if not get_embodiment(e).tasks or t in get_embodiment(e).tasks
 ]
 ARMS = [p for p in PAIRS if p[0] != "gripper"]
+# One-arm robots: the scene-model IK cross-check below drives one ArmIK; ALOHA's two arms have
+# their own per-arm cross-check (tests/test_embodiment_aloha.py).
+SINGLE_ARMS = [p for p in ARMS if len(get_embodiment(p[0]).end_effectors) == 1]
 IDS = [f"{e}-{t}" for e, t in PAIRS]
 # conveyor_sorting seed 0 on the mocap gripper, recorded before the embodiment protocol existed
 # (commit 8b59cfe): the protocol must not change a gripper dataset by one bit
@@ -159,15 +162,16 @@ def test_end_effector_reaches_a_target_and_fingers_close(scenes, emb, task) -> N
     assert hand.opening < opened - 0.03 and hand.holding is None  # closed on nothing
 
 
-@pytest.mark.parametrize(("emb", "task"), ARMS, ids=[f"{e}-{t}" for e, t in ARMS])
+@pytest.mark.parametrize(("emb", "task"), SINGLE_ARMS, ids=[f"{e}-{t}" for e, t in SINGLE_ARMS])
 def test_ik_joint_targets_put_the_site_on_target_in_the_scene_model(scenes, emb, task) -> None:
     """Cross-check of the IK against MuJoCo's own forward kinematics of the *scene* model (not
     the IK's kinematic copy): converged joints put the end-effector site on the target."""
     scene = scenes[(emb, task)]
     hand = scene.gripper
     ik = getattr(hand, "ik", None)
-    if not (isinstance(ik, ArmIK) and hasattr(hand, "qadr") and hasattr(hand, "q_cmd")):
-        pytest.skip(f"{emb} exposes no single ArmIK with its joint addresses")
+    assert isinstance(ik, ArmIK) and hasattr(hand, "qadr") and hasattr(hand, "q_cmd"), (
+        f"{emb} exposes no single ArmIK with its joint addresses"
+    )
     scene.reset(sim_tasks.scene_rng(0))
     target = np.array(hand.position) + np.array([-0.04, 0.03, -0.05])
     q = ik.converge(hand.q_cmd, target, yaw_down_rotation(0.2))
