@@ -76,6 +76,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_tasks import SCENES
 from sim_tasks.embodiments import get_embodiment
 from watchdog.core.episode import NOMINAL, Episode
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
@@ -96,6 +97,7 @@ from .runner import PERCEPTIONS, get_scene, make_episode
 SPLIT_CODES = {"train": 0, "calib": 1, "test": 2}
 EXECUTORS = ("process", "ray")
 ATTEMPTS_PER_SCENE = 5  # injector attempts on one scene seed before the scene is redrawn
+PAPER_EMBODIMENT = "paper"  # --embodiment paper: the task's default_embodiment
 MAX_SCENES = 4  # scene seeds tried per episode before giving up
 CALIB_ALPHA = 0.05
 MANIFEST_SCHEMA = "robot-watchdog/manifest"
@@ -783,8 +785,10 @@ def generate_dataset(
         fps: Recording rate (None: the scene's).
         injector_options: Per-mode injector options, e.g. ``{"misplacement": {"magnitude":
             (0.05, 0.08)}}``.
-        embodiment: The robot (``gripper``, ``so101``, ``panda``, ``aloha``); ``gripper`` until
-            an arm passes 100/100 nominal episodes on the task.
+        embodiment: The robot (``gripper``, ``so101``, ``panda``, ``aloha``), or ``"paper"``
+            for the task's ``default_embodiment`` (the paper's robot: ``so101`` for sorting,
+            ``aloha`` for table setting). ``gripper`` stays the default: it generates 3-5x
+            faster and keeps existing datasets, the demo and the suite baselines unchanged.
 
     Returns:
         Summary dict: ``task``, ``out``, ``seed``, ``splits`` (episodes per split), ``modes``
@@ -878,6 +882,8 @@ def _config(
     if options:
         for name, opts in options.items():
             make_injector(name, task, **opts)  # validate names and options up front
+    if embodiment == PAPER_EMBODIMENT:  # the task's own robot (the paper's pairing, Table 7)
+        embodiment = SCENES[task].default_embodiment
     get_embodiment(embodiment).check_task(task)  # unknown robot, missing assets: one line
     cfg = GenConfig(
         task, int(seed), perception, bool(video), tuple(image_size), fps, options,  # type: ignore[arg-type]

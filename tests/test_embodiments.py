@@ -292,3 +292,20 @@ def test_so101_arm_occludes_the_objects_in_the_masks() -> None:
     ge = geom_entities(scene)
     link = scene.model.body("so101/lower_arm").id
     assert (ge[scene.model.geom_bodyid == link] == -1).all()
+
+
+@pytest.mark.parametrize("task", ["table_setting", "conveyor_sorting"])
+def test_embodiment_paper_resolves_to_the_tasks_robot(task) -> None:
+    """``--embodiment paper`` is the task's ``default_embodiment`` (the paper's pairing),
+    recorded in the dataset config as the real robot name; the gripper stays the default."""
+    from failure_injectors.generate import _config
+
+    kw = dict(
+        task=task, seed=0, n_train=1, n_calib=0, n_test_per_mode=0, workers=1,
+        executor="process", perception=None, video=False, failures=None, benign=None,
+        injector_options=None, image_size=(64, 64), fps=None,
+    )  # fmt: skip
+    want = sim_tasks.SCENES[task].default_embodiment
+    assert want == {"table_setting": "aloha", "conveyor_sorting": "so101"}[task]
+    assert _config(**kw, embodiment="paper")[0].embodiment == want
+    assert _config(**kw)[0].embodiment == "gripper"

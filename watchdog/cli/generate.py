@@ -17,7 +17,8 @@ def add_parser(sub: Subparsers) -> None:
     g.add_argument(
         "--embodiment",
         default="gripper",
-        help="robot: gripper (default, the floating mocap gripper), so101, panda or aloha",
+        help="robot: gripper (default, the floating mocap gripper), so101, panda, aloha, or "
+        "paper (the task's own robot: so101 for conveyor_sorting, aloha for table_setting)",
     )
     g.add_argument("--seed", type=count, default=0)
     g.add_argument("--train", type=count, default=100, help="nominal training episodes")
