@@ -182,6 +182,32 @@ class Hand(abc.ABC):
         return float(self.holding is not None)
 
 
+class OneArmWelds(Hand):
+    """A one-end-effector :class:`Hand` whose grasps are the welds ``weld[obj]``.
+
+    The weld-at-closure rule's release and reset, shared by the gripper, the SO-101 and the
+    Panda (ALOHA keeps one weld table per arm). Subclasses set ``data``, ``weld`` (object name
+    -> weld equality id) and ``holding``.
+    """
+
+    data: Any
+    weld: dict[str, int]
+
+    def release(self) -> str | None:
+        """Deactivate the grasp weld (if any); returns the released object's name."""
+        obj = self.holding
+        if obj is not None:
+            self.data.eq_active[self.weld[obj]] = 0
+            self.holding = None
+        return obj
+
+    def reset(self) -> None:
+        """Forget grasps (every grasp weld inactive); call after ``mj_resetData``."""
+        for eq in self.weld.values():
+            self.data.eq_active[eq] = 0
+        self.holding = None
+
+
 class Embodiment(abc.ABC):
     """A robot definition: how it enters a scene and how a compiled model is bound to a :class:`Hand`.
 

@@ -21,10 +21,10 @@ from numpy.typing import ArrayLike
 
 from .. import mjcf
 from ..mjcf import GRIPPER_FINGER_GAP, GRIPPER_MAX_STROKE, GRIPPER_REACH
-from .base import Embodiment, Hand, weld_at_current_pose, yaw_of
+from .base import Embodiment, OneArmWelds, weld_at_current_pose, yaw_of
 
 
-class Gripper(Hand):
+class Gripper(OneArmWelds):
     """Commands and state of the mocap gripper in one (model, data) pair.
 
     Args:
@@ -77,19 +77,6 @@ class Gripper(Hand):
         """Weld ``obj`` to the hand at their current relative pose."""
         weld_at_current_pose(self.model, self.data, self.weld[obj], self.hand, self.obj_body[obj])
         self.holding = obj
-
-    def release(self) -> str | None:
-        """Deactivate the grasp weld (if any); returns the released object's name."""
-        obj = self.holding
-        if obj is not None:
-            self.data.eq_active[self.weld[obj]] = 0
-            self.holding = None
-        return obj
-
-    def reset(self) -> None:
-        for eq in self.weld.values():
-            self.data.eq_active[eq] = 0
-        self.holding = None
 
     def set_home(self, pos: Sequence[float]) -> None:
         """Put the hand and its mocap target at ``pos`` (yaw 0, fingers closed)."""

@@ -56,7 +56,7 @@ from numpy.typing import ArrayLike
 from .._gl import mujoco
 from ..errors import SimError
 from . import assets
-from .base import Embodiment, Hand, contact_sides, weld_at_current_pose, yaw_of
+from .base import Embodiment, OneArmWelds, contact_sides, weld_at_current_pose, yaw_of
 from .ik import ArmIK, kinematic_model, yaw_down_rotation
 
 PREFIX = "panda/"
@@ -307,7 +307,7 @@ class PandaIK(ArmIK):
 
 
 # ------------------------------------------------------------------------------------ hand
-class PandaHand(Hand):
+class PandaHand(OneArmWelds):
     """Runtime handle on the Panda in one compiled scene (see module docstring).
 
     Args:
@@ -383,18 +383,6 @@ class PandaHand(Hand):
         weld_at_current_pose(self.model, self.data, self.weld[obj], self.palm, self.obj_body[obj])
         self.holding = obj
         self._grip = float(self.data.qpos[self.finger_qadr[0]])
-
-    def release(self) -> str | None:
-        obj = self.holding
-        if obj is not None:
-            self.data.eq_active[self.weld[obj]] = 0
-            self.holding = None
-        return obj
-
-    def reset(self) -> None:
-        for eq in self.weld.values():
-            self.data.eq_active[eq] = 0
-        self.holding = None
 
     def home_configuration(self, pos: Sequence[float]) -> np.ndarray:
         """(7,) joints putting the palm at ``pos``, yaw 0, from :data:`HOME_POSTURE` (cached)."""

@@ -48,7 +48,7 @@ from . import assets
 from .base import (
     GRASP_CLOSE_BELOW,
     Embodiment,
-    Hand,
+    OneArmWelds,
     contact_sides,
     weld_at_current_pose,
     yaw_of,
@@ -152,7 +152,7 @@ def arm_spec(scale: float = 1.0) -> Any:
     return arm
 
 
-class SO101Hand(Hand):
+class SO101Hand(OneArmWelds):
     """The SO-101 in one compiled scene (see module docstring)."""
 
     def __init__(
@@ -252,18 +252,6 @@ class SO101Hand(Hand):
             self.model, self.data, self.weld[obj], self.gripper_body, self.obj_body[obj]
         )
         self.holding = obj
-
-    def release(self) -> str | None:
-        obj = self.holding
-        if obj is not None:
-            self.data.eq_active[self.weld[obj]] = 0
-            self.holding = None
-        return obj
-
-    def reset(self) -> None:
-        for eq in self.weld.values():
-            self.data.eq_active[eq] = 0
-        self.holding = None
 
     def set_home(self, pos: Sequence[float]) -> None:
         """Arm at rest with the grasp point at ``pos`` (tool down, yaw 0), jaw closed."""
