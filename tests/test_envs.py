@@ -27,6 +27,40 @@ def test_check_env_passes(task: str) -> None:
     env.close()
 
 
+def _arm_pairs() -> list[tuple[str, str]]:
+    """(task, embodiment) for every installed robot arm set up for the task."""
+    from sim_tasks.embodiments import available_embodiments, get_embodiment
+
+    pairs = []
+    for emb in available_embodiments():
+        for task in TASKS:
+            tasks = get_embodiment(emb).tasks
+            if emb != "gripper" and (not tasks or task in tasks):
+                pairs.append((task, emb))
+    return pairs
+
+
+@pytest.mark.parametrize(("task", "embodiment"), _arm_pairs())
+def test_check_env_passes_on_every_arm(task: str, embodiment: str) -> None:
+    """gymnasium's checker on each robot arm (issue #19's done-when): the action stays the
+    end-effector command the IK follows, proprio is the arm's joints, one track per end effector."""
+    from gymnasium.utils.env_checker import check_env
+
+    from sim_tasks.embodiments import get_embodiment
+
+    env = gym.make(
+        E.ENV_IDS[task], embodiment=embodiment, image_size=(48, 64), max_frames=8,
+        render_mode="rgb_array",
+    )  # fmt: skip
+    check_env(env.unwrapped, skip_render_check=False)
+    emb = get_embodiment(embodiment)
+    obs, _ = env.reset(seed=0)
+    assert obs["proprio"].shape == (len(emb.proprio_names),)
+    n_obj = len(sim_tasks.SCENES[task].entity_names) - 1
+    assert obs["tracks"].shape == (n_obj + len(emb.end_effectors), 2)
+    env.close()
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_check_env_with_images_and_masks(task: str) -> None:
     from gymnasium.utils.env_checker import check_env
