@@ -21,8 +21,10 @@ def load(path):
     return z, mode
 
 
-def table(paths):
-    rows, cols = {}, []
+def rows(paths):
+    """``({row: {column: value}}, columns)``: per-mode AUPR and FAR of each score file."""
+    rows: dict[str, dict[str, float]] = {}
+    cols = []
     for p in paths:
         z, mode = load(p)
         name = os.path.basename(p)[:-4]
@@ -40,9 +42,14 @@ def table(paths):
             eps = np.unique(ei[smode == m])
             far = np.mean([z["alarm"][z["episode_index"] == e].any() for e in eps])
             rows.setdefault(f"FAR {m}", {})[name] = far
+    return rows, cols
+
+
+def table(paths):
+    rows_, cols = rows(paths)
     print("| mode | " + " | ".join(cols) + " |")
     print("|---" * (len(cols) + 1) + "|")
-    for r, d in rows.items():
+    for r, d in rows_.items():
         print(f"| {r} | " + " | ".join(f"{d.get(c, float('nan')):.2f}" for c in cols) + " |")
 
 
