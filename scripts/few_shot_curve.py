@@ -80,9 +80,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     train, test = load_episodes(args.data, "train"), load_episodes(args.data, "test")
     task = json.loads((args.data / "manifest.json").read_text())["config"]["task"]
     sizes = [int(s) for s in args.sizes.split(",")]
-    rec: dict[str, Any] = {"task": task, "data": str(args.data), "seed": args.seed}
-    rec |= {"sizes": sizes, "draws": args.draws, "results": {}}
+    rec: dict[str, Any] = {"task": task, "data": str(args.data), "seed": args.seed, "results": {}}
+    old = args.out / "few_shot.json"
+    if old.is_file():  # a later run adds detectors (or replaces them): keep the others
+        prev = json.loads(old.read_text())
+        if (prev["task"], prev["seed"]) != (task, args.seed):
+            sys.exit(f"{old}: holds task {prev['task']} seed {prev['seed']}; use another --out")
+        rec["results"] = prev["results"]
     for spec in args.detectors.split(","):
+        rec["results"][spec] = {}
         for n in sizes:
             if not 1 <= n <= len(train):
                 sys.exit(f"--sizes: {n} is outside [1, {len(train)}] training episodes")
@@ -96,7 +102,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if not path.is_file():
                     fit_s = run_one(spec, sub, train, test, path)
                 aupr = aupr_by_mode(path)
-                rec["results"].setdefault(spec, {}).setdefault(str(n), []).append(
+                rec["results"][spec].setdefault(str(n), []).append(
                     {"draw": d, "train_indices": sub, "aupr": aupr, "seconds": fit_s}
                 )
                 took = "kept" if fit_s is None else f"{fit_s:.0f} s"
@@ -111,26 +117,34 @@ def write_json(path: Path, rec: dict[str, Any]) -> None:
     tmp.replace(path)  # atomic
 
 
-def summary(rec: dict[str, Any], mode: str = "all") -> dict[str, dict[int, tuple[float, float]]]:
-    """Mean and sample sd (ddof 1; 0 with one draw) of ``mode``'s AUPR over the draws."""
-    out: dict[str, dict[int, tuple[float, float]]] = {}
+def summary(
+    rec: dict[str, Any], mode: str = "all"
+) -> dict[str, dict[int, tuple[float, float, int]]]:
+    """Mean, sample sd (ddof 1) and number of distinct subsets of ``mode``'s AUPR over draws.
+
+    A size with one distinct subset (the whole train split) has sd 0 by construction.
+    """
+    out: dict[str, dict[int, tuple[float, float, int]]] = {}
     for spec, by_n in rec["results"].items():
         for n, draws in by_n.items():
             v = np.array([r["aupr"][mode] for r in draws])
-            out.setdefault(spec, {})[int(n)] = (
-                float(v.mean()),
-                float(v.std(ddof=1)) if len(v) > 1 else 0.0,
-            )
+            k = len({tuple(r["train_indices"]) for r in draws})
+            sd = float(v.std(ddof=1)) if k > 1 else 0.0
+            out.setdefault(spec, {})[int(n)] = (float(v.mean()), sd, k)
     return out
 
 
-def print_table(recs: list[dict[str, Any]]) -> None:
-    """Markdown: one row per task and detector, mean ± sd of the step AUPR ("all") per size."""
+def print_table(recs: list[dict[str, Any]], mode: str = "all") -> None:
+    """Markdown: one row per task and detector, mean ± sd of ``mode``'s step AUPR per size.
+
+    The number of draws per detector is in the detector cell; a size with a single subset
+    (the whole train split) shows its one value, without an sd.
+    """
     sizes = sorted({int(n) for r in recs for by_n in r["results"].values() for n in by_n})
     print("| task | detector | " + " | ".join(f"n={n}" for n in sizes) + " |")
     print("|---" * (len(sizes) + 2) + "|")
     for r in recs:
-        s = summary(r)
+        s = summary(r, mode)
         best = {n: max(v[n][0] for v in s.values() if n in v) for n in sizes}
         for spec, v in s.items():
             cells = []
@@ -138,10 +152,11 @@ def print_table(recs: list[dict[str, Any]]) -> None:
                 if n not in v:
                     cells.append("–")
                     continue
-                m, sd = v[n]
-                cell = f"{m:.2f} ± {sd:.2f}"
+                m, sd, k = v[n]
+                cell = f"{m:.2f} ± {sd:.2f}" if k > 1 else f"{m:.2f}"
                 cells.append(f"**{cell}**" if m == best[n] else cell)
-            print(f"| {r['task']} | {spec} | " + " | ".join(cells) + " |")
+            draws = max(len(d) for d in r["results"][spec].values())
+            print(f"| {r['task']} | {spec} ({draws} draws) | " + " | ".join(cells) + " |")
 
 
 def plot(path: Path, recs: list[dict[str, Any]]) -> None:
@@ -157,9 +172,10 @@ def plot(path: Path, recs: list[dict[str, Any]]) -> None:
             ns = sorted(v)
             m = [v[n][0] for n in ns]
             sd = [v[n][1] for n in ns]
-            ax.errorbar(ns, m, yerr=sd, marker="o", capsize=3, label=spec)
-        ax.set_title(f"{r['task']} (seed {r['seed']}, {r['draws']} draws)")
-        ax.set_xlabel("training demonstrations n")
+            draws = max(len(d) for d in r["results"][spec].values())
+            ax.errorbar(ns, m, yerr=sd, marker="o", capsize=3, label=f"{spec} ({draws} draws)")
+        ax.set_title(f"{r['task']} (tuning seed {r['seed']})")
+        ax.set_xlabel("training demonstrations n (the largest: the whole train split)")
         ax.set_ylabel("step AUPR (mean ± sd)")
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
@@ -180,6 +196,7 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=3)
     ap.add_argument("--seed", type=int, default=7, help="first entry of the draws' rng seed")
     ap.add_argument("--plot", type=Path, help="write this figure from the run dirs given after")
+    ap.add_argument("--mode", default="all", help='the table\'s failure mode (default "all")')
     ap.add_argument("runs", nargs="*", type=Path, help="run directories to table (and plot)")
     args = ap.parse_args()
     torch.set_num_threads(1)  # a shared machine
@@ -191,7 +208,7 @@ def main() -> None:
     recs += [json.loads((p / "few_shot.json").read_text()) for p in args.runs]
     if not recs:
         sys.exit("nothing to do: pass --data and --out, or run directories")
-    print_table(recs)
+    print_table(recs, args.mode)
     if args.plot is not None:
         plot(args.plot, recs)
 
