@@ -22,7 +22,8 @@ Usage::
 
     python scripts/few_shot_curve.py --data D7 --out R [--sizes 5,10,25,40] [--draws 3] \
         [--detectors tpc,tpc-time,logpzo:cpu,ae-recon:cpu]
-    python scripts/few_shot_curve.py --plot docs/few_shot_sensitivity.png R_table R_conveyor
+    python scripts/few_shot_curve.py --plot docs/few_shot_sensitivity.png R_table R_conveyor \
+        --json-out docs/few_shot_sensitivity.json   # both runs' per-draw records in one file
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return rec
 
 
-def write_json(path: Path, rec: dict[str, Any]) -> None:
+def write_json(path: Path, rec: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(rec, indent=1))
     tmp.replace(path)  # atomic
@@ -168,12 +169,21 @@ def plot(path: Path, recs: list[dict[str, Any]]) -> None:
 
     fig, axes = plt.subplots(1, len(recs), figsize=(5.2 * len(recs), 4), squeeze=False)
     for ax, r in zip(axes[0], recs, strict=True):
-        for spec, v in summary(r).items():
+        s = summary(r)
+        for i, (spec, v) in enumerate(s.items()):
             ns = sorted(v)
+            dx = 0.35 * (i - (len(s) - 1) / 2)  # side by side, so the error bars stay apart
             m = [v[n][0] for n in ns]
             sd = [v[n][1] for n in ns]
             draws = max(len(d) for d in r["results"][spec].values())
-            ax.errorbar(ns, m, yerr=sd, marker="o", capsize=3, label=f"{spec} ({draws} draws)")
+            ax.errorbar(
+                [n + dx for n in ns],
+                m,
+                yerr=sd,
+                marker="o",
+                capsize=3,
+                label=f"{spec} ({draws} draws)",
+            )
         ax.set_title(f"{r['task']} (tuning seed {r['seed']})")
         ax.set_xlabel("training demonstrations n (the largest: the whole train split)")
         ax.set_ylabel("step AUPR (mean ± sd)")
@@ -196,8 +206,9 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=3)
     ap.add_argument("--seed", type=int, default=7, help="first entry of the draws' rng seed")
     ap.add_argument("--plot", type=Path, help="write this figure from the run dirs given after")
+    ap.add_argument("--json-out", type=Path, help="write the runs' records to this one JSON")
     ap.add_argument("--mode", default="all", help='the table\'s failure mode (default "all")')
-    ap.add_argument("runs", nargs="*", type=Path, help="run directories to table (and plot)")
+    ap.add_argument("runs", nargs="*", type=Path, help="run dirs or --json-out files to table")
     args = ap.parse_args()
     torch.set_num_threads(1)  # a shared machine
     recs = []
@@ -205,12 +216,16 @@ def main() -> None:
         if args.out is None:
             sys.exit("--out is required with --data")
         recs.append(run(args))
-    recs += [json.loads((p / "few_shot.json").read_text()) for p in args.runs]
+    for p in args.runs:  # a run directory, or a --json-out file (a list of runs)
+        got = json.loads((p / "few_shot.json" if p.is_dir() else p).read_text())
+        recs += got if isinstance(got, list) else [got]
     if not recs:
         sys.exit("nothing to do: pass --data and --out, or run directories")
     print_table(recs, args.mode)
     if args.plot is not None:
         plot(args.plot, recs)
+    if args.json_out is not None:
+        write_json(args.json_out, recs)
 
 
 if __name__ == "__main__":
