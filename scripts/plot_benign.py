@@ -28,14 +28,7 @@ sys.path.insert(0, str(ROOT))
 import failure_injectors as fi  # noqa: E402  (imports sim_tasks: sets MUJOCO_GL first)
 from sim_tasks import rollout, scene_rng  # noqa: E402
 
-MODES = (
-    "object_color",
-    "object_size",
-    "table_texture",
-    "light_direction",
-    "camera_pose",
-    "background",
-)
+MODES = tuple(m for m in fi.BENIGN if m not in fi.DEFAULT_BENIGN)  # the opt-in variations
 CAPTION = 30
 PAD = 4
 

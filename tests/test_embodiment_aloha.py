@@ -1,4 +1,4 @@
-"""The bimanual ALOHA embodiment (issue 18): IK per arm, arm choice, fingers, a rollout, determinism."""
+"""The bimanual ALOHA embodiment (issue 18): IK per arm, arm choice, fingers, a rollout (determinism: tests/test_embodiments.py)."""
 
 from __future__ import annotations
 
@@ -161,15 +161,6 @@ def test_nominal_rollout_succeeds_in_joint_space(table: TableSetting) -> None:
     assert hand.action().shape == (14,) and hand.proprio().shape == (14,)
     assert len(Aloha.action_names) == 14 and len(Aloha.proprio_names) == 14
     assert ep.entity_names[-2:] == ("left_gripper", "right_gripper")
-
-
-def test_same_seed_same_digest(table: TableSetting) -> None:
-    """Two rollouts of one seed (IK state and arm choice restart at reset) give one digest;
-    another seed another."""
-    a = rollout(table, 3, max_frames=60).digest()
-    b = rollout(table, 3, max_frames=60).digest()
-    c = rollout(table, 4, max_frames=60).digest()
-    assert a == b != c
 
 
 def test_registry_and_unknown_task() -> None:

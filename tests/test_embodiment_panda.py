@@ -1,4 +1,4 @@
-"""The Franka Panda embodiment (issue 18): IK, fingers, a nominal rollout, determinism, errors."""
+"""The Franka Panda embodiment (issue 18): IK, fingers, a nominal rollout, errors (determinism: tests/test_embodiments.py)."""
 
 from __future__ import annotations
 
@@ -121,15 +121,6 @@ def test_nominal_rollout_succeeds_and_records_joint_space(sorting: ConveyorSorti
     assert hand.action().shape == (8,) and hand.proprio().shape == (8,)
     assert len(Panda.action_names) == 8 and len(Panda.proprio_names) == 8
     assert ep.entity_names[-1] == "gripper"
-
-
-def test_same_seed_same_digest(sorting: ConveyorSorting) -> None:
-    """Two rollouts of one seed (the IK state restarts at set_home) give one digest; another
-    seed gives another."""
-    a = rollout(sorting, 5, max_frames=120).digest()
-    b = rollout(sorting, 5, max_frames=120).digest()
-    c = rollout(sorting, 6, max_frames=120).digest()
-    assert a == b != c
 
 
 def test_registry_and_unknown_task() -> None:
