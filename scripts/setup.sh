@@ -50,3 +50,18 @@ if [ -z "${MUJOCO_GL:-}" ]; then
   fi
 fi
 export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-$MUJOCO_GL}
+
+# Bit-exact episodes across CPUs. The libraries pick their kernels at run time by CPU: OpenBLAS's
+# SkylakeX dgemm (numpy's matmul in the controller and the camera) and numpy's AVX-512 loops give
+# other last bits than the AVX2 ones, and the contacts grow them into another episode, so a
+# dataset, the pinned episode digest and the v1-ci suite's committed digests would depend on the
+# machine (measured: OPENBLAS_CORETYPE=Nehalem alone changes the gripper's conveyor digest).
+# Every x86-64 CPU with AVX2 runs the AVX2 paths; the committed digests are those paths'.
+# A caller's own setting wins.
+if grep -qw avx2 /proc/cpuinfo 2>/dev/null; then
+  export OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-Haswell}
+  export NPY_DISABLE_CPU_FEATURES=${NPY_DISABLE_CPU_FEATURES:-X86_V4 AVX512_ICL AVX512_SPR}
+  export ATEN_CPU_CAPABILITY=${ATEN_CPU_CAPABILITY:-avx2}
+  export MKL_CBWR=${MKL_CBWR:-AVX2}
+  export ONEDNN_MAX_CPU_ISA=${ONEDNN_MAX_CPU_ISA:-AVX2}
+fi

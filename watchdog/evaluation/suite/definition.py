@@ -260,6 +260,17 @@ def digests_of(episodes: Sequence[Episode]) -> dict[str, str]:
     return {ep.episode_id: ep.digest() for ep in episodes}
 
 
+def _cpu_hint() -> str:
+    """The likely cause when the code is unchanged: the digests are the AVX2 kernel paths'
+    (OpenBLAS and numpy choose AVX-512 code at run time on CPUs that have it; scripts/setup.sh)."""
+    if os.environ.get("OPENBLAS_CORETYPE") and os.environ.get("NPY_DISABLE_CPU_FEATURES"):
+        return ""
+    return (
+        " (if the code is unchanged: generate with the CPU settings scripts/setup.sh exports, "
+        "OPENBLAS_CORETYPE=Haswell and NPY_DISABLE_CPU_FEATURES, README 'Benchmark suites')"
+    )
+
+
 def check_split(
     suite: Suite, task: str, split: str, episodes: Sequence[Episode], pinned: Mapping[str, str]
 ) -> None:
@@ -282,6 +293,7 @@ def check_split(
             raise DigestMismatchError(
                 f"{where}: episode {gid!r} (index {i}) has sha256 {gsha[:12]}, committed "
                 f"{wsha[:12]} ({suite.digests_path.name}); refusing to score data that differs"
+                f"{_cpu_hint()}"
             )
     if len(got) != len(want):
         first = (got if len(got) > len(want) else want)[min(len(got), len(want))][0]
