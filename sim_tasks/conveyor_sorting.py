@@ -68,6 +68,9 @@ class ConveyorSorting(Scene):
     camera_eye: ClassVar[tuple[float, float, float]] = (0.0, -0.22, 1.25)
     camera_target: ClassVar[tuple[float, float, float]] = (0.0, 0.12, 0.05)
     camera_fovy: ClassVar[float] = 45.0
+    # the paper's one top-down view (Table 7): ``main`` is it, ``top`` names it in multi-view
+    # recordings (issue 18 item 4)
+    view_aliases: ClassVar[dict[str, str]] = {"top": "main"}
 
     bins: ClassVar[dict[str, tuple[float, float, float]]] = {
         k: (x, y, _DROP_Z) for k, (x, y) in BINS.items()

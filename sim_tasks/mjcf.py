@@ -8,8 +8,8 @@ compilation. A variation is the hook for benign changes that must not touch scen
   after every other body, so they add no degrees of freedom and, unless their geoms touch an
   entity, the entities' physics is bit-identical with and without them. They do occlude, and
   their pixels belong to no entity's mask.
-* ``camera_shift``: moves the scene camera (metres, world frame) while it keeps looking at the
-  same point.
+* ``camera_shift``: moves the scene's fixed cameras (metres, world frame) while each keeps looking
+  at its point; wrist cameras ride on the robot and are left alone.
 * ``light_scale`` / ``light_shift``: scale every light's diffuse colour and move the lights.
 * ``edit``: any further ``callable(spec)`` applied last, for one-off changes.
 """
@@ -97,7 +97,8 @@ def gripper_body(home: ArrayLike) -> str:
     the hand's x axis, coupled by a joint equality and driven by one position actuator; joint
     damping keeps them stable. The palm is narrower than the full stroke (so it does not sweep
     neighbouring objects); each finger hangs from a carriage that slides along it. All gripper
-    geoms are visible and occlude objects.
+    geoms are visible and occlude objects. The hand carries a ``wrist`` camera behind the palm,
+    looking down past the fingers (a view, issue 18 item 4; cameras change no physics).
     """
     g, r = GRIPPER_FINGER_GAP, GRIPPER_MAX_STROKE
     return f"""
@@ -106,6 +107,7 @@ def gripper_body(home: ArrayLike) -> str:
       <freejoint name="hand_free"/>
       <geom name="palm" type="box" size="0.05 0.022 0.012" rgba="0.3 0.3 0.34 1" mass="0.3"/>
       <geom name="wrist" type="cylinder" size="0.02 0.06" pos="0 0 0.072" rgba="0.62 0.63 0.66 1" mass="0.1"/>
+      <camera name="wrist" pos="0 -0.05 0.02" euler="0.35 0 0" fovy="80"/>
       <body name="finger_left" gravcomp="1">
         <joint name="finger_left" type="slide" axis="-1 0 0" range="0 {f(r)}" damping="20" armature="0.01"/>
         <geom name="finger_left" type="box" size="0.006 0.013 0.035" pos="{f([-(g + 0.006), 0, -0.047])}"
@@ -236,7 +238,9 @@ class SceneVariation:
     def apply(self, spec: Any) -> None:
         """Edit ``spec`` (a :class:`mujoco.MjSpec`) in place."""
         if any(self.camera_shift):
-            for cam in spec.cameras:
+            # the scene's fixed cameras only (``main``, ``front``): a wrist camera rides on its
+            # arm, and its pose is in the arm link's frame (issue 18 item 4)
+            for cam in spec.worldbody.cameras:
                 target = np.asarray(cam.userdata, float)
                 cam.pos = np.asarray(cam.pos) + np.asarray(self.camera_shift)
                 if target.size == 3:  # re-aim at the scene's look-at point

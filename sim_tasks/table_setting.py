@@ -72,6 +72,16 @@ class TableSetting(Scene):
     camera_eye: ClassVar[tuple[float, float, float]] = (0.06, -0.38, 0.92)
     camera_target: ClassVar[tuple[float, float, float]] = (0.06, 0.06, 0.0)
     camera_fovy: ClassVar[float] = 48.0
+    # Views (issue 18 item 4, the paper's four ALOHA views): ``main`` is the high view over the
+    # table from its near edge (ALOHA's ``cam_high``), named ``top`` in multi-view recordings;
+    # ``front`` looks across the table from low at the near edge (``cam_low``), towards the
+    # arms; ALOHA adds ``left_wrist`` and ``right_wrist``, the mocap gripper its ``wrist``.
+    # Extra cameras change neither the physics nor the main camera's pixels
+    # (tests/test_multiview.py).
+    view_aliases: ClassVar[dict[str, str]] = {"top": "main"}
+    front_eye: ClassVar[tuple[float, float, float]] = (0.06, -0.62, 0.28)
+    front_target: ClassVar[tuple[float, float, float]] = (0.06, 0.08, 0.02)
+    front_fovy: ClassVar[float] = 55.0
 
     def mjcf(self) -> str:
         objects = f"""
@@ -103,6 +113,7 @@ class TableSetting(Scene):
   <worldbody>
     <light name="key" pos="0.2 -0.4 1.6" dir="-0.1 0.25 -1" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
     {mjcf.camera(self.camera_name, self.camera_eye, self.camera_target, self.camera_fovy)}
+    {mjcf.camera("front", self.front_eye, self.front_target, self.front_fovy)}
     <geom name="floor" class="visual" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
     <geom name="table_top" type="plane" size="0.48 0.36 0.01" material="table"/>
     <geom name="table_edge" class="visual" type="box" pos="0 0 -0.027" size="0.48 0.36 0.025" rgba="0.45 0.32 0.2 1"/>

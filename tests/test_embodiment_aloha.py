@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 import failure_injectors as fi
 from sim_tasks._gl import mujoco
+from sim_tasks.conveyor_sorting import BELT_HALF, ConveyorSorting
 from sim_tasks.embodiments import get_embodiment
 from sim_tasks.embodiments.aloha import (
     BASES,
@@ -21,15 +22,20 @@ from sim_tasks.embodiments.aloha import (
     AlohaHand,
     ArmIK,
     _flip,
+    belt_velocity,
     best_arm,
+    home_position,
+    home_yaw,
     opening_to_finger,
+    predict_picks,
 )
 from sim_tasks.embodiments.base import yaw_of
 from sim_tasks.embodiments.ik import yaw_down_rotation
 from sim_tasks.errors import SimError
 from sim_tasks.plan import PickPlace, Plan
-from sim_tasks.rollout import rollout, scene_rng
+from sim_tasks.rollout import StepContext, rollout, scene_rng
 from sim_tasks.table_setting import TableSetting
+from watchdog.core.episode import Episode
 
 pytest.importorskip("mink")
 
@@ -164,10 +170,12 @@ def test_nominal_rollout_succeeds_in_joint_space(table: TableSetting) -> None:
 
 
 def test_registry_and_unknown_task() -> None:
-    """'aloha' resolves lazily with two end effectors; a task without base poses is one line."""
+    """'aloha' resolves lazily with two end effectors and a set-up for both tasks; a task
+    without base poses is one line."""
     emb = get_embodiment("aloha")
     assert isinstance(emb, Aloha)
     assert emb.end_effectors == ("left_gripper", "right_gripper")
+    assert set(emb.tasks) == {"table_setting", "conveyor_sorting"}
     with pytest.raises(SimError, match="aloha"):
         emb.add_to(mujoco.MjSpec(), "no_such_task", ())
 
@@ -213,3 +221,140 @@ def test_drop_failure_is_exact_on_aloha() -> None:
     assert ep.failure == "drop" and ep.onset_step is not None
     assert ep.labels[: ep.onset_step].sum() == 0 and ep.labels[ep.onset_step :].all()
     assert not ep.meta["success"]
+
+
+# ----------------------------------------------------------------------------- conveyor sorting
+@pytest.fixture(scope="module")
+def conveyor() -> ConveyorSorting:
+    return ConveyorSorting(embodiment="aloha")
+
+
+def _rollout_with_grasps(
+    scene: ConveyorSorting, seed: int
+) -> tuple[Episode, dict[str, tuple[str, np.ndarray]], list[tuple[np.ndarray, np.ndarray]]]:
+    """A rollout, with per grasped object (the arm holding it, (3,) its position at the grasp),
+    and per control step the (idle, active) end effectors' positions (3,)."""
+    grasps: dict[str, tuple[str, np.ndarray]] = {}
+    ees: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def record(step: int, ctx: StepContext) -> None:
+        hand = ctx.scene.gripper
+        assert isinstance(hand, AlohaHand)
+        if hand.holding is not None and hand.holding not in grasps:
+            grasps[hand.holding] = (hand.active, ctx.scene.body_pos(hand.holding).copy())
+        idle = "left" if hand.active == "right" else "right"
+        ees.append((ctx.data.xpos[hand.arms[idle].ee].copy(), hand.position.copy()))
+
+    ep = rollout(scene, seed, step_callbacks=[record])
+    return ep, grasps, ees
+
+
+def test_conveyor_arms_pick_where_predicted_and_sort_into_the_bins(
+    conveyor: ConveyorSorting,
+) -> None:
+    """Seed 0 (can first): the left arm takes the can near the belt's upstream end, the right
+    arm the bottle downstream; each object is grasped by the arm its plan task names, within
+    2 cm of the predicted pick point, and lands in its own bin; the idle arm stays over the
+    bins' side, off the belt, and clear of the working arm."""
+    conveyor.reset(scene_rng(0))
+    plan = conveyor.make_plan()
+    hand = conveyor.gripper
+    assert isinstance(hand, AlohaHand)
+    homes = {s: home_position(hand.bases[s]) for s in ("left", "right")}
+    picks = predict_picks(plan, conveyor, hand.bases, homes, "right")
+    ep, grasps, ees = _rollout_with_grasps(conveyor, 0)
+    assert ep.meta["success"], ep.meta["success_breakdown"]
+    tasks = ep.meta["plan"]["tasks"]
+    assert [t["obj"] for t in tasks] == ["can", "plastic"]
+    assert [t["arm"] for t in tasks] == ["left_gripper", "right_gripper"]  # both arms work
+    for task, (side, where) in zip(tasks, picks, strict=True):
+        held_by, at = grasps[task["obj"]]
+        assert task["arm"] == f"{held_by}_gripper" == f"{side}_gripper"
+        assert np.linalg.norm(at[:2] - where[:2]) < 0.02, (task["obj"], at, where)
+    assert grasps["can"][1][0] < 0.0 < grasps["plastic"][1][0]  # upstream, then downstream
+    assert {o: conveyor.in_bin(o) for o in ("plastic", "can")} == {
+        "plastic": "plastic_bin",
+        "can": "metal_bin",
+    }
+    idle = np.array([e[0] for e in ees])
+    gap = np.array([np.linalg.norm(a - b) for a, b in ees])
+    assert idle[:, 1].min() > BELT_HALF[1] + 0.02  # never over the belt
+    assert idle[:, 2].min() > 0.25 and gap.min() > 0.1
+
+
+def test_conveyor_prediction_follows_the_belt(conveyor: ConveyorSorting) -> None:
+    """predict_picks: on a still belt an item is picked where it lies; on the moving belt
+    downstream of its start by no more than the belt speed times the episode's time, never
+    past the end stop (the item's front at the pick region's end); the arm is the one with
+    the least stretch to both its pick point and its target."""
+    conveyor.reset(scene_rng(9))
+    plan = conveyor.make_plan()
+    hand = conveyor.gripper
+    assert isinstance(hand, AlohaHand)
+    homes = {s: home_position(hand.bases[s]) for s in ("left", "right")}
+    start = {o: np.array(conveyor.body_pos(o)) for o in plan.objects}
+    moving = predict_picks(plan, conveyor, hand.bases, homes, "right")
+    v = belt_velocity(conveyor)
+    assert v[0] == pytest.approx(conveyor.params["belt_speed"]) and v[1] == v[2] == 0.0
+    for task, (side, p) in zip(plan.tasks, moving, strict=True):
+        assert task.pick_region is not None
+        assert start[task.obj][0] < p[0] <= task.pick_region[1]
+        assert p[0] - start[task.obj][0] <= v[0] * conveyor.max_duration_s
+        assert p[1] == start[task.obj][1]
+        assert task.arm == f"{side}_gripper"
+    # seed 9: the bottle goes second and rides to the end stop, where its front (capsule
+    # half-length 0.045 + radius 0.024 ahead of its centre, lying along the belt) stops
+    last_task, (_, last) = plan.tasks[-1], moving[-1]
+    assert last_task.obj == "plastic" and last_task.pick_region is not None
+    assert last[0] == pytest.approx(last_task.pick_region[1] - 0.069, abs=3e-3)
+    saved = conveyor.model.geom_surfacevel.copy()
+    try:
+        conveyor.model.geom_surfacevel[:] = 0.0
+        still = predict_picks(plan, conveyor, hand.bases, homes, "right")
+    finally:
+        conveyor.model.geom_surfacevel[:] = saved
+    for task, (_, p) in zip(plan.tasks, still, strict=True):
+        np.testing.assert_array_equal(p, start[task.obj])
+
+
+def test_conveyor_home_yaw_and_first_arm_takes_over(conveyor: ConveyorSorting) -> None:
+    """Each conveyor arm's home gripper yaw is its natural wrist angle (base yaw + pi/2; table
+    setting: exactly 0, unchanged); after make_plan the other arm is active, so the first
+    task's arm takes over and the controller starts from that arm's own yaw."""
+    for side in ("left", "right"):
+        assert home_yaw(BASES["table_setting"][side]) == 0.0
+        base = BASES["conveyor_sorting"][side]
+        assert home_yaw(base) == pytest.approx(base[3] + math.pi / 2)
+    for seed in (0, 4):
+        conveyor.reset(scene_rng(seed))
+        plan = conveyor.make_plan()
+        hand = conveyor.gripper
+        assert isinstance(hand, AlohaHand)
+        first = plan.tasks[0].arm
+        assert first is not None and f"{hand.active}_gripper" != first
+        arm = hand.arms[first.removesuffix("_gripper")]
+        assert yaw_of(conveyor.data.xquat[arm.ee]) == pytest.approx(arm.ik.home_yaw, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_conveyor_wrong_bin_is_exact_on_aloha() -> None:
+    """wrong_bin on ALOHA conveyor sorting passes make_episode's checks (identical to the
+    nominal twin before the onset, labels from it on, the task check failing) and the object
+    really lands in the other bin."""
+    ep = fi.make_episode("conveyor_sorting", 0, failure="wrong_bin", embodiment="aloha")
+    assert ep.failure == "wrong_bin" and ep.onset_step is not None
+    assert ep.labels[: ep.onset_step].sum() == 0 and ep.labels[ep.onset_step :].all()
+    assert not ep.meta["success"]
+    wrong = [o for o, ok in ep.meta["success_breakdown"].items() if not ok]
+    assert len(wrong) == 1
+    task = next(t for t in ep.meta["plan"]["tasks"] if t["obj"] == wrong[0])
+    assert task["label"] != {"plastic": "bin:plastic_bin", "can": "bin:metal_bin"}[wrong[0]]
+
+
+@pytest.mark.slow
+def test_conveyor_object_size_benign_passes_on_aloha() -> None:
+    """object_size (the benign variation that changes physics: bigger or smaller items must
+    still be grasped by the arms' fingers and fit the bins) passes the task check on ALOHA."""
+    ep = fi.make_episode("conveyor_sorting", 1, benign=["object_size"], embodiment="aloha")
+    assert ep.meta["success"] and ep.labels.sum() == 0
+    assert ep.benign == ("object_size",) and ep.meta["embodiment"] == "aloha"

@@ -37,10 +37,13 @@ ARMS = [p for p in PAIRS if p[0] != "gripper"]
 # their own per-arm cross-check (tests/test_embodiment_aloha.py).
 SINGLE_ARMS = [p for p in ARMS if len(get_embodiment(p[0]).end_effectors) == 1]
 IDS = [f"{e}-{t}" for e, t in PAIRS]
-# conveyor_sorting seed 0 on the mocap gripper, recorded before the embodiment protocol existed
-# (commit 8b59cfe): the protocol must not change a gripper dataset by one bit
+# conveyor_sorting seed 0 on the mocap gripper: the embodiment protocol must not change a gripper
+# dataset by one bit. First recorded at commit 8b59cfe on an AVX-512 machine (6759aaa6...); it is
+# bit-exact to the CPU kernels as well (OpenBLAS and numpy dispatch at run time), so it is now
+# recorded on the AVX2 paths that scripts/setup.sh exports on every AVX2 machine (README,
+# "Benchmark suites"); the code it checks is unchanged since 8b59cfe.
 GRIPPER_DIGEST = {
-    "conveyor_sorting": "6759aaa6beaef36fe7bb181cfadaa23c50c5f31f85b8eb6ab9084770b7d8c9d5"
+    "conveyor_sorting": "2f76510d0f3391f44470ecf62127d8fe8171877d79a361fd2ac7e48ff12cf663"
 }
 
 
@@ -216,7 +219,9 @@ def test_gripper_default_is_the_unchanged_mocap_gripper() -> None:
     again = rollout(make_scene("conveyor_sorting", embodiment="gripper"), 0)
     assert ep.digest() == again.digest()
     if GRIPPER_DIGEST["conveyor_sorting"] is not None:
-        assert ep.digest() == GRIPPER_DIGEST["conveyor_sorting"]
+        assert ep.digest() == GRIPPER_DIGEST["conveyor_sorting"], (
+            "gripper episode changed (or run without scripts/setup.sh's CPU kernel settings)"
+        )
     assert ep.actions.shape[1] == 5 and ep.proprio.shape[1] == 6
     assert ep.meta["action_names"][0] == "mocap_x"
 

@@ -44,11 +44,11 @@ def test_grid_tasks_default_to_the_embodiments_set_up_tasks(mg):
     assert mg.grid_tasks(None, "gripper") == list(fi.TASKS)  # no restriction: every scene
     assert mg.grid_tasks("conveyor_sorting,", "gripper") == ["conveyor_sorting"]
     try:
-        aloha = get_embodiment("aloha")
+        so101 = get_embodiment("so101")
     except SimError:  # its asset package missing: nothing more to check
         return
-    assert mg.grid_tasks(None, "aloha") == [t for t in fi.TASKS if t in aloha.tasks]
-    assert "conveyor_sorting" not in mg.grid_tasks(None, "aloha")
+    assert mg.grid_tasks(None, "so101") == [t for t in fi.TASKS if t in so101.tasks]
+    assert "table_setting" not in mg.grid_tasks(None, "so101")  # no set-up (docs/embodiments.md)
 
 
 def test_first_frame_is_the_rollouts_frame_zero(mg):
@@ -72,12 +72,12 @@ def test_first_frame_is_the_rollouts_frame_zero(mg):
 def test_sheet_skips_robots_not_set_up_for_the_task(mg, capsys):
     from sim_tasks.embodiments import available_embodiments
 
-    if "aloha" not in available_embodiments():
-        pytest.skip("aloha's asset package is not installed")
-    one = mg.sheet("conveyor_sorting", ["gripper"], 32, 0, 3)
-    both = mg.sheet("conveyor_sorting", ["gripper", "aloha"], 32, 0, 3)
-    np.testing.assert_array_equal(one, both)  # aloha has no conveyor set-up: left out
-    assert "aloha" not in capsys.readouterr().out
+    if "so101" not in available_embodiments():
+        pytest.skip("so101's asset package is not installed")
+    one = mg.sheet("table_setting", ["gripper"], 32, 0, 3)
+    both = mg.sheet("table_setting", ["gripper", "so101"], 32, 0, 3)
+    np.testing.assert_array_equal(one, both)  # so101 has no table-setting set-up: left out
+    assert "so101" not in capsys.readouterr().out
 
 
 def test_save_writes_a_readable_png_atomically(mg, tmp_path):

@@ -35,6 +35,28 @@ The table-setting moves span up to 0.67 m (start slots on the right, the fork's 
 left) against a ViperX's ~0.5 m top-down reach, so the bases stand 0.4 m apart near the
 middle of the far edge, where one arm reaches both ends of every move.
 
+``conveyor_sorting`` (the scene unchanged: belt, bins, timing and task check): the arms stand
+on the floor on the belt's far side, flanking the two bins, the left one beyond the plastic
+bin at (-0.30, 0.30), the right one beyond the metal bin at (0.35, 0.30), each turned towards
+the belt. The first item is picked near the pick region's upstream end (x -0.12 to 0.10 over seeds
+0-99), the second downstream up to the end stop (x 0 to 0.36) while the first is sorted, and
+swap/wrong-bin failures send either item to either bin; from a grid search over base
+positions, this layout has the smallest worst stretch over those moves (0.47 m from the base
+against the ~0.56 m the IK reaches at pick height, checked on a grid). On a belt the pick
+point is not the start: :func:`predict_picks` walks the plan through the controller's
+timing (approach from the arm's own home, wait for the item to enter the pick region,
+descend, close; the belt carries the items on meanwhile, up to the end stop) and each task
+gets the arm with the least stretch to its predicted pick point and its bin (1-2 cm from
+the real grasps). Seeds 0-99: the left arm takes the first item upstream and the right arm
+the second downstream in 80, the right arm does both in 18 (the first item already far
+along), the left arm both in 2 (the second close behind the first).
+Each arm's home yaw is its natural wrist angle (:func:`home_yaw`, table setting: 0), and the
+first task's arm takes over from the other one at the start (:meth:`Aloha.assign_arms`), so
+the controller's grasp yaws stay near the working arm's natural angle: a half-turn of the
+wrist (:func:`_flip`) over the belt swung the hand off its path and knocked the bottle off
+the belt. The idle arm waits raised over its own base, beside the bins (>= 0.14 m from the
+belt's far edge, 0.3 m up), and never touches the other arm (checked per step on seeds).
+
 Each control step, :meth:`AlohaHand.command` solves the active arm's IK with the shared mink
 wrapper (:mod:`sim_tasks.embodiments.ik`: a FrameTask on the end-effector site for position and
 full orientation: gripper pointing down, closing axis at the commanded yaw; a PostureTask towards
@@ -75,13 +97,16 @@ PREFIX = "aloha/"
 #: Base pose (x, y, z, yaw about world z, radians) of each arm per task. The arm's own +x (its
 #: reach direction at waist 0) points along the yaw. Table setting: both arms on the table's far
 #: edge (y = +0.36 is the table's far side), turned towards the workspace they share.
-#: conveyor_sorting is not set up: behind the bins an arm is ~0.6 m from the belt's pick region
-#: (the ViperX reaches ~0.5 m top-down); a base left of the bins (about (-0.35, 0.2)) would
-#: reach the region and the plastic bin but the metal bin only at full stretch (not tried).
+#: Conveyor sorting: the arms flank the two bins on the belt's far side, one beyond each bin,
+#: turned towards the belt's middle (module docstring).
 BASES: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "table_setting": {
         "left": (-0.2, 0.30, 0.0, -math.pi / 2),
         "right": (0.2, 0.30, 0.0, -math.pi / 2),
+    },
+    "conveyor_sorting": {
+        "left": (-0.30, 0.30, 0.0, math.atan2(-0.2, 0.3)),
+        "right": (0.35, 0.30, 0.0, math.atan2(-0.2, -0.2)),
     },
 }
 #: gym-aloha's start keyframe: the seed of the home configuration's IK.
@@ -204,6 +229,15 @@ def home_position(base: Sequence[float]) -> np.ndarray:
     return np.array([x + c * fx - s * fy, y + s * fx + c * fy, z + fz])
 
 
+def home_yaw(base: Sequence[float]) -> float:
+    """Yaw of an arm's gripper at home: the wrist's natural angle (wrist_rotate 0) over its
+    base, the base's yaw + pi/2 (table setting: exactly 0, the mocap gripper's home yaw).
+
+    Rounded to 1e-9 rad: a base pose read back from a compiled model (:func:`base_pose`) has
+    its yaw to within float error only."""
+    return round(float(base[3]) + math.pi / 2, 9) + 0.0  # + 0.0: no -0.0
+
+
 def _base_quat(yaw: float) -> list[float]:
     return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
@@ -290,7 +324,10 @@ class ArmIK(ik.ArmIK):
             damping=1e-4,
         )
         self.home_pos = home_position(base)
-        self.home = self.converge(KEYFRAME_Q, self.home_pos, yaw_down_rotation(0.0), tol=1e-5)
+        self.home_yaw = home_yaw(base)
+        self.home = self.converge(
+            KEYFRAME_Q, self.home_pos, yaw_down_rotation(self.home_yaw), tol=1e-5
+        )
         self.posture = self.home.copy()
         self.posture_task.set_target(self.home)
 
@@ -557,26 +594,174 @@ class Aloha(Embodiment):
         return AlohaHand(model, data, objects)
 
     def home(self, task: str, default: Sequence[float]) -> tuple[float, float, float]:
-        """Between the two arms' homes (raised over the far edge): where the plan ends."""
+        """Between the two arms' homes (raised over the far edge; conveyor: over the gap
+        between the bins): where the plan ends."""
         self.check_task(task)
         mid = 0.5 * (home_position(BASES[task]["left"]) + home_position(BASES[task]["right"]))
         x, y, z = (float(v) for v in mid)
         return (x, y, z)
 
     def assign_arms(self, plan: Any, scene: Any) -> Any:
-        """Give each task without an arm the arm that reaches its object and target best, and
-        end the plan between the two arms' own homes (raised over the far edge) instead of the
-        scene's home in front of the table, which an arm reaches only by sweeping over the
-        placed objects. Either arm reaches it, so plan edits that
-        reorder the tasks keep a valid home."""
+        """Give each task without an arm the arm that reaches its pick point and target best,
+        and end the plan between the two arms' own homes.
+
+        The pick point is where the object will be when the arm closes on it
+        (:func:`predict_picks`): its start on a table, downstream of it on a moving belt. The
+        plan's home is the midpoint of the arms' homes, not the scene's home (table setting: in
+        front of the table, which an arm reaches only by sweeping over the placed objects).
+        Either arm reaches it, so plan edits that reorder the tasks keep a valid home.
+        """
         hand = scene.gripper
-        for i, task in enumerate(plan.tasks):
+        homes = {s: home_position(hand.bases[s]) for s in SIDES}
+        picks = predict_picks(plan, scene, hand.bases, homes, hand.active)
+        for i, (task, (arm, _)) in enumerate(zip(plan.tasks, picks, strict=True)):
             if getattr(task, "arm", None) is None:
-                start = np.asarray(scene.body_pos(task.obj), dtype=float)
-                arm = best_arm(hand.bases, start, np.asarray(task.target, dtype=float))
                 plan.tasks[i] = dataclasses.replace(task, arm=f"{arm}_gripper")
+        if plan.tasks:
+            first = str(plan.tasks[0].arm).removesuffix("_gripper")
+            if first in hand.arms and hand.arms[first].ik.home_yaw != 0.0:
+                # The controller starts at yaw 0 with the active arm, and an arm taking over
+                # starts from its own yaw. An arm whose home yaw is not 0 (conveyor sorting)
+                # should start from it, so that the controller's grasp yaw (the equivalent
+                # mod pi nearest its current yaw) stays near that arm's natural wrist angle and
+                # no half-turn of the wrist (_flip) is needed over the belt: the other arm is
+                # made active, and the first task's arm takes over at its start.
+                hand.active = "left" if first == "right" else "right"
         plan.home = self.home(scene.name, plan.home)
         return plan
+
+
+# The scripted controller's nominal phase timing (speed 1; sim_tasks.controller's _FIXED,
+# _MOVE_SPEED and _MOVE_MIN), mirrored to predict where an arm will meet an object on a belt.
+# It cannot be imported here (the controller imports the embodiments: the import contracts
+# forbid the cycle); tests/test_embodiment_aloha.py checks the prediction against the rollout's
+# own grasps, so a change of the controller's timing shows there.
+_PHASE_S = {"descend": 0.7, "close": 0.45, "lift": 0.6, "release": 0.35, "retreat": 0.5}
+_MOVE_SPEED, _MOVE_MIN = 0.32, 0.7
+_CLOSE_AT = 0.15  # fraction of the close phase by which the fingers meet an item (the weld)
+
+
+def _move_s(a: np.ndarray, b: np.ndarray, speed: float) -> float:
+    return max(_MOVE_MIN, float(np.linalg.norm(b - a)) / _MOVE_SPEED) / speed
+
+
+def belt_velocity(scene: Any) -> np.ndarray:
+    """(3,) world velocity of the scene's moving support surface (zero without one).
+
+    The conveyor's belt is a static geom with a ``surfacevel`` (:mod:`sim_tasks.conveyor_sorting`);
+    an item riding it moves at that velocity. Of several moving surfaces the fastest is taken.
+    """
+    vel = np.asarray(scene.model.geom_surfacevel, dtype=float).reshape(-1, 6)[:, :3]
+    if len(vel) == 0:
+        return np.zeros(3)
+    return vel[int(np.argmax(np.linalg.norm(vel, axis=1)))].copy()
+
+
+def predict_picks(
+    plan: Any,
+    scene: Any,
+    bases: dict[str, tuple[float, float, float, float]],
+    homes: dict[str, np.ndarray],
+    active: str,
+) -> list[tuple[str, np.ndarray]]:
+    """Per plan task, the arm that reaches it best and (3,) where it will pick the object.
+
+    Walks the plan through the scripted controller's nominal timing (:data:`_PHASE_S`): the
+    active arm starts at its home; each task's approach goes from where that arm is (its home
+    when it takes over, the release point's hover when it goes on), waits for a belt item to
+    enter the task's pick region, descends and closes; then lift, carry, release and retreat
+    take their time while the belt carries the other items on. An item on a belt
+    (:func:`belt_velocity`; only for tasks with a ``pick_region``) moves with it, and stops at
+    the region's downstream end (the end stop); an item without a pick region is picked where
+    it lies. For a task without an arm each side is tried with its own predicted pick point,
+    and :func:`best_arm` (the least stretch to reach both the pick point and the target)
+    decides; a task that names an arm keeps it.
+
+    Args:
+        plan: The :class:`~sim_tasks.plan.Plan` (not edited).
+        scene: The reset scene (object positions, plan speed, belt).
+        bases: Per side, the base pose (x, y, z, yaw).
+        homes: Per side, (3,) the end effector's home position.
+        active: The side the controller starts with.
+
+    Returns:
+        One (side, pick point (3,)) per task, in plan order.
+    """
+    speed, hover = float(plan.speed), float(plan.hover_height)
+    vel = belt_velocity(scene)
+    start = {o: np.array(scene.body_pos(o), dtype=float) for o in plan.objects}
+    front = {o: _front_extent(scene, o) for o in plan.objects}
+    t = 0.0
+    where = {s: np.array(homes[s], dtype=float) for s in SIDES}  # each arm's hand, now
+    out: list[tuple[str, np.ndarray]] = []
+
+    def obj_at(task: Any, time: float) -> np.ndarray:
+        p = start[task.obj].copy()
+        if task.pick_region is None:
+            return p
+        p = p + vel * time
+        # the end stop at the region's downstream end holds the item's front there
+        p[0] = min(p[0], task.pick_region[1] - front[task.obj])
+        return p
+
+    def pick(task: Any, side: str) -> tuple[float, np.ndarray]:
+        """(time the arm closes on the object, where) if ``side`` does ``task`` from now."""
+        p = obj_at(task, t)
+        goal = np.array([p[0], p[1], hover])
+        if task.pick_region is not None:
+            goal[0] = min(max(goal[0], task.pick_region[0]), task.pick_region[1])
+        tp = t + _move_s(where[side], goal, speed)  # approach
+        if task.pick_region is not None and vel[0] > 0.0:  # wait for the item to arrive
+            tp = max(tp, (task.pick_region[0] - start[task.obj][0]) / vel[0])
+        tp += (_PHASE_S["descend"] + _CLOSE_AT * _PHASE_S["close"]) / speed
+        return tp, obj_at(task, tp)
+
+    for task in plan.tasks:
+        target = np.asarray(task.target, dtype=float)
+        fixed = getattr(task, "arm", None)
+        if fixed is not None:
+            side = str(fixed).removesuffix("_gripper")
+        elif task.pick_region is None:
+            side = best_arm(bases, start[task.obj], target)
+        else:
+            cand = {s: pick(task, s)[1] for s in SIDES}
+            dist = {s: _stretch(bases[s], cand[s], target) for s in SIDES}
+            side = min(("right", "left"), key=lambda s: dist[s])
+        if side not in where:
+            side = active
+        tp, p = pick(task, side)
+        out.append((side, p))
+        lift_to = np.array([p[0], p[1], hover])
+        carry_to = np.array([target[0], target[1], max(hover, target[2])])
+        t = tp + (1.0 - _CLOSE_AT) * _PHASE_S["close"] / speed
+        t += _PHASE_S["lift"] / speed + _move_s(lift_to, carry_to, speed)
+        if task.release == "place":
+            t += _PHASE_S["descend"] / speed  # lower: the controller's 0.7 s, as descend
+        t += (_PHASE_S["release"] + _PHASE_S["retreat"]) / speed
+        where[side] = carry_to
+        active = side
+    return out
+
+
+def _front_extent(scene: Any, obj: str) -> float:
+    """How far (m) the object's geoms reach downstream (+x) of its body origin, as it lies now."""
+    m, d = scene.model, scene.data
+    body = m.body(obj).id
+    x0 = float(d.xpos[body][0])
+    reach = 0.0
+    for g in np.flatnonzero(m.geom_bodyid == body):
+        rot = d.geom_xmat[g].reshape(3, 3)
+        centre, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+        cx = float(d.geom_xpos[g][0] + rot[0] @ centre)
+        reach = max(reach, cx + float(np.abs(rot[0]) @ half) - x0)
+    return reach
+
+
+def _stretch(base: Sequence[float], pick: ArrayLike, target: ArrayLike) -> float:
+    """Horizontal distance from ``base`` to the farther of ``pick`` and ``target``, metres."""
+    b = np.asarray(base[:2], dtype=float)
+    p, t = np.asarray(pick, float)[:2], np.asarray(target, float)[:2]
+    return max(float(np.linalg.norm(p - b)), float(np.linalg.norm(t - b)))
 
 
 def best_arm(
@@ -584,13 +769,7 @@ def best_arm(
 ) -> str:
     """The side whose base is nearest, in the horizontal plane, to the farther of ``start`` and
     ``target`` (the arm that must stretch least to do the whole pick and place); ties go right."""
-    s, t = np.asarray(start, float)[:2], np.asarray(target, float)[:2]
-
-    def worst(side: str) -> float:
-        b = np.asarray(bases[side][:2])
-        return max(float(np.linalg.norm(s - b)), float(np.linalg.norm(t - b)))
-
-    return min(("right", "left"), key=worst)
+    return min(("right", "left"), key=lambda side: _stretch(bases[side], start, target))
 
 
 EMBODIMENT = Aloha

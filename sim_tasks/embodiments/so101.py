@@ -17,7 +17,12 @@ x1.8^3, inertias, damping, gains and torque limits x1.8^5, so the servo dynamics
 bandwidth) and standing on a 0.4 m pedestal on the near side of the belt, facing the bins, it
 reaches every pick and both bins. Joint names, ranges and the 6-D action/proprio layout are the
 real arm's. ``home`` and ``hover_height`` are its own (:meth:`SO101.assign_arms`); the targets
-and the task check are the scene's. ``table_setting`` (objects spread over 0.7 m) has no set-up.
+and the task check are the scene's. ``table_setting`` has no set-up yet: its moves span 0.67 m
+(start slots up to x = 0.39, the fork's place down to x = -0.28), so a base must reach >= 0.33 m
+from its pan axis with the tool down at 2 cm and at a hover over the standing glass, where the
+real arm reaches 0.30 m at best (tests/test_embodiment_so101.py). On the envelope check of
+docs/embodiments.md ("SO-101 on table setting"), a far-edge base needs x2.0; a rollout there did
+not yet grasp reliably (the closing jaw pushes the fork along).
 
 Control: the end-effector target (the grasp point between the jaw pads, tool pointing down,
 yaw about world z) becomes joint targets by mink IK (:mod:`sim_tasks.embodiments.ik`) each
