@@ -9,6 +9,9 @@ Layout of a dataset directory ``DIR``::
                     entities, seed, digest, attempts, ...), the generation config and the
                     resampling statistics
     videos/<split>/<episode_id>.mp4      with --video; meta["video"] is this path relative to DIR
+    videos/<split>/<episode_id>.<view>.mp4   with --cameras (several views, issue 18 item 4): one
+                                        per view; meta["videos"] = {view: path}, meta["video"]
+                                        the track camera's (when recorded)
     /episodes/<NNNNNN>/ground_truth     in each split file, whenever frames are rendered (--video
                                         or mask perception): frame-0 mask boxes, per-step mask
                                         centroids and validity
@@ -76,9 +79,9 @@ from typing import Any
 
 import numpy as np
 
-from sim_tasks import SCENES
+from sim_tasks import SCENES, PinholeCamera, rollout
 from sim_tasks.embodiments import get_embodiment
-from watchdog.core.episode import NOMINAL, Episode
+from watchdog.core.episode import NOMINAL, Episode, forward_fill
 from watchdog.core.errors import ConfigError, DatasetError, UnknownNameError, WatchdogError
 from watchdog.io.atomic import atomic_path, atomic_write_bytes, atomic_write_json
 from watchdog.io.dataset import SPLITS, EpisodeFile, write_split
@@ -92,7 +95,7 @@ from watchdog.perception.groundtruth import (
 from .base import InjectionError, name_code
 from .onset import PHYSICAL_FIELDS, first_difference
 from .registry import TASKS, benign_modes, check_modes, failure_modes, make_injector
-from .runner import PERCEPTIONS, get_scene, make_episode
+from .runner import PERCEPTIONS, get_scene, make_episode, sample_injection
 
 SPLIT_CODES = {"train": 0, "calib": 1, "test": 2}
 EXECUTORS = ("process", "ray")
@@ -191,16 +194,26 @@ class GenConfig:
     options: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     version: int = GENERATOR_VERSION
     embodiment: str = "gripper"
+    cameras: tuple[str, ...] | None = None  # views recorded (None: the scene's one camera)
+    track_camera: str | None = None  # the view giving the positions (None: the scene's)
 
     @property
     def render(self) -> bool:
         return self.video or self.perception == "mask"
+
+    @property
+    def multiview(self) -> bool:
+        """Recorded with ``--cameras`` / ``--track-camera`` (:func:`_record_views`)."""
+        return self.cameras is not None or self.track_camera is not None
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
         if d["embodiment"] == "gripper":  # the key a gripper dataset's config had before arms
             del d["embodiment"]
+        for k in ("cameras", "track_camera"):  # keys of multi-view datasets only
+            if d[k] is None:
+                del d[k]
         return json.loads(json.dumps(d))  # options: tuples -> lists
 
     def digest(self) -> str:
@@ -254,8 +267,11 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
                     break
                 continue
             video: bytes | None = None
+            videos: dict[str, bytes] | None = None
             truth: GroundTruth | None = None
-            if cfg.render:
+            if cfg.multiview:
+                ep, videos, truth = _record_views(job, cfg, seed, attempt, ep)
+            elif cfg.render:
                 ep, video, truth = _render(job, cfg, seed, attempt, ep, kw)
             generation = {
                 "job": job.key(),
@@ -266,8 +282,9 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
                 "reasons": reasons,
             }
             return {
-                "episode": _with_generation(ep, job, generation, video),
+                "episode": _with_generation(ep, job, generation, video, videos),
                 "video": video,
+                "videos": videos,
                 "truth": truth,
                 "attempts": attempts,
                 "rerolls": reroll,
@@ -281,18 +298,134 @@ def run_job(job: Job, cfg: GenConfig) -> dict[str, Any]:
 
 
 def _with_generation(
-    ep: Episode, job: Job, generation: dict[str, Any], video: bytes | None
+    ep: Episode,
+    job: Job,
+    generation: dict[str, Any],
+    video: bytes | None,
+    videos: Mapping[str, bytes] | None = None,
 ) -> Episode:
     """``ep`` with ``meta["generation"]`` (how it was made, and its video's sha256) and, with a
-    video, ``meta["video"]``: the mp4's path relative to the dataset directory."""
+    video, ``meta["video"]``: the mp4's path relative to the dataset directory.
+
+    Multi-view (``videos``: view -> mp4 bytes): ``meta["videos"]`` maps each view to its path,
+    ``meta["generation"]["videos_sha256"]`` to its sha256, and ``meta["video"]`` /
+    ``video_sha256`` are the track camera's (None when it is not recorded)."""
     meta = dict(ep.meta)
-    meta["generation"] = {
-        **generation,
-        "video_sha256": None if video is None else hashlib.sha256(video).hexdigest(),
-    }
+    sha = None if video is None else hashlib.sha256(video).hexdigest()
+    if videos is not None:
+        shas = {v: hashlib.sha256(b).hexdigest() for v, b in videos.items()}
+        meta["videos"] = {v: _video_rel(job, v) for v in videos}
+        track = str(meta.get("track_camera"))
+        meta["video"] = meta["videos"].get(track)
+        generation = {**generation, "videos_sha256": shas}
+        sha = shas.get(track)
+    meta["generation"] = {**generation, "video_sha256": sha}
     if video is not None:
-        meta["video"] = f"videos/{job.split}/{job.episode_id}.mp4"
+        meta["video"] = _video_rel(job)
     return ep.replace(meta=meta)
+
+
+def _record_views(
+    job: Job, cfg: GenConfig, seed: int, attempt: int, probe: Episode
+) -> tuple[Episode, dict[str, bytes] | None, GroundTruth | None]:
+    """Record the accepted attempt with ``cfg``'s views and track camera.
+
+    The probe (``make_episode``, projection through the scene's camera) holds the labels and
+    the checks; this reruns the same rollout (same injector draw, hooks and seed) with every
+    view rendered (``cameras``) and the positions from ``track_camera``, and takes the
+    positions, validity, camera and mask ground truth from it. Physics is asserted equal to
+    the probe's. (``make_episode`` has no camera arguments yet; with them this would be its
+    ``cameras=`` / ``track_camera=`` call, as :func:`_render` is for the single view.)
+
+    Returns:
+        The episode, its mp4 bytes per view (None without video) and its mask ground truth
+        (None without rendering).
+    """
+    base = get_scene(cfg.task, cfg.embodiment)
+    opts = cfg.options
+    inj_f = (
+        None
+        if job.failure is None
+        else make_injector(job.failure, cfg.task, **opts.get(job.failure, {}))
+    )
+    inj_b = [make_injector(b, cfg.task, **opts.get(b, {})) for b in job.benign]
+    draw = sample_injection(base, base.with_variation, seed, attempt, inj_f, inj_b)
+    views = cfg.cameras if cfg.video else None
+    # the default track camera is the scene's; recorded under an alias (``top``), by that name,
+    # so that meta["video"] is its mp4
+    track = cfg.track_camera or next(
+        (v for v in views or () if base.view_camera(v) == base.camera_name), base.camera_name
+    )
+    recorder = (
+        MaskRecorder(len(base.entity_names), min_pixels=MIN_MASK_PIXELS) if cfg.render else None
+    )
+    videos: dict[str, bytes] | None = None
+    H, W = cfg.image_size
+    with tempfile.TemporaryDirectory(prefix="watchdog-gen-") as tmp:
+        paths = (
+            None
+            if views is None
+            else {v: os.path.join(tmp, f"{i}.mp4") for i, v in enumerate(views)}
+        )
+        ep = rollout(
+            draw.scene,
+            seed,
+            render=cfg.render,
+            video_path=paths,
+            cameras=views,
+            track_camera=track,
+            plan_hook=None if draw.fail_hooks is None else draw.fail_hooks.plan_hook,
+            step_callbacks=draw.benign_callbacks
+            + (() if draw.fail_hooks is None else draw.fail_hooks.step_callbacks),
+            on_frame=recorder,
+            image_size=(H, W),
+            fps=cfg.fps,
+            episode_id=job.episode_id,
+        )
+        if paths is not None:
+            videos = {v: Path(p).read_bytes() for v, p in paths.items()}
+    if first_difference(ep, probe, PHYSICAL_FIELDS) is not None:
+        raise GenerationError(f"{job.episode_id}: recording the views changed the physics")
+    pos, valid, source = ep.positions, ep.valid, ep.meta["positions_source"]
+    if cfg.render and cfg.perception == "projection":  # masks rendered, positions projected
+        cam = PinholeCamera.from_mujoco(
+            draw.scene.model, draw.scene.data, draw.scene.view_camera(track), H, W
+        )  # a fixed camera (_config refuses a moving one here): its pose at any time
+        assert probe.world_positions is not None  # every simulated episode has them
+        raw, valid = cam.project(probe.world_positions)
+        pos, source = forward_fill(np.where(valid[..., None], raw, np.nan), valid), "projection"
+    meta = {k: v for k, v in probe.meta.items() if k not in ("video_path", "videos")}
+    meta.update(
+        positions_source=source,
+        camera=ep.meta["camera"],
+        min_mask_pixels=ep.meta["min_mask_pixels"],
+        cameras=list(views or ()),
+        track_camera=track,
+    )
+    out = probe.replace(positions=pos, valid=valid, meta=meta)
+    truth = None
+    if recorder is not None:
+        truth = recorder.result()
+        _check_truth(job, cfg, out, truth)
+    return out, videos, truth
+
+
+def _check_truth(
+    job: Job, cfg: GenConfig, ep: Episode, truth: GroundTruth, same_threshold: bool = True
+) -> None:
+    """The mask ground truth belongs to ``ep`` (its frames, recorded at the same mask-pixel
+    threshold), and with mask perception its centroids are ``ep``'s positions: two reductions
+    of the same masks must agree."""
+    if not same_threshold or truth.T != ep.T:
+        raise GenerationError(f"{job.episode_id}: the mask ground truth does not match the episode")
+    if cfg.perception == "mask":
+        same = np.array_equal(truth.valid, ep.valid) and np.allclose(
+            truth.centroids[truth.valid], ep.positions[ep.valid], atol=1e-6
+        )
+        if not same:
+            raise GenerationError(
+                f"{job.episode_id}: the mask ground truth differs from the mask positions"
+            )
 
 
 def _render(
@@ -321,16 +454,7 @@ def _render(
             f"{job.episode_id}: rendering changed the physics (non-deterministic)"
         )
     truth = recorder.result()
-    if rendered.meta.get("min_mask_pixels") != MIN_MASK_PIXELS or truth.T != rendered.T:
-        raise GenerationError(f"{job.episode_id}: the mask ground truth does not match the episode")
-    if cfg.perception == "mask":  # two reductions of the same masks must agree
-        same = np.array_equal(truth.valid, rendered.valid) and np.allclose(
-            truth.centroids[truth.valid], rendered.positions[rendered.valid], atol=1e-6
-        )
-        if not same:
-            raise GenerationError(
-                f"{job.episode_id}: the mask ground truth differs from the mask positions"
-            )
+    _check_truth(job, cfg, rendered, truth, rendered.meta.get("min_mask_pixels") == MIN_MASK_PIXELS)
     return rendered, video, truth
 
 
@@ -517,12 +641,28 @@ def _shard_path(work: Path, job: Job) -> Path:
     return work / job.split / f"{job.index:06d}.h5"
 
 
-def _staged_video(work: Path, job: Job) -> Path:
-    return work / "videos" / job.split / f"{job.episode_id}.mp4"
+def _video_rel(job: Job, view: str | None = None) -> str:
+    """An episode's mp4 path relative to the dataset: ``<id>.mp4``, or ``<id>.<view>.mp4``
+    for one of several recorded views."""
+    name = job.episode_id if view is None else f"{job.episode_id}.{view}"
+    return f"videos/{job.split}/{name}.mp4"
 
 
-def _final_video(out: Path, job: Job) -> Path:
-    return out / "videos" / job.split / f"{job.episode_id}.mp4"
+def _staged_video(work: Path, job: Job, view: str | None = None) -> Path:
+    return work / _video_rel(job, view)
+
+
+def _final_video(out: Path, job: Job, view: str | None = None) -> Path:
+    return out / _video_rel(job, view)
+
+
+def _video_files(cfg: GenConfig, job: Job) -> list[str | None]:
+    """The views whose mp4s a job writes (None: the single-view layout's one mp4)."""
+    if not cfg.video:
+        return []
+    if cfg.multiview:
+        return list(cfg.cameras or ())
+    return [None]
 
 
 def _sha256_file(path: Path) -> str:
@@ -590,11 +730,14 @@ def _accept(done: Done, job: Job, cfg: GenConfig, work: Path, out: Path) -> Done
         return None
     if cfg.render and (truth is None or truth.T != ep.T):
         return None  # e.g. written before the ground truth was stored: regenerate
-    if cfg.video:
-        want = gen.get("video_sha256")
-        staged, final = _staged_video(work, job), _final_video(out, job)
+    shas = gen.get("videos_sha256") or {}
+    for view in _video_files(cfg, job):
+        want = gen.get("video_sha256") if view is None else shas.get(view)
+        staged, final = _staged_video(work, job, view), _final_video(out, job, view)
         # a crash during assembly may already have moved the video to its final place
-        ok = any(p.is_file() and _sha256_file(p) == want for p in (staged, final))
+        ok = want is not None and any(
+            p.is_file() and _sha256_file(p) == want for p in (staged, final)
+        )
         if not ok:
             return None
     return done
@@ -613,6 +756,8 @@ def _write_result(work: Path, job: Job, res: Mapping[str, Any]) -> None:
     video = res.get("video")
     if video is not None:
         atomic_write_bytes(_staged_video(work, job), video)
+    for view, data in (res.get("videos") or {}).items():
+        atomic_write_bytes(_staged_video(work, job, view), data)
     shard = _shard_path(work, job)
     shard.parent.mkdir(parents=True, exist_ok=True)
     _write_split(shard, [(res["episode"], res.get("truth"))], meta={"shard": job.key()})
@@ -649,7 +794,7 @@ def _resampling(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 
 def _row(job: Job, ep: Episode) -> dict[str, Any]:
     gen = ep.meta["generation"]
-    return {
+    row = {
         "split": job.split,
         "index": job.index,
         "episode_id": ep.episode_id,
@@ -667,6 +812,10 @@ def _row(job: Job, ep: Episode) -> dict[str, Any]:
         "video": ep.meta.get("video"),
         "video_sha256": gen.get("video_sha256"),
     }
+    if isinstance(ep.meta.get("videos"), dict):  # multi-view: every view's mp4
+        row["videos"] = dict(ep.meta["videos"])
+        row["videos_sha256"] = dict(gen.get("videos_sha256") or {})
+    return row
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -763,6 +912,8 @@ def generate_dataset(
     fps: float | None = None,
     injector_options: Mapping[str, Mapping[str, Any]] | None = None,
     embodiment: str = "gripper",
+    cameras: Sequence[str] | None = None,
+    track_camera: str | None = None,
 ) -> dict[str, Any]:
     """Generate a train / calib / test dataset of ``task`` under ``out`` (see module docstring).
 
@@ -789,6 +940,12 @@ def generate_dataset(
             for the task's ``default_embodiment`` (the paper's robot: ``so101`` for sorting,
             ``aloha`` for table setting). ``gripper`` stays the default: it generates 3-5x
             faster and keeps existing datasets, the demo and the suite baselines unchanged.
+        cameras: Views to record, one mp4 each (``videos/<split>/<id>.<view>.mp4``; implies
+            ``video``): ``top`` (= ``main``), ``front`` (table setting), ``left_wrist`` /
+            ``right_wrist`` (ALOHA); None: the scene's one camera, in the single-view layout
+            (so is ``["main"]`` with the default track camera).
+        track_camera: The view whose masks (or projection) give the positions (None: the
+            scene's camera, ``main``). A wrist camera needs mask perception when rendering.
 
     Returns:
         Summary dict: ``task``, ``out``, ``seed``, ``splits`` (episodes per split), ``modes``
@@ -808,7 +965,7 @@ def generate_dataset(
     t_start = time.perf_counter()
     cfg, fail_modes, ben_modes, notes = _config(
         task, seed, n_train, n_calib, n_test_per_mode, workers, executor, perception, video,
-        failures, benign, injector_options, image_size, fps, embodiment,
+        failures, benign, injector_options, image_size, fps, embodiment, cameras, track_camera,
     )  # fmt: skip
     for n in notes:
         warnings.warn(n, UserWarning, stacklevel=2)
@@ -825,13 +982,15 @@ def generate_dataset(
         "failures": fail_modes,
         "benign": ben_modes,
         "perception": cfg.perception,
-        "video": bool(video),
+        "video": cfg.video,
         "workers": int(workers),
         "executor": executor,
         "episodes": len(jobs),
         "manifest": str(out / "manifest.json"),
         "warnings": notes,
     }
+    if cfg.multiview:
+        base |= {"cameras": list(cfg.cameras or ()), "track_camera": cfg.track_camera}
     if reuse is not None and _is_complete(out, cfg, reuse, jobs):  # nothing to do
         return base | _run_summary(reuse["resampling"], 0, len(jobs), t_start, 0.0)
     done = _stage(out, work, cfg, jobs, reuse is not None)
@@ -859,6 +1018,8 @@ def _config(
     image_size: tuple[int, int],
     fps: float | None,
     embodiment: str = "gripper",
+    cameras: Sequence[str] | None = None,
+    track_camera: str | None = None,
 ) -> tuple[GenConfig, list[str], list[str], list[str]]:
     """Check every argument (one clear error each) before anything is written; return the
     config, the failure and benign modes, and the warnings to give (:func:`_check_counts`)."""
@@ -872,6 +1033,7 @@ def _config(
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     if executor not in EXECUTORS:
         raise ConfigError(f"executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
+    perception_given = perception
     if perception is None:
         perception = "mask" if video else "projection"
     if perception not in PERCEPTIONS:
@@ -885,19 +1047,70 @@ def _config(
     if embodiment == PAPER_EMBODIMENT:  # the task's own robot (the paper's pairing, Table 7)
         embodiment = SCENES[task].default_embodiment
     get_embodiment(embodiment).check_task(task)  # unknown robot, missing assets: one line
+    views, track = _check_views(task, embodiment, cameras, track_camera)
+    if cameras is not None and not video:  # --cameras chooses the views to record: videos
+        video = True
+        perception = "mask" if perception_given is None else perception
+    if views is None and track is not None and video:  # --video --track-camera V: V's video
+        views = (track,)
+    render = bool(video) or perception == "mask"
+    if track is not None and render and perception == "projection":
+        if get_scene(task, embodiment).view_is_moving(track):
+            raise ConfigError(
+                f"track camera {track!r} moves with the robot: use perception 'mask' "
+                "(a rendered dataset's projection is through a fixed camera)"
+            )
     cfg = GenConfig(
         task, int(seed), perception, bool(video), tuple(image_size), fps, options,  # type: ignore[arg-type]
-        embodiment=embodiment,
+        embodiment=embodiment, cameras=views, track_camera=track,
     )  # fmt: skip
     return cfg, fail_modes, ben_modes, notes
+
+
+def _check_views(
+    task: str, embodiment: str, cameras: Sequence[str] | None, track_camera: str | None
+) -> tuple[tuple[str, ...] | None, str | None]:
+    """The checked views and track camera, None for the scene's defaults (the single-view
+    layout: ``cameras=["main"]`` with the default track camera is that layout).
+
+    Raises:
+        SimError: an unknown view (the message lists the scene's views).
+        ConfigError: an empty or repeated camera list.
+    """
+    if cameras is None and track_camera is None:
+        return None, None
+    scene = get_scene(task, embodiment)
+    views = None if cameras is None else tuple(str(c) for c in cameras)
+    if views is not None and (not views or len(set(views)) != len(views)):
+        raise ConfigError(f"cameras must be distinct view names, got {list(views)}")
+    for v in (*(views or ()), *([] if track_camera is None else [track_camera])):
+        scene.view_camera(v)
+    track = None if track_camera == scene.camera_name else track_camera
+    if views == (scene.camera_name,) and track is None:
+        views = None
+    return views, track
 
 
 def _is_complete(out: Path, cfg: GenConfig, reuse: Mapping[str, Any], jobs: Sequence[Job]) -> bool:
     """Whether the complete dataset in ``out`` (manifest ``reuse``, same settings) holds exactly
     ``jobs``, with the ground truth ``cfg`` asks for (resume then has nothing to do)."""
-    return [(r["split"], r["episode_id"]) for r in reuse["episodes"]] == [
-        (j.split, j.episode_id) for j in jobs
-    ] and _has_truth(out, cfg)
+    return (
+        [(r["split"], r["episode_id"]) for r in reuse["episodes"]]
+        == [(j.split, j.episode_id) for j in jobs]
+        and _has_truth(out, cfg)
+        and _has_videos(out, reuse)
+    )
+
+
+def _has_videos(out: Path, reuse: Mapping[str, Any]) -> bool:
+    """Whether every mp4 the manifest lists is there (else those episodes are checked one by
+    one, by sha256, and the ones without their videos regenerated)."""
+    for r in reuse["episodes"]:
+        rels = [r["video"]] if r.get("video") else []
+        rels += list((r.get("videos") or {}).values())
+        if not all((out / rel).is_file() for rel in rels):
+            return False
+    return True
 
 
 def _stage(
@@ -1008,9 +1221,9 @@ def _assemble(
                 "ground_truth": _GT_NOTE if cfg.render else None,
             },
         )
-    if cfg.video:
-        for job in jobs:
-            src, dst = _staged_video(work, job), _final_video(out, job)
+    for job in jobs:
+        for view in _video_files(cfg, job):
+            src, dst = _staged_video(work, job, view), _final_video(out, job, view)
             if src.is_file():
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(src, dst)
@@ -1036,6 +1249,7 @@ def _assemble(
     videos = out / "videos"
     if videos.is_dir():
         keep = {str(out / r["video"]) for r in rows if r["video"]}
+        keep |= {str(out / p) for r in rows for p in (r.get("videos") or {}).values()}
         for p in videos.rglob("*.mp4"):
             if str(p) not in keep:
                 p.unlink()

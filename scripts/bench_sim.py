@@ -115,13 +115,16 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _timed_video_rollout(scene: sim_tasks.Scene, seed: int, size: int, path: Path, q: int) -> float:
-    """Seconds for one rendered rollout writing its mp4 with an encoder queue of ``q`` frames."""
+def _timed_video_rollout(
+    scene: sim_tasks.Scene, seed: int, size: int, path: Path, q: int
+) -> tuple[float, float]:
+    """(wall, process CPU) seconds of one rendered rollout writing its mp4 with an encoder
+    queue of ``q`` frames (ffmpeg's own process is not in the CPU)."""
     old, sim_rollout.VIDEO_QUEUE_FRAMES = sim_rollout.VIDEO_QUEUE_FRAMES, q
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim_tasks.rollout(scene, seed, render=True, image_size=(size, size), video_path=path)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         sim_rollout.VIDEO_QUEUE_FRAMES = old
 
@@ -130,39 +133,58 @@ def bench_render(name: str, scene: sim_tasks.Scene, episodes: int, size: int) ->
     """The ``render`` section for one scene (see the module docstring)."""
     threaded_q = sim_rollout.VIDEO_QUEUE_FRAMES
     # Per seed, interleaved so that the runs share the machine's load at that moment.
-    gen, inline, threaded, raw, Ts, raw_parts = [], [], [], [], [], []
+    gen: list[float] = []
+    inline: list[float] = []
+    threaded: list[float] = []
+    raw: list[float] = []
+    Ts: list[int] = []
+    raw_parts: list[tuple[float, float]] = []
+    cpu: dict[str, list[float]] = {"gen": [], "inline": [], "thread": [], "raw": []}
     same = True
     with tempfile.TemporaryDirectory() as tmp:
         for s in range(100, 100 + episodes):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ep = sim_tasks.rollout(scene, s, render=True, image_size=(size, size))
             gen.append(time.perf_counter() - t0)
-            a, b = Path(tmp) / f"{s}-inline.mp4", Path(tmp) / f"{s}-thread.mp4"
-            inline.append(_timed_video_rollout(scene, s, size, a, 0))
-            threaded.append(_timed_video_rollout(scene, s, size, b, threaded_q))
-            same &= _sha(a) == _sha(b)
+            cpu["gen"].append(time.process_time() - c0)
+            pa, pb = Path(tmp) / f"{s}-inline.mp4", Path(tmp) / f"{s}-thread.mp4"
+            for key, out, path, q in (
+                ("inline", inline, pa, 0),
+                ("thread", threaded, pb, threaded_q),
+            ):
+                w, c = _timed_video_rollout(scene, s, size, path, q)
+                out.append(w)
+                cpu[key].append(c)
+            same &= _sha(pa) == _sha(pb)
+            c0 = time.process_time()
             p, r = raw_limit(scene, ep.meta["control_steps"], ep.T, size)
+            cpu["raw"].append(time.process_time() - c0)
             raw.append(p + r)
             raw_parts.append((p, r))
             Ts.append(ep.T)
     gen_a, inl_a, thr_a, raw_a = map(np.array, (gen, inline, threaded, raw))
+    cpu_a = {k: np.array(v) for k, v in cpu.items()}
     fps = scene.default_fps
     T = float(np.mean(Ts))
     rp, rr = np.mean(raw_parts, axis=0)
     print(f"\n== {name} render: T = {T:.0f} frames at {fps:g} fps ({T / fps:.1f} s simulated)")
     rows = [
-        (f"render {size}² rgb+seg", gen_a),
-        (f"+ mp4, encoder thread (queue {threaded_q})", thr_a),
-        ("+ mp4, inline (queue 0, before)", inl_a),
+        (f"render {size}² rgb+seg", gen_a, cpu_a["gen"]),
+        (f"+ mp4, encoder thread (queue {threaded_q})", thr_a, cpu_a["thread"]),
+        ("+ mp4, inline (queue 0, before)", inl_a, cpu_a["inline"]),
     ]
-    for label, a in rows:
+    for label, wall_r, cpu_r in rows:
+        # the CPU ratio (this process: main, llvmpipe and encoder threads; not ffmpeg) is the
+        # steadier one on a shared machine, where wall time follows the other processes' load
         print(
-            f"  {label:36s} {1 / np.median(a):6.2f} episodes/s  ({np.median(a) * 1e3:6.0f} ms)"
-            f"  {np.median(raw_a / a):6.1%} of the raw limit"
+            f"  {label:36s} {1 / np.median(wall_r):6.2f} episodes/s  ({np.median(wall_r) * 1e3:6.0f} ms)"
+            f"  {np.median(raw_a / wall_r):6.1%} of the raw limit"
+            f"  (CPU {np.median(cpu_r) * 1e3:6.0f} ms, {np.median(cpu_a['raw'] / cpu_r):6.1%})"
         )
     print(
         f"  {'raw limit':36s} {1 / np.median(raw_a):6.2f} episodes/s  "
-        f"(mj_step {rp * 1e3:.0f} ms + render {rr * 1e3:.0f} ms)"
+        f"(mj_step {rp * 1e3:.0f} ms + render {rr * 1e3:.0f} ms; "
+        f"CPU {np.median(cpu_a['raw']) * 1e3:.0f} ms)"
     )
     print(
         f"  medians over {len(gen)} seeds; thread/inline speed {np.median(inl_a / thr_a):.3f}x; "
@@ -193,15 +215,16 @@ def bench_arm(name: str, scene: sim_tasks.Scene, size: int, frames: int, seeds: 
     if not iks:
         print("  (no IK: mocap-driven)")
         return
-    spent = [0.0]
+    spent = [0.0, 0.0]  # wall, thread CPU
 
     def timed(solve: Any) -> Any:
         def run(*a: Any, **k: Any) -> Any:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             try:
                 return solve(*a, **k)
             finally:
                 spent[0] += time.perf_counter() - t
+                spent[1] += time.thread_time() - c
 
         return run
 
@@ -209,16 +232,21 @@ def bench_arm(name: str, scene: sim_tasks.Scene, size: int, frames: int, seeds: 
         ik.solve = timed(ik.solve)
     try:
         for render in (False, True):
-            spent[0], wall, steps = 0.0, 0.0, 0
+            spent[:], wall, thread, steps = [0.0, 0.0], 0.0, 0.0, 0
             for s in range(seeds):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 ep = sim_tasks.rollout(scene, 200 + s, render=render, image_size=(size, size))
                 wall += time.perf_counter() - t0
+                thread += time.thread_time() - c0
                 steps += ep.meta["control_steps"]
             kind = "rendered" if render else "physics-only"
+            # thread CPU (this thread's own work, llvmpipe's rasteriser threads excluded) is
+            # the steadier share on a shared machine
             print(
                 f"  IK {spent[0] / steps * 1e3:5.3f} ms per control step = "
                 f"{spent[0] / wall:5.1%} of a {kind} control step ({wall / steps * 1e3:5.2f} ms)"
+                f"; thread CPU {spent[1] / steps * 1e3:5.3f} of {thread / steps * 1e3:5.2f} ms"
+                f" = {spent[1] / thread:5.1%}"
             )
     finally:
         for ik in iks:

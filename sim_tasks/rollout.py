@@ -25,6 +25,9 @@ Hooks for failure injectors and benign variations (none of them needs a scene ed
   ``ctx.mark(...)``, ``ctx.model`` / ``ctx.data``).
 * ``variation``: a :class:`~sim_tasks.mjcf.SceneVariation` (distractor, camera_shift, lighting);
   the scene is rebuilt with it (cached).
+* ``cameras`` / ``track_camera`` (issue 18 item 4): render several views per recorded frame,
+  one mp4 each (``video_path={view: path}``), and take the positions from any of them
+  (``scene.views()``; the default is ``scene.camera_name``, ``main``, alone).
 * ``on_record(frame, positions (C, 2), valid (C,)) -> bool | None``: called right after each
   recorded frame with that frame's observation (for an online monitor); returning True stops
   the rollout there (safe stop) and the Episode holds the frames recorded so far.
@@ -39,7 +42,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -107,29 +110,37 @@ StepCallback = Callable[[int, StepContext], None]
 PlanHook = Callable[[Plan, Scene], "Plan | None"]
 FrameCallback = Callable[[int, np.ndarray, np.ndarray], None]
 RecordCallback = Callable[[int, np.ndarray, np.ndarray], "bool | None"]
+PathLike = str | os.PathLike[str]
+VideoPaths = PathLike | Mapping[str, PathLike]
 
-_RENDERERS: dict[int, tuple[Any, FrameRenderer]] = {}
+_RENDERERS: dict[tuple[int, str], tuple[Any, FrameRenderer]] = {}
+_MAX_RENDERERS = 8  # a few scenes' views (each holds a GL context with the model's meshes)
 
 
-def _renderer(scene: Scene, height: int, width: int, shadows: bool) -> FrameRenderer:
-    """The scene's renderer, created once per (model, size, shadows) and reused."""
-    key = id(scene.model)
+def _renderer(
+    scene: Scene, height: int, width: int, shadows: bool, camera: str | None = None
+) -> FrameRenderer:
+    """The renderer of one of the scene's MJCF cameras (default: ``scene.camera_name``),
+    created once per (model, camera, size, shadows) and reused."""
+    camera = scene.camera_name if camera is None else camera
+    key = (id(scene.model), camera)
     hit = _RENDERERS.get(key)
     if hit is not None:
         model, r = hit
         if model is scene.model and (r.height, r.width) == (height, width) and r.shadows == shadows:
             return r
+        _RENDERERS.pop(key)
         r.close()
     r = FrameRenderer(
         scene.model,
-        scene.camera_name,
+        camera,
         height,
         width,
         geom_entities(scene),
         len(scene.entity_names),
         shadows=shadows,
     )
-    if len(_RENDERERS) >= 4:  # free contexts of scenes that are probably gone
+    if len(_RENDERERS) >= _MAX_RENDERERS:  # free contexts of scenes that are probably gone
         old_key = next(iter(_RENDERERS))
         _RENDERERS.pop(old_key)[1].close()
     _RENDERERS[key] = (scene.model, r)
@@ -172,6 +183,52 @@ def _video_writer(path: str, height: int, width: int, fps: float) -> VideoWriter
         raise SimError(f"video_path={path!r}: {exc}") from None
 
 
+def _show(video_path: VideoPaths) -> str:
+    if isinstance(video_path, Mapping):
+        return repr({k: os.fspath(v) for k, v in video_path.items()})
+    return repr(os.fspath(video_path))
+
+
+def _views(
+    scene: Scene,
+    cameras: Sequence[str] | None,
+    track_camera: str | None,
+    video_path: VideoPaths | None,
+) -> tuple[str, tuple[str, ...], dict[str, str]]:
+    """The track camera, the recorded views and their mp4 paths (view -> path), checked.
+
+    Raises:
+        SimError: an unknown view (the message lists the scene's views).
+        ConfigError: repeated views, no view, or a mapping naming views not recorded, or one
+            path for several views.
+    """
+    track = scene.camera_name if track_camera is None else track_camera
+    scene.view_camera(track)
+    if isinstance(video_path, Mapping):
+        paths = {str(k): os.fspath(v) for k, v in video_path.items()}
+        views = tuple(paths) if cameras is None else tuple(cameras)
+        extra = sorted(set(paths) - set(views))
+        if extra:
+            raise ConfigError(
+                f"rollout: video_path names views {extra} not in cameras {list(views)}"
+            )
+    else:
+        views = (track,) if cameras is None else tuple(cameras)
+        paths = {}
+        if video_path is not None:
+            if len(views) != 1:
+                raise ConfigError(
+                    f"rollout: cameras={list(views)} need a video_path mapping view -> mp4 path, "
+                    f"got one path {_show(video_path)}"
+                )
+            paths = {views[0]: os.fspath(video_path)}
+    if not views or len(set(views)) != len(views):
+        raise ConfigError(f"rollout: cameras must be distinct view names, got {list(views)}")
+    for v in views:
+        scene.view_camera(v)
+    return track, views, paths
+
+
 def rollout(
     scene: Scene,
     seed: int,
@@ -179,7 +236,7 @@ def rollout(
     render: bool = False,
     image_size: tuple[int, int] = (256, 256),
     fps: float | None = None,
-    video_path: str | os.PathLike[str] | None = None,
+    video_path: VideoPaths | None = None,
     plan_hook: PlanHook | None = None,
     step_callbacks: Sequence[StepCallback] = (),
     variation: SceneVariation | None = None,
@@ -190,6 +247,8 @@ def rollout(
     episode_id: str | None = None,
     on_record: RecordCallback | None = None,
     embodiment: str | None = None,
+    cameras: Sequence[str] | None = None,
+    track_camera: str | None = None,
 ) -> Episode:
     """Simulate one episode of ``scene`` and record it.
 
@@ -204,7 +263,8 @@ def rollout(
         fps: Recording rate; None for ``scene.default_fps``. Frames are taken at the first
             control step at or after each 1/fps instant (exact when fps divides the 60 Hz
             control rate: 15, 20, 30, 60).
-        video_path: Write the RGB frames to this mp4 (needs ``render=True``).
+        video_path: Write the RGB frames to this mp4 (needs ``render=True``), or, recording
+            several views, a mapping view -> mp4 path (one video per view).
         plan_hook: ``hook(plan, scene)`` may edit the plan in place or return a new one.
         step_callbacks: ``cb(step, ctx)`` called every control step (see :class:`StepContext`).
         variation: Build the scene with these benign model changes.
@@ -224,6 +284,15 @@ def rollout(
             final-state record is skipped.
         embodiment: Run on this robot (a registered name; the scene is rebuilt for it, cached);
             None keeps the scene's own (``"gripper"`` unless built otherwise).
+        cameras: The views to render each recorded frame (names from ``scene.views()``:
+            ``main``/``top``, ``front``, ALOHA's ``left_wrist``/``right_wrist``); None: the
+            keys of a ``video_path`` mapping, else the track camera alone. Needs ``render``.
+        track_camera: The view whose masks (or projection, without rendering) give the
+            positions, and whose :class:`PinholeCamera` is ``meta["camera"]``; None:
+            ``scene.camera_name``. A wrist camera moves: its projection is taken per frame.
+            With either argument (or a ``video_path`` mapping) given, ``meta["cameras"]``,
+            ``meta["track_camera"]`` and ``meta["videos"]`` (view -> path) record the set-up;
+            an unknown view is a one-line :class:`SimError` listing the scene's views.
 
     Returns:
         A nominal Episode: positions (T, C, 2), valid (T, C), world_positions (T, C, 3),
@@ -250,6 +319,8 @@ def rollout(
         episode_id=episode_id,
         on_record=on_record,
         embodiment=embodiment,
+        cameras=cameras,
+        track_camera=track_camera,
     )
     try:
         while not sim.finished:
@@ -282,6 +353,9 @@ class Simulation:
             filled as ``on_record`` sees it (camera projection, or mask centroids when rendering).
         finished: The episode is over (settled, time or frame limit, or a safe stop).
         truncated: It ended without the controller settling (limit or safe stop).
+        track_camera: The view giving the positions (``camera`` is its PinholeCamera).
+        cameras: The views rendered each recorded frame (one render per MJCF camera; an
+            alias such as ``top`` shares ``main``'s render and writes the same frames).
     """
 
     def __init__(
@@ -292,7 +366,7 @@ class Simulation:
         render: bool = False,
         image_size: tuple[int, int] = (256, 256),
         fps: float | None = None,
-        video_path: str | os.PathLike[str] | None = None,
+        video_path: VideoPaths | None = None,
         plan_hook: PlanHook | None = None,
         step_callbacks: Sequence[StepCallback] = (),
         variation: SceneVariation | None = None,
@@ -303,6 +377,8 @@ class Simulation:
         episode_id: str | None = None,
         on_record: RecordCallback | None = None,
         embodiment: str | None = None,
+        cameras: Sequence[str] | None = None,
+        track_camera: str | None = None,
     ) -> None:
         H, W = (int(v) for v in image_size)
         if H <= 0 or W <= 0 or H > 640 or W > 640:
@@ -313,7 +389,9 @@ class Simulation:
         if not (math.isfinite(fps) and 0 < fps <= 1.0 / scene.control_dt + 1e-9):
             raise ConfigError(f"rollout: fps {fps} must be in (0, {1.0 / scene.control_dt:g}]")
         if video_path is not None and not render:
-            raise ConfigError(f"rollout: video_path={str(video_path)!r} needs render=True")
+            raise ConfigError(f"rollout: video_path={_show(video_path)} needs render=True")
+        if cameras is not None and not render:
+            raise ConfigError(f"rollout: cameras={list(cameras)} needs render=True")
         if max_frames is not None and max_frames < 1:
             raise ConfigError(f"rollout: max_frames must be >= 1, got {max_frames}")
         if min_mask_pixels < 1:
@@ -325,7 +403,16 @@ class Simulation:
         self._render, self._min_mask, self._max_frames = render, min_mask_pixels, max_frames
         self._episode_id, self._on_record, self._on_frame = episode_id, on_record, on_frame
         self._callbacks = tuple(step_callbacks)
-        self._video_path = None if video_path is None else os.fspath(video_path)
+        self._video_path = (
+            None if video_path is None or isinstance(video_path, Mapping) else os.fspath(video_path)
+        )
+        self.track_camera, self.cameras, self._video_paths = _views(
+            scene, cameras, track_camera, video_path
+        )
+        # the set-up is recorded only when asked for: default episodes keep their meta
+        self._views_meta = (
+            cameras is not None or track_camera is not None or isinstance(video_path, Mapping)
+        )
 
         self.params = scene.reset(scene_rng(seed))
         plan = scene.make_plan()
@@ -340,9 +427,32 @@ class Simulation:
         self.controller = ScriptedController(scene, plan)
         self.events = self.controller.events
         self.ctx = StepContext(scene, self.controller, 0, self.events)
-        self.camera = PinholeCamera.from_mujoco(scene.model, scene.data, scene.camera_name, H, W)
-        self._renderer = _renderer(scene, H, W, shadows) if render else None
-        self._writer = _video_writer(self._video_path, H, W, fps) if self._video_path else None
+        track_cam = scene.view_camera(self.track_camera)
+        self.camera = dataclasses.replace(
+            PinholeCamera.from_mujoco(scene.model, scene.data, track_cam, H, W),
+            name=self.track_camera,
+        )
+        self._moving = scene.view_is_moving(self.track_camera)  # a wrist camera: per-frame pose
+        self._projected: list[tuple[np.ndarray, np.ndarray]] = []
+        self._renderer = _renderer(scene, H, W, shadows, track_cam) if render else None
+        # one render per MJCF camera and frame, its frame written to every view it renders
+        # (``top`` is an alias of ``main``): the track camera's writers, then the others'
+        self._writers: list[VideoWriter] = []
+        self._others: list[tuple[FrameRenderer, list[VideoWriter]]] = []
+        by_camera: dict[str, list[VideoWriter]] = {}
+        try:
+            for view in self.cameras if render else ():
+                path = self._video_paths.get(view)
+                group = by_camera.setdefault(scene.view_camera(view), [])
+                if path is not None:
+                    group.append(_video_writer(path, H, W, fps))
+            self._writers = by_camera.pop(track_cam, [])
+            for cam, writers in by_camera.items():
+                self._others.append((_renderer(scene, H, W, shadows, cam), writers))
+        except BaseException:  # a writer failed to open: close those already open
+            for w in [*self._writers, *(w for ws in by_camera.values() for w in ws)]:
+                w.close()
+            raise
 
         self._world: list[np.ndarray] = []
         self._mask_xy: list[np.ndarray] = []
@@ -446,8 +556,13 @@ class Simulation:
             cent, counts, ent_img = renderer.entity_centroids(with_image=self._on_frame is not None)
             self._mask_xy.append(cent)
             self._mask_n.append(counts)
-            if self._writer is not None:
-                self._writer.write(rgb)
+            for writer in self._writers:
+                writer.write(rgb)
+            for other, writers in self._others:
+                other.update(scene.data)
+                view_rgb = other.render_rgb()
+                for writer in writers:
+                    writer.write(view_rgb)
             if self._on_frame is not None:
                 assert ent_img is not None
                 self._on_frame(len(self._world) - 1, rgb, ent_img)
@@ -455,7 +570,9 @@ class Simulation:
         else:
             # (C, 3) @ (3, 3) per frame: numpy's matmul runs the same kernel per 2-D slice as
             # the episode-wide projection in episode(), so the values agree bit for bit
-            raw_f, valid_f = self.camera.project(self._world[-1])
+            raw_f, valid_f = self._camera_now().project(self._world[-1])
+            if self._moving:
+                self._projected.append((raw_f, valid_f))
         self._last_seen[valid_f] = raw_f[valid_f]
         self.last_observation = (self._last_seen.copy(), valid_f.copy())
         if self._on_record is None:
@@ -463,10 +580,20 @@ class Simulation:
         return bool(self._on_record(len(self._world) - 1, *self.last_observation))
 
     # ----------------------------------------------------------------- the result
+    def _camera_now(self) -> PinholeCamera:
+        """The track camera at the current state (a fixed camera's never changes)."""
+        if not self._moving:
+            return self.camera
+        scene, (H, W) = self.scene, self.image_size
+        cam = scene.view_camera(self.track_camera)
+        pose = PinholeCamera.from_mujoco(scene.model, scene.data, cam, H, W)
+        return dataclasses.replace(pose, name=self.track_camera)
+
     def close(self) -> None:
-        """Close the video writer (idempotent)."""
-        if self._writer is not None:
-            writer, self._writer = self._writer, None
+        """Close the video writers (idempotent)."""
+        writers = self._writers + [w for _, ws in self._others for w in ws]
+        self._writers, self._others = [], []
+        for writer in writers:
             writer.close()
 
     def episode(self) -> Episode:
@@ -494,6 +621,10 @@ class Simulation:
             raw = np.stack(self._mask_xy)  # (T, C, 2), NaN where empty
             valid = np.stack(self._mask_n) >= self._min_mask  # (T, C)
             source = "mask"
+        elif self._moving:  # each frame through the camera's pose at that frame
+            raw = np.stack([p for p, _ in self._projected])
+            valid = np.stack([v for _, v in self._projected])
+            source = "projection"
         else:
             raw, valid = self.camera.project(world_a)  # (T, C, 2), (T, C)
             source = "projection"
@@ -520,6 +651,10 @@ class Simulation:
             "action_names": list(scene.embodiment.action_names),
             "proprio_names": list(scene.embodiment.proprio_names),
         }
+        if self._views_meta:
+            meta["cameras"] = list(self.cameras) if self._render else []
+            meta["track_camera"] = self.track_camera
+            meta["videos"] = dict(self._video_paths)
         return Episode(
             task=scene.name,
             entity_names=scene.entity_names,

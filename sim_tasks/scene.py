@@ -25,7 +25,7 @@ instance holds its own.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -33,6 +33,7 @@ import numpy as np
 from ._gl import mujoco
 from .embodiments import DEFAULT_EMBODIMENT, get_embodiment
 from .embodiments.base import Embodiment, Hand
+from .errors import SimError
 from .mjcf import SceneVariation, compile_model
 from .plan import Plan
 
@@ -50,7 +51,11 @@ class Scene(abc.ABC):
             generate`` still default to ``"gripper"``).
         default_fps: Recording rate used when ``rollout(fps=None)``.
         round_objects: Objects whose grasp yaw does not matter.
-        camera_name: The MJCF camera that renders the episode.
+        camera_name: The MJCF camera of the default view: it records the episode's one video
+            and gives the positions unless ``rollout(cameras=..., track_camera=...)`` says
+            otherwise (issue 18 item 4).
+        view_aliases: Further view names for MJCF cameras (``{"top": "main"}``: the default
+            camera is the scene's top view; the alias names it in multi-view recordings).
         timestep: Physics step, seconds.
         control_substeps: Physics steps per control step.
         settle_s: Recording continues this long after the controller is done.
@@ -70,6 +75,7 @@ class Scene(abc.ABC):
     default_fps: ClassVar[float]
     round_objects: ClassVar[frozenset[str]] = frozenset()
     camera_name: ClassVar[str] = "main"
+    view_aliases: ClassVar[Mapping[str, str]] = {}
     timestep: ClassVar[float] = 1.0 / 240.0
     control_substeps: ClassVar[int] = 4
     settle_s: ClassVar[float] = 0.6
@@ -194,6 +200,33 @@ class Scene(abc.ABC):
         if emb.name not in self._robots:
             self._robots[emb.name] = type(self)(self.variation, emb)
         return self._robots[emb.name]
+
+    # ----------------------------------------------------------------- views
+    def views(self) -> tuple[str, ...]:
+        """The views this scene can record: its MJCF cameras in model order (the scene's own,
+        then the embodiment's, e.g. ALOHA's ``left_wrist`` / ``right_wrist``), then the aliases."""
+        m = self.model
+        names = [m.camera(i).name for i in range(m.ncam)]
+        return (*names, *(a for a in self.view_aliases if a not in names))
+
+    def view_camera(self, view: str) -> str:
+        """The MJCF camera that renders ``view``.
+
+        Raises:
+            SimError: ``view`` is not one of :meth:`views` (the message lists them).
+        """
+        m = self.model
+        cam = self.view_aliases.get(view, view) if isinstance(view, str) else None
+        if cam is None or not any(m.camera(i).name == cam for i in range(m.ncam)):
+            raise SimError(
+                f"unknown camera {view!r} for {self.name} on {self.embodiment.name}; "
+                f"available: {', '.join(self.views())}"
+            )
+        return cam
+
+    def view_is_moving(self, view: str) -> bool:
+        """Whether ``view``'s camera rides on a body (a wrist camera) rather than the world."""
+        return int(self.model.cam_bodyid[self.model.camera(self.view_camera(view)).id]) != 0
 
     # ----------------------------------------------------------------- state helpers
     def body_pos(self, obj: str) -> np.ndarray:

@@ -1,4 +1,12 @@
-"""``watchdog generate``: a simulated nominal + failure dataset (train, calib, test splits)."""
+"""``watchdog generate``: a simulated nominal + failure dataset (train, calib, test splits).
+
+With ``--policy P`` (a ``watchdog policy train`` directory) it rolls out that learned policy
+instead of the scripted generator and writes a natural-failure dataset (issue #19 item 5):
+``test.h5``, each episode labelled from the simulator's own state by the event rules of
+``docs/gym.md``, and a manifest with the per-mode counts, labels and onsets; the same as
+``watchdog policy generate``. Scene seeds are ``200000 + --seed`` onwards (that command's
+default first seed, clear of the generator's demonstration seeds).
+"""
 
 from __future__ import annotations
 
@@ -48,6 +56,19 @@ def add_parser(sub: Subparsers) -> None:
         help="render and write mp4s",
     )
     g.add_argument(
+        "--cameras",
+        default=None,
+        help="comma-separated views to record, one mp4 each (implies --video): top (the "
+        "default main camera), front (table_setting), left_wrist,right_wrist (aloha); "
+        "default: the scene's one camera",
+    )
+    g.add_argument(
+        "--track-camera",
+        default=None,
+        help="the view whose masks (or projection) give the positions (default: main, the "
+        "top view)",
+    )
+    g.add_argument(
         "--perception",
         choices=("projection", "mask"),
         default=None,
@@ -59,10 +80,68 @@ def add_parser(sub: Subparsers) -> None:
         "--resume", action="store_true", help="keep completed episodes of an interrupted run"
     )
     g.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    g.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        help="a 'watchdog policy train' directory: roll it out and label its natural failures",
+    )
+    g.add_argument("--episodes", type=positive_int, default=20, help="with --policy: the rollouts")
+    g.add_argument("--stress", action="store_true", help="with --policy: the stress distribution")
     g.set_defaults(func=run)
 
 
+# Options of the scripted generator that a policy's rollouts do not take (value when unset).
+_SCRIPTED_ONLY = {
+    "failures": None,
+    "benign": None,
+    "video": False,
+    "cameras": None,
+    "track_camera": None,
+    "perception": None,
+    "workers": 1,
+    "executor": "process",
+    "resume": False,
+    "embodiment": "gripper",
+}
+NATURAL_FIRST_SEED = 200_000
+
+
+def _run_policy(a: argparse.Namespace) -> int:
+    """``--policy``: the natural-failure dataset of a learned policy's rollouts."""
+    from sim_tasks.policies import BCPolicy, generate_natural
+    from watchdog.core.errors import ConfigError
+
+    given = [k for k, unset in _SCRIPTED_ONLY.items() if getattr(a, k) != unset]
+    if given:
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise ConfigError(f"generate --policy: {flags} only apply to the scripted generator")
+    policy = BCPolicy.load(a.policy)
+    cfg = policy.config
+    if cfg.task != a.task:
+        raise ConfigError(f"generate --policy {a.policy}: trained on {cfg.task!r}, not {a.task!r}")
+    env = None
+    if a.stress:
+        import sim_tasks.envs as envs
+        from failure_injectors.stress import Stress
+
+        env = Stress(envs.WatchdogEnv(cfg.task, image_size=cfg.image_size, fps=cfg.fps))
+    first = NATURAL_FIRST_SEED + a.seed
+    summary = generate_natural(
+        policy,
+        Path(a.out),
+        range(first, first + a.episodes),
+        overwrite=a.overwrite,
+        env=env,
+        distribution="stress" if a.stress else "nominal",
+    )
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
 def run(a: argparse.Namespace) -> int:
+    if a.policy is not None:
+        return _run_policy(a)
     from failure_injectors.generate import generate_dataset  # MuJoCo: only when generating
 
     summary = generate_dataset(
@@ -82,6 +161,8 @@ def run(a: argparse.Namespace) -> int:
         overwrite=a.overwrite,
         progress=True,
         embodiment=a.embodiment,
+        cameras=None if a.cameras is None else csv_list(a.cameras),
+        track_camera=a.track_camera,
     )
     print(json.dumps(summary, indent=2))
     return 0

@@ -457,15 +457,17 @@ def _float_dtype(arrays: Sequence[np.ndarray]) -> str:
 
 def video_refs(ep: Episode, video_root: Path | None = None) -> dict[str, VideoRef]:
     """The videos an episode's meta points to: ``meta["videos"]`` (camera -> path or
-    ``{"path", "from_timestamp", "to_timestamp"}``) or ``meta["video"]`` (one path, camera
-    ``main``). Keys become ``observation.images.<camera>``; relative paths are resolved against
+    ``{"path", "from_timestamp", "to_timestamp"}``; a multi-view ``watchdog generate`` episode's
+    views, issue 18 item 4), else ``meta["video"]`` (one path, camera ``main``). Keys become ``observation.images.<camera>``; relative paths are resolved against
     ``video_root``."""
     raw: dict[str, Any] = {}
-    if isinstance(ep.meta.get("videos"), dict):
+    if isinstance(ep.meta.get("videos"), dict) and ep.meta["videos"]:
+        # every view's (a multi-view episode's meta["video"] is one of them, its track camera's)
         raw.update(ep.meta["videos"])
-    for k in ("video", "video_path"):
-        if isinstance(ep.meta.get(k), str):
-            raw.setdefault("main", ep.meta[k])
+    else:
+        for k in ("video", "video_path"):
+            if isinstance(ep.meta.get(k), str):
+                raw.setdefault("main", ep.meta[k])
     out: dict[str, VideoRef] = {}
     for cam, val in raw.items():
         key = cam if cam.startswith(IMAGE_PREFIX) else IMAGE_PREFIX + cam
