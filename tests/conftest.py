@@ -130,6 +130,38 @@ def check_frame_options(
     )
 
 
+def fit_live_tpc(root: Path, task: str, image_size: tuple[int, int]) -> Path:
+    """The live-monitor tests' model: TPC fitted on 5 generated nominal episodes of ``task`` and
+    calibrated on 4 (α 0.2 gives the finite rank ceil(5 · 0.8) = 4); returns its directory."""
+    from failure_injectors.generate import generate_dataset  # MuJoCo: only for these tests
+    from watchdog.cli import main
+
+    data, model = root / "data", root / "tpc"
+    with pytest.warns(UserWarning, match="n_calib=4"):
+        generate_dataset(
+            task, data, seed=3, n_train=5, n_calib=4, n_test_per_mode=0, image_size=image_size
+        )
+    assert main(["fit", "--detector", "tpc", "--data", str(data), "--out", str(model)]) == 0
+    assert main(["calibrate", "--model", str(model), "--data", str(data), "--alpha", "0.2"]) == 0
+    return model
+
+
+def run_monitor(
+    capsys: Any, task: str, model: Path, out: Path, *args: str
+) -> tuple[dict, str, str]:
+    """``watchdog monitor --task task --model model --json out *args``: (summary, stdout,
+    stderr), asserting exit 0."""
+    import json
+
+    from watchdog.cli import main
+
+    capsys.readouterr()
+    code = main(["monitor", "--task", task, "--model", str(model), "--json", str(out), *args])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    return json.loads(out.read_text()), stdout, stderr
+
+
 def _in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
 

@@ -61,6 +61,121 @@ def test_check_env_passes_on_every_arm(task: str, embodiment: str) -> None:
     env.close()
 
 
+def _all_pairs() -> list[tuple[str, str]]:
+    return [(t, "gripper") for t in TASKS] + _arm_pairs()
+
+
+@pytest.mark.parametrize("mode", ["ee_delta", "joint"])
+@pytest.mark.parametrize(("task", "embodiment"), _all_pairs())
+def test_check_env_passes_in_every_action_mode(task: str, embodiment: str, mode: str) -> None:
+    """gymnasium's checker in the other action modes, every task x robot ("ee" above); the joint
+    box is the robot's own action layout, the one the Episode records."""
+    from gymnasium.utils.env_checker import check_env
+
+    from sim_tasks.embodiments import get_embodiment
+
+    env = E.WatchdogEnv(task, embodiment=embodiment, image_size=(48, 64), max_frames=6,
+                        action_mode=mode)  # fmt: skip
+    check_env(env, skip_render_check=True)
+    n = len(get_embodiment(embodiment).action_names) if mode == "joint" else 5
+    assert env.action_space.shape == (n,)
+    _, info = env.reset(seed=0)
+    assert env.action_space.contains(info["expert_action"])  # the expert acts in the mode
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "embodiment", ["so101", "panda", pytest.param("aloha", marks=pytest.mark.slow)]
+)
+def test_joint_mode_expert_records_the_ee_mode_episode(embodiment: str) -> None:
+    """Joint targets go to the actuators (no IK in the step) and the grasp rule reads the gripper
+    joint's command: the expert's joint targets reproduce the "ee" episode bit for bit, both
+    grasps included (the welds engage from the joint command). ALOHA: the schedule's hand-over
+    to the other arm between the two objects must survive the joint step's arm choice."""
+    from sim_tasks.embodiments import available_embodiments
+
+    if embodiment not in available_embodiments():
+        pytest.skip(f"{embodiment} assets not installed")
+    task = "conveyor_sorting"
+    ref = E.run_episode(E.WatchdogEnv(task, embodiment=embodiment), E.ExpertPolicy(), seed=1)
+    env = E.WatchdogEnv(task, embodiment=embodiment, action_mode="joint")
+    _, info = env.reset(seed=1)
+    applied = []
+    while True:
+        applied.append(info["expert_action"])
+        _, _, term, trunc, info = env.step(applied[-1])
+        if term or trunc:
+            break
+    ep = env.episode
+    assert ep.digest() == ref.digest() and ep.meta["success"]
+    assert sorted(e["obj"] for e in ep.meta["events"] if e["event"] == "grasp") == [
+        "can",
+        "plastic",
+    ]
+    # what the Episode records as actions are the joint targets the policy sent, inside the box
+    n = {"so101": 6, "panda": 8, "aloha": 14}[embodiment]
+    assert ep.actions.shape[1] == env.action_space.shape[0] == n
+    assert all(env.action_space.contains(a) for a in applied)
+    assert any(np.array_equal(ep.actions[1], a) for a in applied[:4])
+
+
+def test_joint_mode_bypasses_the_ik_and_releases_from_the_joint_command() -> None:
+    """A joint target off the IK's solution is what the actuators get; opening the gripper joint
+    while holding releases the weld, as an opening command does in "ee" mode."""
+    env = E.WatchdogEnv("conveyor_sorting", embodiment="panda", action_mode="joint")
+    _, info = env.reset(seed=1)
+    hand = env.scene.gripper
+    q = info["expert_action"] + np.r_[0.05, np.zeros(7)]  # joint 1 off the IK's target
+    _, _, _, _, info = env.step(q)
+    np.testing.assert_array_equal(hand.action(), q)  # ctrl = the command, not an IK solution
+    while hand.holding is None:
+        _, _, _, _, info = env.step(info["expert_action"])
+    q = info["expert_action"].copy()
+    assert q[7] > 0  # the Panda holds at the grip width, not closed: still a hold command
+    _, _, _, _, info = env.step(q)
+    assert hand.holding is not None
+    q = info["expert_action"].copy()
+    q[7] = env.action_space.high[7]  # fingers wide open
+    env.step(q)
+    assert hand.holding is None
+
+
+@pytest.mark.parametrize("embodiment", ["gripper", "so101"])
+def test_ee_delta_steps_the_target_and_the_expert_succeeds(embodiment: str) -> None:
+    from sim_tasks.embodiments import available_embodiments
+    from sim_tasks.envs.actions import DELTA_XYZ
+
+    if embodiment not in available_embodiments():
+        pytest.skip(f"{embodiment} assets not installed")
+    env = E.WatchdogEnv("conveyor_sorting", embodiment=embodiment, action_mode="ee_delta")
+    env.reset(seed=1)
+    t0 = env.target.copy()
+    env.step(np.array([0.005, -1.0, 0.0, 0.0, 0.05]))  # y clipped to the bound
+    np.testing.assert_allclose(env.target, t0 + np.array([0.005, -DELTA_XYZ, 0, 0, 0.05 - t0[4]]))
+    ep = E.run_episode(env, E.ExpertPolicy(), seed=1)
+    assert ep.meta["success"]
+    assert sorted(e["obj"] for e in ep.meta["events"] if e["event"] == "grasp") == [
+        "can",
+        "plastic",
+    ]
+
+
+def test_gripper_joint_mode_is_its_mocap_command() -> None:
+    """The mocap gripper's actuated DOF are the 5 mocap ones: "joint" is the "ee" action."""
+    a = E.WatchdogEnv("table_setting", max_frames=20)
+    b = E.WatchdogEnv("table_setting", max_frames=20, action_mode="joint")
+    assert b.action_space == a.action_space
+    assert E.run_episode(a, E.ExpertPolicy(), seed=3).digest() == (
+        E.run_episode(b, E.ExpertPolicy(), seed=3).digest()
+    )
+    with pytest.raises(SimError, match="action_mode 'torque'"):
+        E.WatchdogEnv("table_setting", action_mode="torque")
+    env = E.WatchdogEnv("conveyor_sorting", embodiment="panda", action_mode="joint")
+    env.reset(seed=0)
+    with pytest.raises(SimError, match="'joint' action must be 8 finite numbers"):
+        env.step(np.zeros(5))
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_check_env_with_images_and_masks(task: str) -> None:
     from gymnasium.utils.env_checker import check_env
@@ -84,8 +199,8 @@ def test_render_rgb_array() -> None:
 def test_bad_keywords_name_the_problem() -> None:
     with pytest.raises(SimError, match="embodiment 'ur5'"):
         E.WatchdogEnv("table_setting", embodiment="ur5")
-    with pytest.raises(SimError, match="camera 'wrist'"):
-        E.WatchdogEnv("table_setting", camera="wrist")
+    with pytest.raises(SimError, match="unknown camera 'side'.*available: main"):
+        E.WatchdogEnv("table_setting", camera="side")
     with pytest.raises(SimError, match="perception"):
         E.WatchdogEnv("table_setting", perception="lidar")
     env = E.WatchdogEnv("table_setting")
@@ -529,3 +644,19 @@ def test_natural_rules_timeout_and_unexplained() -> None:
         "onset_step": ep.T - 1,
         "events": [{"rule": "unexplained", "obj": None, "frame": ep.T - 1}],
     }
+
+
+def test_camera_picks_the_view_of_tracks_and_render() -> None:
+    """``camera=`` is the tracking view (issue 18 item 4): the same state seen from ``front``
+    gives other pixel tracks and another rendered image than from ``main``."""
+    obs, frames = {}, {}
+    for cam in ("main", "front"):
+        env = E.WatchdogEnv("table_setting", camera=cam, render_mode="rgb_array")
+        o, _ = env.reset(seed=3)
+        obs[cam], frames[cam] = o, env.render()
+        assert env.observation_space.contains(o)
+        env.close()
+    assert obs["main"]["valid"].any() and obs["front"]["valid"].any()
+    assert not np.allclose(obs["main"]["tracks"], obs["front"]["tracks"])
+    assert frames["main"].shape == frames["front"].shape
+    assert not np.array_equal(frames["main"], frames["front"])

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import fit_live_tpc, run_monitor
 
 import failure_injectors as fi
-from failure_injectors.generate import generate_dataset
 from watchdog.calibration.conformal import ConformalCalibrator
 from watchdog.cli import main
 from watchdog.evaluation.pipeline import load_model, save_calibration
@@ -27,16 +27,7 @@ STEP = re.compile(r"^step +(\d+) +score +(\S+) +statistic +(\S+) +threshold +(\S
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("monitor")
-    with pytest.warns(UserWarning, match="n_calib=4"):
-        generate_dataset(
-            TASK, d / "data", seed=3, n_train=5, n_calib=4, n_test_per_mode=0, image_size=SIZE
-        )
-    m = d / "tpc"
-    assert main(["fit", "--detector", "tpc", "--data", str(d / "data"), "--out", str(m)]) == 0
-    # n=4 calibration episodes: alpha 0.2 gives the finite rank ceil(5 * 0.8) = 4
-    assert main(["calibrate", "--model", str(m), "--data", str(d / "data"), "--alpha", "0.2"]) == 0
-    return m
+    return fit_live_tpc(tmp_path_factory.mktemp("monitor"), TASK, SIZE)
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +37,7 @@ def injected():
 
 
 def _monitor(capsys, model: Path, out: Path, *args: str) -> tuple[dict, str, str]:
-    capsys.readouterr()
-    code = main(["monitor", "--task", TASK, "--model", str(model), "--json", str(out), *args])
-    stdout, stderr = capsys.readouterr()
-    assert code == 0, stderr
-    return json.loads(out.read_text()), stdout, stderr
+    return run_monitor(capsys, TASK, model, out, *args)
 
 
 def test_safe_stop_at_the_alarm_after_an_injected_misplacement(capsys, tmp_path, model, injected):

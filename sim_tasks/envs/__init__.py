@@ -3,7 +3,8 @@
 ``import sim_tasks.envs`` registers ``watchdog/TableSetting-v0`` and
 ``watchdog/ConveyorSorting-v0`` (:class:`WatchdogEnv`; keyword arguments: ``embodiment``,
 ``camera``, ``image_size``, ``fps``, ``perception``, ``images``, ``variation``, ``max_frames``,
-``render_mode``). :class:`ExpertPolicy` is the scripted controller as a policy; the wrappers
+``render_mode``, ``action_mode``: ``"ee"``, ``"ee_delta"`` or ``"joint"``, see
+:mod:`sim_tasks.envs.actions`). :class:`ExpertPolicy` is the scripted controller as a policy; the wrappers
 inject failures (:class:`failure_injectors.wrappers.InjectFailure`), watch the episode with a calibrated detector
 (:class:`Watchdog`) and write what ran (:class:`RecordEpisodes`). See docs/gym.md.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from .actions import ACTION_MODES
 from .env import EMBODIMENTS, WatchdogEnv
 from .expert import ExpertPolicy, run_episode
 from .natural import NATURAL_MODES, natural_failure
@@ -27,6 +29,7 @@ for _task, _id in ENV_IDS.items():
         gym.register(id=_id, entry_point="sim_tasks.envs.env:WatchdogEnv", kwargs={"task": _task})
 
 __all__ = [
+    "ACTION_MODES",
     "EMBODIMENTS",
     "ENV_IDS",
     "NATURAL_MODES",

@@ -19,12 +19,16 @@ Spaces (C entities, objects first, the gripper last; (H, W) the camera image)::
                mocap gripper (P = 6) palm x, y, z (m), palm yaw (rad), finger opening (m),
                holding flag; for an arm its joint positions (``embodiment=``)
       image    Box(0, 255, (H, W, 3), uint8)   with ``images=True``: the last frame's RGB
-    action   Box((5,), float64)        mocap target x, y, z (m, world), mocap yaw (rad), total
-             finger opening command (m): the Episode's ``actions``. A command opening below
-             ``GRASP_CLOSE_BELOW`` (1 cm) closes the fingers and welds an object both fingers
-             touch; a wider one releases it (:func:`sim_tasks.controller.apply_command`).
-             Actions are clipped to the box (x, y in [-1, 1] m, z in [0, 1] m, yaw in
-             [-4 pi, 4 pi], opening in [0, 0.2] m); the expert's always lie inside it
+    action   (``action_mode="ee"``, the default) Box((5,), float64): end-effector target x, y,
+             z (m, world), yaw (rad), total finger opening command (m); the mocap gripper's
+             pose, the arms' IK target. A command opening below ``GRASP_CLOSE_BELOW`` (1 cm)
+             closes the fingers and welds an object both fingers touch; a wider one releases
+             it (:func:`sim_tasks.controller.apply_command`). Actions are clipped to the box
+             (x, y in [-1, 1] m, z in [0, 1] m, yaw in [-4 pi, 4 pi], opening in [0, 0.2] m);
+             the expert's always lie inside it. ``action_mode="ee_delta"``: a bounded (5,) step
+             (dx, dy, dz, dyaw, opening) of the commanded target; ``"joint"``: the robot's own
+             joint targets (the Episode's ``actions`` layout), written to the actuators with no
+             IK (:mod:`sim_tasks.envs.actions`)
 
 ``terminated`` is True when the scripted plan's schedule is over and the scene has settled
 (``scene.settle_s``), as in ``rollout``; ``truncated`` at ``scene.max_duration_s``, at
@@ -34,16 +38,17 @@ the last step when every object reached its goal, else 0.
 ``info`` (every step): ``step``, ``frame`` (index of the last recorded frame), ``recorded``
 (this step recorded it), ``time``, ``control_dt``,
 ``phase`` (the scripted controller's phase, which runs alongside whoever acts: ``task_index``,
-``obj``, ``name``, ``step``, ``holding``), ``expert_action`` (the expert's (5,) command for the
-next step), ``world_positions`` (C, 3) and ``quaternions`` (C, 4) (ground-truth poses, wxyz),
-``success_breakdown`` and ``success`` (the task check of the current state). On the last step
-:attr:`WatchdogEnv.episode` holds the recorded Episode. :class:`~failure_injectors.wrappers.InjectFailure`
+``obj``, ``name``, ``step``, ``holding``), ``expert_action`` (the expert's command for the
+next step in the env's action mode: what :class:`~sim_tasks.envs.expert.ExpertPolicy` returns),
+``expert_ee_action`` (the same as the (5,) end-effector command), ``world_positions`` (C, 3)
+and ``quaternions`` (C, 4) (ground-truth poses, wxyz), ``success_breakdown`` and ``success``
+(the task check of the current state). On the last step :attr:`WatchdogEnv.episode` holds the
+recorded Episode. :class:`~failure_injectors.wrappers.InjectFailure`
 adds ``label``, ``onset_step`` and ``failure``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -58,16 +63,26 @@ from ..errors import SimError
 from ..mjcf import SceneVariation, merge_variations
 from ..rollout import PlanHook, Simulation, StepCallback, _renderer
 from ..scene import Scene
+from .actions import (
+    ACTION_MODES,
+    DELTA_HIGH,
+    DELTA_LOW,
+    EE_HIGH,
+    EE_LOW,
+    JointActions,
+    check_action_mode,
+    joint_actions,
+)
 
 #: registered robots (sim_tasks.embodiments), plus the pre-issue-18 name of the mocap gripper
 EMBODIMENTS = (*_REGISTRY, "mocap_gripper")
 _ALIASES = {"mocap_gripper": "gripper"}
 PERCEPTION = ("projection", "mask")
-# action bounds: a box around both scenes' workspaces (the expert's commands stay inside it)
-_ACTION_LOW = np.array([-1.0, -1.0, 0.0, -4.0 * math.pi, 0.0])
-_ACTION_HIGH = np.array([1.0, 1.0, 1.0, 4.0 * math.pi, 0.2])
+# action bounds of "ee": a box around both scenes' workspaces (the expert's commands stay inside)
+_ACTION_LOW = EE_LOW
+_ACTION_HIGH = EE_HIGH
 
-__all__ = ["EMBODIMENTS", "GRASP_CLOSE_BELOW", "WatchdogEnv", "unwrapped_env"]
+__all__ = ["ACTION_MODES", "EMBODIMENTS", "GRASP_CLOSE_BELOW", "WatchdogEnv", "unwrapped_env"]
 
 
 class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
@@ -76,10 +91,10 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     Args:
         task: ``table_setting`` or ``conveyor_sorting``.
         embodiment: The robot (:data:`sim_tasks.EMBODIMENTS`; ``"mocap_gripper"`` is the old
-            name of ``"gripper"``). The action stays the (5,) end-effector command for every
-            robot (arms follow it by IK); ``proprio`` is the robot's own (P,) state.
-        camera: The MJCF camera the tracks come from (default, and today the only one: the
-            scene's ``main``).
+            name of ``"gripper"``). ``proprio`` is the robot's own (P,) state; the action
+            depends on ``action_mode``.
+        camera: The view the tracks and ``render()`` come from (:meth:`Scene.views`: ``main``,
+            the default, or e.g. ``front``, ``wrist``, ALOHA's ``left_wrist``).
         image_size: (H, W) of the camera image.
         fps: Recording (camera) rate; None for the scene's.
         perception: ``"projection"`` (camera projection of the true positions) or ``"mask"``
@@ -88,6 +103,9 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         variation: Benign model changes (a :class:`~sim_tasks.SceneVariation`).
         max_frames: End (truncate) the episode after this many recorded frames.
         render_mode: None or ``"rgb_array"`` (``render()`` returns the current (H, W, 3) view).
+        action_mode: ``"ee"`` (the (5,) absolute end-effector command, the default),
+            ``"ee_delta"`` (a bounded (5,) step of it) or ``"joint"`` (the robot's own joint
+            targets, ``meta["action_names"]``); see :mod:`sim_tasks.envs.actions`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012 (gymnasium's)
@@ -105,7 +123,9 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         variation: SceneVariation | None = None,
         max_frames: int | None = None,
         render_mode: str | None = None,
+        action_mode: str = "ee",
     ) -> None:
+        self.action_mode = check_action_mode(action_mode)
         if embodiment not in EMBODIMENTS:
             raise SimError(f"embodiment {embodiment!r}: choose one of {', '.join(EMBODIMENTS)}")
         if perception not in PERCEPTION:
@@ -115,14 +135,8 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.task = task
         self.embodiment = _ALIASES.get(embodiment, embodiment)
         self.base_scene: Scene = make_scene(task, embodiment=self.embodiment)
-        cams = [self.base_scene.model.camera(i).name for i in range(self.base_scene.model.ncam)]
-        if camera is not None and camera != self.base_scene.camera_name:
-            # the scenes have one camera today; a second one needs its own renderer and tracks
-            raise SimError(
-                f"camera {camera!r}: the {task} scene renders tracks from "
-                f"{self.base_scene.camera_name!r} (cameras: {cams})"
-            )
-        self.camera = self.base_scene.camera_name
+        self.camera = self.base_scene.camera_name if camera is None else camera
+        self.base_scene.view_camera(self.camera)  # one line naming the views for a bad name
         H, W = (int(v) for v in image_size)
         self.image_size = (H, W)
         self.fps = float(self.base_scene.default_fps if fps is None else fps)
@@ -149,7 +163,22 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if self.images:
             obs["image"] = spaces.Box(0, 255, (H, W, 3), np.uint8)
         self.observation_space = spaces.Dict(obs)  # type: ignore[assignment]
-        self.action_space = spaces.Box(_ACTION_LOW.copy(), _ACTION_HIGH.copy(), dtype=np.float64)
+        #: joint-target adapter ("joint" mode on an arm; None: the 5-D end-effector command)
+        self.joints: JointActions | None = None
+        if self.action_mode == "joint":
+            self.joints = joint_actions(self.base_scene.gripper)
+        if self.joints is not None:
+            low, high = self.joints.low, self.joints.high
+        elif self.action_mode == "ee_delta":
+            low, high = DELTA_LOW, DELTA_HIGH
+        else:  # "ee", and "joint" on the mocap gripper (its actuated DOF are the mocap ones)
+            low, high = _ACTION_LOW, _ACTION_HIGH
+        self._low, self._high = low.copy(), high.copy()
+        self.action_space = spaces.Box(low.copy(), high.copy(), dtype=np.float64)
+        #: "ee_delta": the current commanded end-effector target (5,)
+        self.target: np.ndarray | None = None
+        self._target_arm: str | None = None
+        self._expert: tuple[int, int, np.ndarray | None] | None = None  # (sim id, step, action)
         self.sim: Simulation | None = None
         self.episode: Any = None  # the last finished Episode
         self._plan_hook: PlanHook | None = None
@@ -216,7 +245,12 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             max_frames=self.max_frames,
             on_frame=self._keep_rgb if self.images else None,
             episode_id=(options or {}).get("episode_id"),
+            track_camera=None if self.camera == self.base_scene.camera_name else self.camera,
         )
+        self._expert = None
+        hand = self.sim.scene.gripper
+        self.target = np.array([*hand.position, hand.yaw, hand.opening], dtype=np.float64)
+        self._target_arm = getattr(hand, "active", None)
         return self._observation(), self._info()
 
     def step(
@@ -227,11 +261,24 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if sim is None:
             raise SimError("WatchdogEnv.step: call reset() first")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (5,) or not np.isfinite(a).all():
-            raise SimError(f"WatchdogEnv.step: action must be 5 finite numbers, got {a!r}")
+        n = self._low.shape[0]
+        if a.shape != (n,) or not np.isfinite(a).all():
+            raise SimError(
+                f"WatchdogEnv.step: a {self.action_mode!r} action must be {n} finite numbers, "
+                f"got {a!r}"
+            )
         # clipped to the action space (the expert's commands lie inside it: unchanged); a
         # learned policy's stray target would otherwise drag the hand off into the void
-        sim.act(np.clip(a, _ACTION_LOW, _ACTION_HIGH))
+        a = np.clip(a, self._low, self._high)
+        if self.action_mode == "ee_delta":
+            self._sync_target()
+            assert self.target is not None
+            a = np.append(np.clip(self.target[:4] + a[:4], _ACTION_LOW[:4], _ACTION_HIGH[:4]), a[4])
+            self.target = a.copy()
+        if self.joints is not None:
+            self._act_joints(sim, self.joints, a)
+        else:
+            sim.act(a)
         reward = 0.0
         if sim.finished:
             self._finish()  # records the final state
@@ -239,6 +286,70 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         terminated = sim.finished and not sim.truncated
         truncated = sim.finished and sim.truncated
         return self._observation(), reward, terminated, truncated, self._info()
+
+    def _act_joints(self, sim: Simulation, joints: JointActions, q: np.ndarray) -> None:
+        """One control step under joint targets ``q``: the rollout loop's step with the hand's
+        IK command replaced by writing ``q`` (:meth:`JointActions.write`); the grasp rule of
+        ``apply_command`` sees the opening ``q`` commands (:meth:`JointActions.rule_opening`)."""
+        hand = sim.scene.gripper
+        scheduled = getattr(hand, "active", None)
+        opening = joints.rule_opening(hand, q)  # ALOHA: may pick the rule's arm
+        chosen = getattr(hand, "active", None)
+
+        def command(pos: Any, yaw: float, opening: float) -> None:
+            joints.write(hand, q)
+
+        # the loop (sim_tasks.rollout.Simulation.act) calls apply_command(hand, action), which
+        # calls hand.command: shadow it on the instance for this one step (no IK runs)
+        hand.__dict__["command"] = command
+        try:
+            sim.act(np.array([0.0, 0.0, 0.0, 0.0, opening]))
+        finally:
+            del hand.__dict__["command"]
+        if getattr(hand, "active", None) == chosen:  # the schedule did not pick another arm
+            joints.restore_arm(hand, scheduled)
+
+    def _sync_target(self) -> None:
+        """ALOHA, ``"ee_delta"``: restart the target at the newly active arm's pose when the
+        schedule hands over (the controller's moves start where that arm is)."""
+        assert self.sim is not None and self.target is not None
+        hand = self.sim.scene.gripper
+        arm = getattr(hand, "active", None)
+        if arm != self._target_arm:
+            self.target[:4] = [*hand.position, hand.yaw]
+            self._target_arm = arm
+
+    def expert_action(self) -> np.ndarray | None:
+        """The scripted expert's command for the current step in the env's action mode (None
+        once the episode is over); ``info["expert_action"]``.
+
+        ``"ee"``: its (5,) end-effector command; ``"ee_delta"``: the step from :attr:`target`
+        to it, clipped to the bounds (opening absolute); ``"joint"``: the joint targets the
+        robot's IK gives for it (the IK runs once per step, cached, as ``"ee"`` mode runs it).
+        """
+        sim = self.sim
+        if sim is None or sim.expert_action is None:
+            return None
+        ee = sim.expert_action
+        if self.action_mode == "ee_delta":
+            self._sync_target()
+            assert self.target is not None
+            d = _exact_step(self.target[:4], ee[:4])
+            return np.clip(np.append(d, ee[4]), self._low, self._high)
+        if self.joints is None:
+            return ee.copy()
+        key = (id(sim), sim.step)
+        if self._expert is None or self._expert[:2] != key:
+            hand = sim.scene.gripper
+            applied = hand.action()
+            hand.command(ee[:3], float(ee[3]), float(ee[4]))  # what apply_command would run
+            self._expert = (*key, hand.action())
+            # the robot keeps the applied targets until the policy acts (the IK's own state,
+            # e.g. the SO-101's yaw flip, goes on as in "ee" mode)
+            self.joints.write(hand, applied)
+        q = self._expert[2]
+        assert q is not None
+        return q.copy()
 
     def safe_stop(self) -> None:
         """End the episode at the last recorded frame (a monitor's alarm)."""
@@ -251,7 +362,7 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if self.render_mode != "rgb_array":
             return None
         H, W = self.image_size
-        r = _renderer(self.scene, H, W, False)
+        r = _renderer(self.scene, H, W, False, self.scene.view_camera(self.camera))
         r.update(self.scene.data)
         return np.array(r.render_rgb(), copy=True)
 
@@ -293,7 +404,8 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         ph = sim.controller.phase
         bodies = scene.entity_bodies
         breakdown = {k: bool(v) for k, v in scene.success_breakdown().items()}
-        expert = sim.expert_action
+        expert = self.expert_action()
+        ee = sim.expert_action
         return {
             "step": sim.step,
             "frame": sim.n_recorded - 1,  # index of the frame the tracks come from
@@ -307,12 +419,31 @@ class WatchdogEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 "step": ph.step,
                 "holding": ph.holding,
             },
-            "expert_action": None if expert is None else expert.copy(),
+            "expert_action": expert,
+            "expert_ee_action": None if ee is None else ee.copy(),
             "world_positions": scene.data.xpos[bodies].copy(),
             "quaternions": scene.data.xquat[bodies].copy(),
             "success_breakdown": breakdown,
             "success": all(breakdown.values()),
         }
+
+
+def _exact_step(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(n,) a step ``d`` with ``start + d == end`` exactly in float64 where one exists.
+
+    ``end - start`` is exact when the two are within a factor 2 of each other (Sterbenz); near
+    zero or across a sign change it may round, and ``start + d`` then misses ``end`` by an ulp.
+    A few ``nextafter`` moves of ``d`` find the representable step, so the expert's ``"ee_delta"``
+    actions land on its ``"ee"`` commands bit for bit (same episodes, same injected onsets).
+    """
+    d = end - start
+    for i in np.flatnonzero(start + d != end):
+        for _ in range(4):
+            toward = np.inf if start[i] + d[i] < end[i] else -np.inf
+            d[i] = np.nextafter(d[i], toward)
+            if start[i] + d[i] == end[i]:
+                break
+    return d
 
 
 def unwrapped_env(env: gym.Env[Any, Any]) -> WatchdogEnv:

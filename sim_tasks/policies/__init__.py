@@ -13,7 +13,10 @@ Input features of frame ``t`` (:func:`frame_features`): the C entity tracks divi
 size (W, H), their validity, the proprioception (palm xyz, yaw, opening, holding) and the time
 ``t / fps`` in seconds (``features="full"``; ``"objects"`` and ``"state"`` leave out the hand or
 the clock, see :func:`frame_features`); standardised with the training mean and standard
-deviation. Targets:
+deviation. ``features="task"`` is the other family: privileged task state (the next object's
+pose, its target, the task check's progress) in the hand's frame, commands relative to the
+hand at the control rate, trained from the state-feedback expert
+(:mod:`sim_tasks.policies.task`, :mod:`sim_tasks.policies.feedback`). Targets:
 ``actions[t + 1 : t + 1 + chunk]`` (the Episode's ``actions`` at frame t is the command applied
 just before it, so frame t's observation is followed by ``actions[t + 1]``), padded with the last
 action, standardised per dimension (absolute world commands).
@@ -60,7 +63,7 @@ from watchdog.io.dataset import write_split
 from ..outcome import outcome
 
 KINDS = ("mlp", "flow")
-FEATURES = ("full", "objects", "state")
+FEATURES = ("full", "objects", "state", "task")
 SCHEMA = "robot-watchdog/bc-policy"
 FLOW_STEPS = 10  # Euler steps of the flow-matching sampler
 
@@ -99,8 +102,11 @@ def frame_features(
         tracks (..., C, 2) pixels, valid (..., C), proprio (..., 6), t_s (...,) seconds
         -> (..., 3C + 7) (full), (..., 3(C - 1) + 2) (objects) or (..., 3C + 6) (state)
     """
-    if features not in FEATURES:
-        raise ConfigError(f"policy features {features!r}: choose one of {', '.join(FEATURES)}")
+    if features not in FEATURES or features == "task":
+        raise ConfigError(
+            f"policy features {features!r}: frame features are one of full, objects, state "
+            "(task features come from the simulator: sim_tasks.policies.task)"
+        )
     H, W = size
     xy = np.asarray(tracks, np.float64) / np.array([W, H], np.float64)
     v = np.asarray(valid, np.float64)
@@ -162,6 +168,8 @@ class PolicyConfig:
             raise ConfigError(f"policy replan must be an integer in [1, chunk], got {r!r}")
         if r > 1 and m is not None:
             raise ConfigError("policy: temporal ensembling re-plans every frame (replan 1)")
+        if self.features == "task" and m is not None:
+            raise ConfigError("policy: temporal ensembling is not implemented for task features")
 
 
 def _net(cfg: PolicyConfig, n_in: int) -> Any:
@@ -190,7 +198,13 @@ class BCPolicy:
         self, config: PolicyConfig, net: Any, stats: dict[str, np.ndarray], record: dict[str, Any]
     ) -> None:
         self.config, self.net, self.stats, self.record = config, net, stats, record
+        self.env: Any = None  # features="task": the environment it reads the task state from
         self.reset()
+
+    def bind(self, env: Any) -> BCPolicy:
+        """Act in ``env`` (needed by ``features="task"``, which reads the simulator's state)."""
+        self.env = env
+        return self
 
     # ----------------------------------------------------------------- inference
     def reset(self, seed: int = 0) -> None:
@@ -203,6 +217,7 @@ class BCPolicy:
         self._chunks: list[np.ndarray] = []  # the last `chunk` predictions (ensembling)
         self._plan: np.ndarray | None = None  # the chunk being executed, and its age (frames)
         self._age = 0
+        self._anchor = np.zeros(4)  # features="task": hand x, y, z, yaw when it was predicted
 
     def predict_chunk(self, features: np.ndarray) -> np.ndarray:
         """(chunk, 5) actions from raw (3C + 7,) features."""
@@ -247,6 +262,8 @@ class BCPolicy:
 
     def __call__(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         """(5,) the command for this control step."""
+        if self.config.features == "task":
+            return _task.act_task(self, info)
         if self._prev is None:
             self._prev = np.asarray(obs["proprio"][:5], np.float64).copy()
             self._prev[4] = 0.0  # start like the expert: fingers commanded closed at home
@@ -360,6 +377,8 @@ def train_policy(
     """
     import torch
 
+    if config.features == "task":  # demonstrations re-run by the feedback expert
+        return _task.train_task_policy(episodes, config, data=data)
     eps = check_demos(episodes, config, data)
     t0 = time.perf_counter()
     x, y = _dataset(eps, config.chunk, config.features)
@@ -479,6 +498,8 @@ def evaluate_policy(
     if env is None:
         env = envs.WatchdogEnv(task, image_size=tuple(image_size), fps=fps)
     u = env.unwrapped  # the WatchdogEnv under any wrappers
+    if hasattr(policy, "bind"):
+        policy.bind(env)  # task-state policies and the feedback expert read the simulator
     results = []
     t0 = time.perf_counter()
     for s in seeds:
@@ -591,3 +612,8 @@ def generate_natural(
     }
     atomic_write_json(out / "manifest.json", manifest)
     return {"out": str(out), **summary}
+
+
+# Last: the task-state policies build on the definitions above (``from . import BCPolicy, ...``),
+# so importing them at the top would be circular; they load nothing heavy, so not in a function.
+from . import task as _task  # noqa: E402

@@ -169,6 +169,17 @@ def in_sync(phase: Mapping[str, Any]) -> bool:
     return True  # release, retreat: the expert opens the hand either way
 
 
+def check_dagger_options(iterations: Any, beta: float, noise: float) -> None:
+    """One line for a bad DAgger option: iterations an int >= 0, beta in [0, 1], noise >= 0 m
+    (shared by the scripted-expert DAgger here and the task-state one, ``policies.task``)."""
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ConfigError(f"dagger iterations must be an integer >= 0, got {iterations!r}")
+    if not (0.0 <= beta <= 1.0):
+        raise ConfigError(f"dagger beta must be in [0, 1], got {beta!r}")
+    if not (np.isfinite(noise) and noise >= 0.0):
+        raise ConfigError(f"dagger noise must be >= 0 metres, got {noise!r}")
+
+
 def train_dagger(
     episodes: Sequence[Episode],
     config: PolicyConfig,
@@ -187,12 +198,7 @@ def train_dagger(
     """
     import sim_tasks.envs as envs  # gymnasium, only for rollouts
 
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-        raise ConfigError(f"dagger iterations must be an integer >= 0, got {iterations!r}")
-    if not (0.0 <= beta <= 1.0):
-        raise ConfigError(f"dagger beta must be in [0, 1], got {beta!r}")
-    if not (np.isfinite(noise) and noise >= 0.0):
-        raise ConfigError(f"dagger noise must be >= 0 metres, got {noise!r}")
+    check_dagger_options(iterations, beta, noise)
     eps = check_demos(episodes, config, data)
     t0 = time.perf_counter()
     x, y = _dataset(eps, config.chunk, config.features)

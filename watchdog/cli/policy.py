@@ -3,15 +3,17 @@
 ::
 
     watchdog policy train --task table_setting --data DIR --out P [--kind mlp|flow] [--steps N]
-                          [--features full|objects] [--dagger N [--dagger-rollouts 20]]
+                          [--features full|objects|state|task] [--dagger N [--dagger-rollouts 20]]
     watchdog policy eval --policy P [--episodes 20] [--seed 100000] [--json OUT] [--expert]
-                         [--stress] [--ensemble M] [--replan K]
+                         [--feedback-expert] [--stress] [--ensemble M] [--replan K]
     watchdog policy generate --policy P --out DIR [--episodes 20] [--seed 200000] [--stress]
 
 ``train`` fits on ``DIR``'s train split (nominal demonstrations, e.g. ``watchdog generate``) and
 writes ``P/policy.json`` + ``P/weights.safetensors`` (with ``--dagger N``: N rounds of DAgger
 from the scripted expert after the behaviour cloning, :mod:`sim_tasks.policies.dagger`);
-``eval`` rolls the policy out in the
+With ``--features task`` the policy observes the simulator's task state and acts at the control
+rate; the state-feedback expert re-runs the train split's scenes for the demonstrations and labels
+the DAgger rollouts (:mod:`sim_tasks.policies.task`). ``eval`` rolls the policy out in the
 task's Gymnasium environment on scene seeds ``seed .. seed + episodes - 1`` and prints the
 success rate (the generator's task check), with ``--expert`` the scripted expert's on the same
 seeds next to it. ``generate`` writes a natural-failure dataset: the rollouts in
@@ -36,7 +38,7 @@ from watchdog.cli._args import Subparsers
 from watchdog.core.errors import UnknownNameError
 from watchdog.core.params import count, positive_int
 
-_FEATURES = ("full", "objects", "state")  # sim_tasks.policies.FEATURES (not imported: MuJoCo)
+_FEATURES = ("full", "objects", "state", "task")  # sim_tasks.policies.FEATURES (MuJoCo)
 
 
 class _Kinds(Sequence[str]):
@@ -96,12 +98,19 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument(
         "--dagger-noise", type=_ensemble, default=0.0, help="expert disturbance std, metres"
     )
+    t.add_argument(
+        "--workers", type=positive_int, default=1,
+        help="--features task: processes for the expert's rollouts (same result for any number)",
+    )  # fmt: skip
     t.set_defaults(func=run, step=_train)
     e = verbs.add_parser("eval", help="success rate of a policy over scene seeds")
     e.add_argument("--policy", required=True, type=Path)
     e.add_argument("--episodes", type=positive_int, default=20)
     e.add_argument("--seed", type=count, default=100000, help="first scene seed")
     e.add_argument("--expert", action="store_true", help="also roll out the scripted expert")
+    e.add_argument(
+        "--feedback-expert", action="store_true", help="also roll out the state-feedback expert"
+    )
     e.add_argument("--json", type=Path, default=None, help="write the full result here")
     _rollout_options(e)
     e.set_defaults(func=run, step=_eval)
@@ -175,7 +184,14 @@ def _train(ns: argparse.Namespace) -> dict[str, Any]:
         steps=ns.steps, batch=ns.batch, seed=ns.seed, features=ns.features, ensemble=ns.ensemble,
         replan=ns.replan,
     )  # fmt: skip
-    if ns.dagger:
+    if ns.features == "task":  # the state-feedback expert re-runs the scenes, labels DAgger
+        from sim_tasks.policies.task import train_task_policy
+
+        policy = train_task_policy(
+            eps, cfg, iterations=ns.dagger, rollouts=ns.dagger_rollouts, beta=ns.dagger_beta,
+            noise=ns.dagger_noise, data=str(ns.data), workers=ns.workers,
+        )  # fmt: skip
+    elif ns.dagger:
         policy = train_dagger(
             eps, cfg, iterations=ns.dagger, rollouts=ns.dagger_rollouts, beta=ns.dagger_beta,
             noise=ns.dagger_noise, data=str(ns.data),
@@ -201,6 +217,13 @@ def _eval(ns: argparse.Namespace) -> dict[str, Any]:
     if ns.expert:
         ex = evaluate_policy(envs.ExpertPolicy(), cfg.task, seeds, env=_env(ns, cfg), **kw)
         res["expert_success_rate"] = ex["success_rate"]
+    if ns.feedback_expert:
+        from sim_tasks.policies.feedback import FeedbackExpert
+
+        env = _env(ns, cfg)
+        fb = evaluate_policy(FeedbackExpert(env), cfg.task, seeds, env=env, **kw)
+        res["feedback_expert_success_rate"] = fb["success_rate"]
+        res["feedback_expert_grasps_per_episode"] = fb["grasps_per_episode"]
     return res
 
 
