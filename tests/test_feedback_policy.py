@@ -141,3 +141,79 @@ def test_task_dagger_is_deterministic_and_aggregates() -> None:
     assert da.record["fit_samples"] > da.record["samples"]  # the releases repeated
     res = evaluate_policy(da, "conveyor_sorting", [7], image_size=SIZE, fps=30.0)
     assert res["episodes"] == 1  # runs in the loop (bound to the env by evaluate_policy)
+
+
+def _set_fingers(scene, opening: float) -> None:
+    """Put the mocap gripper's coupled fingers at a total ``opening`` (m), at rest, commanded
+    there too (as after a close that ended there)."""
+    from sim_tasks._gl import mujoco
+    from sim_tasks.mjcf import GRIPPER_FINGER_GAP
+
+    m, d = scene.model, scene.data
+    stroke = 0.5 * opening - GRIPPER_FINGER_GAP
+    for name in ("finger_left", "finger_right"):
+        j = m.joint(name)
+        d.qpos[m.jnt_qposadr[j.id]] = stroke
+        d.qvel[m.jnt_dofadr[j.id]] = 0.0
+    d.ctrl[m.actuator("fingers").id] = stroke
+    mujoco.mj_forward(m, d)
+
+
+def test_missed_close_is_retried_from_the_state_alone() -> None:
+    """The retry after a close that welded nothing is a function of the state (what a task
+    policy sees), not of a timer: a fresh expert with the hand at the fork's grasp height, the
+    fork 3 cm beside it, answers "open and lift" when the fingers are shut on nothing, "lift
+    and realign" (not close) when they are open but off the fork, and "close" when they are
+    open over it; and a close under way (fingers closing) goes on."""
+    from sim_tasks._gl import mujoco
+
+    env = E.WatchdogEnv("table_setting", image_size=SIZE)
+    env.reset(seed=1)
+    u: Any = env.unwrapped
+    sc, plan = u.scene, u.sim.plan
+    task = plan.task("fork")
+    z = sc.support_height("fork") + task.clearance + sc.gripper.reach
+    bd = {**dict.fromkeys(plan.objects, False), "plate": True}  # next: the fork
+    fx, fy = -0.12, 0.02  # the plate's place: empty at the start
+
+    def state(dx: float, opening: float) -> np.ndarray:
+        sc.set_free_pose("fork", (fx + dx, fy, 0.004), 0.0)
+        sc.set_gripper_home((fx, fy, z))
+        _set_fingers(sc, opening)
+        assert sc.gripper.holding is None and abs(sc.gripper.opening - opening) < 1e-9
+        return FeedbackExpert(env).command(bd)
+
+    shut = state(0.03, 0.006)  # fingers shut on nothing beside the fork
+    assert shut[4] == task.open_width and shut[2] > z + 0.01
+    off = state(0.03, task.open_width)  # open, 3 cm off: realign above, do not close
+    assert off[4] == task.open_width and off[2] > z + 0.01
+    over = state(0.0, task.open_width)  # open over it: close here
+    assert over[4] == 0.0 and abs(over[2] - z) < 0.005
+    # half open: a close under way goes on however far it has come, a reopening one does not
+    m, d = sc.model, sc.data
+    for rate, want in ((-0.4, 0.0), (0.4, task.open_width)):
+        sc.set_free_pose("fork", (fx + 0.03, fy, 0.004), 0.0)
+        sc.set_gripper_home((fx, fy, z))
+        _set_fingers(sc, 0.02)
+        for name in ("finger_left", "finger_right"):
+            d.qvel[m.jnt_dofadr[m.joint(name).id]] = 0.5 * rate
+        mujoco.mj_forward(m, d)
+        assert FeedbackExpert(env).command(bd)[4] == want
+        f = task_features(sc, plan, bd)
+        assert f[25] == pytest.approx(rate)  # the opening rate the close rule reads: a feature
+
+
+def test_feedback_expert_keeps_no_state() -> None:
+    """At every control step of a whole episode, a fresh expert gives the running one's
+    command: the expert is Markov in the scene state (the DAgger labels' premise)."""
+    env = E.WatchdogEnv("table_setting", image_size=SIZE)
+    ex = FeedbackExpert(env)
+    diffs = []
+
+    def check(k, info, a):
+        b = FeedbackExpert(env)(None, info)
+        diffs.append(float(np.abs(a - b).max()))
+        return a
+
+    ep = _run(env, ex, 4, check)
+    assert ep.meta["success"] and len(diffs) > 100 and max(diffs) == 0.0
