@@ -223,6 +223,50 @@ def test_polyline_index_leave_one_out_is_the_brute_force_minimum(seed, n_poly, n
     np.testing.assert_array_equal(small.query(off, og), brute_nearest(index, off, og))
 
 
+@SETTINGS
+@given(
+    seed=st.integers(0, 10_000),
+    n_poly=st.integers(2, 12),
+    noise=st.sampled_from([0.0, 0.01, 0.1]),
+)
+def test_query_few_is_the_brute_force_minimum(seed, n_poly, noise):
+    """The stream's few-point query == the brute-force definition, bit for bit: through the
+    ball (small index) and through the box tree entered at its start level (large index), for
+    points in the bundle, off it and far away (the widened-k fallback)."""
+    rng = np.random.default_rng(seed)
+    polys = bundle(rng, n_poly, int(rng.integers(20, 60)), noise, 0.05)
+    group = np.arange(n_poly) % 2
+    index = K.PolylineIndex.from_polylines(polys, list(group), list(range(n_poly)))
+    pts = np.concatenate(polys)
+    pts = np.concatenate([pts + rng.normal(size=pts.shape) * 0.02, rng.normal(size=(5, 2)) * 100])
+    pg = rng.integers(0, 2, size=len(pts))
+    ref = brute_nearest(index, pts, pg)
+    tree = K.PolylineIndex(index.a, index.b, index.group)
+    tree.BALL_MAX_SEGMENTS = 0
+    tree._boxes = DeepStart(index.a, index.b, index.group)
+    for lo in range(0, len(pts), 3):  # batches of 3, as a stream step's kept entities
+        sl = slice(lo, lo + 3)
+        np.testing.assert_array_equal(index.query_few(pts[sl], pg[sl]), ref[sl])
+        np.testing.assert_array_equal(tree.query_few(pts[sl], pg[sl]), ref[sl])
+    assert tree._boxes.start_level > 0
+
+
+class DeepStart(K._OBBTree):
+    """Starts few-point queries as deep as the tree allows (the test trees are small)."""
+
+    START_NODES = 10**9
+
+
+def test_packed_distance_is_segment_distance_bit_for_bit():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(200, 2))
+    b = a + rng.normal(size=(200, 2)) * rng.choice([0.0, 1e-3, 1.0], size=(200, 1))
+    p = rng.normal(size=(200, 2)) * 2
+    index = K.PolylineIndex(a, b, np.zeros(200, int))
+    got = K._packed_distance(p[:, 0], p[:, 1], index._seg)
+    np.testing.assert_array_equal(got, K.segment_distance(p, a, b))
+
+
 def test_box_tree_partitions_the_segments_and_bounds_them():
     """Every segment sits in exactly one leaf of its group's tree, and every node's box contains
     its segments (the pruning bound is a true lower bound)."""
@@ -346,6 +390,40 @@ def test_correlation_of_static_entity_is_zero_and_finite():
     assert np.isfinite(corr).all()
     assert corr[-1, 0, 2] == 0.0 and corr[0, 0, 1] == 0.0
     assert corr[-1, 0, 1] == pytest.approx(0.5, abs=1e-4)  # (ρx = 1 + ρy = 0) / 2
+
+
+def textbook_corr_from_sums(n, si, sii, sij, reg):
+    """Eq. 8 from the masked sums with every moment computed from its own sums."""
+    nn = np.maximum(n, 1)[..., None]
+    mi, mj = si / nn, np.swapaxes(si, -2, -3) / nn
+    vi = np.maximum(sii / nn - mi * mi, 0.0)
+    vj = np.maximum(np.swapaxes(sii, -2, -3) / nn - mj * mj, 0.0)
+    rho = np.clip((sij / nn - mi * mj) / np.sqrt((vi + reg) * (vj + reg)), -1.0, 1.0)
+    rho = np.where((n > 0)[..., None], rho, 0.0)
+    return 0.5 * (rho[..., 0] + rho[..., 1])
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), C=st.integers(2, 9), p_valid=st.sampled_from([0.7, 1.0]))
+def test_running_correlation_is_the_textbook_formula_bit_for_bit(seed, C, p_valid):
+    """The stream's sums (all-valid steps take the w = 1 shortcut) and the transposed moments
+    of _corr_from_sums give the textbook formula's bits, and the fused ℓ1 pair is both
+    functions' bits."""
+    rng = np.random.default_rng(seed)
+    T = 25
+    pos = rng.normal(size=(T, C, 2)) * 0.3 + 0.5
+    valid = rng.random((T, C)) < p_valid
+    stream = K.RunningCorrelation(C, 1e-3)
+    n, si, sii, sij = (np.zeros((C, C, *s)) for s in ((), (2,), (2,), (2,)))
+    ref = rng.uniform(-1, 1, size=(C, C))
+    for t in range(T):
+        got = stream.push(pos[t], valid[t])
+        w, a, b, c = K._step_terms(pos[t] - K._CENTRE, valid[t])
+        n, si, sii, sij = n + w, si + a, sii + b, sij + c
+        np.testing.assert_array_equal(got, textbook_corr_from_sums(n, si, sii, sij, 1e-3))
+        l1, shares = K.correlation_l1_both(got, ref)
+        assert l1 == K.correlation_l1(got, ref)
+        np.testing.assert_array_equal(shares, K.correlation_l1_entities(got, ref))
 
 
 def test_correlation_l1_upper_triangle():

@@ -26,6 +26,7 @@ All coordinates are 2D; callers pass image-normalised positions (``Episode.norma
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -39,6 +40,7 @@ __all__ = [
     "StaticFilter",
     "arc_length_resample",
     "correlation_l1",
+    "correlation_l1_both",
     "correlation_l1_entities",
     "discrete_frechet",
     "discrete_frechet_matrix",
@@ -288,6 +290,30 @@ def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(dx * dx + dy * dy)
 
 
+def _packed_distance(px: np.ndarray, py: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """:func:`segment_distance` of points (px, py) to segments G (..., >= 5) = ax, ay, abx,
+    aby, den (``ab = b - a``, ``den = |ab|²``, precomputed by :class:`PolylineIndex`).
+
+    The same floating-point operations on the same values, in the same order, so the same
+    bits; fewer NumPy calls (in place where an intermediate is not needed again).
+    """
+    apx = px - G[..., 0]
+    apy = py - G[..., 1]
+    abx, aby, den = G[..., 2], G[..., 3], G[..., 4]
+    num = apx * abx
+    num += apy * aby
+    t = np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
+    np.clip(t, 0, 1, out=t)
+    dx = t * abx
+    np.subtract(apx, dx, out=dx)
+    dy = t * aby
+    np.subtract(apy, dy, out=dy)
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return np.sqrt(dx, out=dx)
+
+
 def point_polyline_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """Orthogonal point-to-polyline distance ``d(p, V)`` of every point to every polyline (Eq. 5).
 
@@ -357,6 +383,14 @@ class PolylineIndex:
         if len(self.a) == 0:
             raise ValueError("PolylineIndex needs at least one segment")
         self.k = int(k)
+        # Everything a candidate test reads, one gather per batch (the stream's queries are a
+        # few points: per-call overhead, not arithmetic, is their cost). ab and den are the
+        # values segment_distance computes from a, b (same operations), so distances are the
+        # same bits; group and owner are small integers, exact in float64.
+        ab = self.b - self.a
+        self._seg = np.column_stack(
+            [self.a, ab, ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], self.group, self.owner]
+        ).astype(np.float64)  # (S, 7): ax, ay, abx, aby, den, group, owner
         mid = 0.5 * (self.a + self.b)  # (S, 2)
         self.h_max = float(0.5 * _norms(self.b - self.a).max())
         mid[:, 0] += self.group * self.GROUP_SPACING
@@ -422,6 +456,40 @@ class PolylineIndex:
             out[sl] = self._query_chunk(points[sl], group[sl], ex)
         return out
 
+    def query_few(self, points: np.ndarray, group: np.ndarray) -> np.ndarray:
+        """:meth:`query` (no exclusion) of a few points, one stream step's kept entities.
+
+        The same candidates, certificate and finish as :meth:`_query_chunk`, in fewer NumPy
+        calls: the k nearest midpoints are tested as one (N, k) block (no row index), the
+        ball's lists are joined in C. ``points`` (N, 2) float64, ``group`` (N,) int64 -> (N,).
+        """
+        n, S = len(points), self.n_segments
+        k = min(self.k, S)
+        q = points.copy()
+        q[:, 0] += group * self.GROUP_SPACING
+        dmid, idx = self._tree.query(q, k=k)
+        dmid, idx = dmid.reshape(n, k), idx.reshape(n, k)
+        G = self._seg[idx]  # (N, k, 7)
+        d = _packed_distance(points[:, 0:1], points[:, 1:2], G)  # (N, k)
+        d[G[..., 5] != group[:, None]] = np.inf
+        U = d.min(axis=1)
+        if k >= S:
+            return U
+        done = U <= dmid[:, -1] - self.h_max
+        if done.all():
+            return U
+        fin = np.isfinite(U)
+        refine = np.flatnonzero(~done & fin)
+        if refine.size:
+            if S > self.BALL_MAX_SEGMENTS:
+                U[refine] = self._refine(points[refine], group[refine], None, U[refine], start=True)
+            else:
+                U[refine] = self._ball(points[refine], q[refine], group[refine], None, U[refine])
+        wide = ~done & ~fin  # no admissible candidate among the k: the general path widens k
+        if wide.any():
+            U[wide] = self._query_chunk(points[wide], group[wide], None)
+        return U
+
     CHUNK = 4096
     #: Uncertified points per chunk up to which the ball, not the box tree, finishes a query.
     SMALL = 64
@@ -435,10 +503,12 @@ class PolylineIndex:
         self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, rows: np.ndarray, idx: np.ndarray
     ) -> np.ndarray:
         """Exact distances of points p[rows] to segments idx, inf where not admissible."""
-        d = segment_distance(p[rows], self.a[idx], self.b[idx])
-        bad = self.group[idx] != g[rows]
+        G = self._seg[idx]  # (m, 7)
+        pr = p[rows]
+        d = _packed_distance(pr[:, 0], pr[:, 1], G)
+        bad = G[:, 5] != g[rows]
         if ex is not None:
-            bad |= self.owner[idx] == ex[rows]
+            bad |= G[:, 6] == ex[rows]
         d[bad] = np.inf
         return d
 
@@ -482,17 +552,33 @@ class PolylineIndex:
     def _ball(
         self, p: np.ndarray, q: np.ndarray, g: np.ndarray, ex: np.ndarray | None, U: np.ndarray
     ) -> np.ndarray:
-        """Exact minima (N,) from one ball query of radius U + h_max around the shifted q."""
-        lists = self._tree.query_ball_point(q, U + self.h_max + 1e-9)
-        lens = np.fromiter((len(x) for x in lists), np.int64, count=len(p))
-        flat = np.fromiter((i for x in lists for i in x), np.int64, count=int(lens.sum()))
+        """Exact minima (N,) from one ball query of radius U + h_max around the shifted q.
+
+        The lists come unsorted (the minimum does not depend on the order) and are joined by
+        ``itertools.chain`` in C, not a Python generator.
+        """
+        r = U + self.h_max + 1e-9
+        if len(p) == 1:
+            flat = np.array(
+                self._tree.query_ball_point(q[0], r[0], return_sorted=False), dtype=np.intp
+            )
+            d = self._candidates(p, g, ex, np.zeros(len(flat), np.intp), flat)
+            return np.array([d.min() if d.size else np.inf])
+        lists = self._tree.query_ball_point(q, r, return_sorted=False)
+        lens = np.fromiter(map(len, lists), np.intp, count=len(p))
+        flat = np.fromiter(chain.from_iterable(lists), np.intp, count=int(lens.sum()))
         rows = np.repeat(np.arange(len(p)), lens)
         best = np.full(len(p), np.inf)
         np.minimum.at(best, rows, self._candidates(p, g, ex, rows, flat))
         return best
 
     def _refine(
-        self, p: np.ndarray, g: np.ndarray, ex: np.ndarray | None, U: np.ndarray
+        self,
+        p: np.ndarray,
+        g: np.ndarray,
+        ex: np.ndarray | None,
+        U: np.ndarray,
+        start: bool = False,
     ) -> np.ndarray:
         """Exact minima (N,) given upper bounds U (N,) that are admissible distances.
 
@@ -501,34 +587,55 @@ class PolylineIndex:
         point may exceed the true distance by a few ulps); leaves give exact distances that
         lower U for the levels below. The minimum is taken over ``segment_distance`` values,
         so it is the same number whichever candidates were visited.
+
+        ``start``: begin at the tree's ``start_level`` with every node of the point's group
+        there, not at the root: for a few points (a stream step) one vectorised box test
+        replaces as many levels of per-call overhead. Skipping the upper levels' pruning only
+        adds candidates, so the minimum is the same.
         """
         if self._boxes is None:
             self._boxes = _OBBTree(self.a, self.b, self.group)
         tree = self._boxes
         tol = 1e-9 * (1.0 + np.abs(p).max(axis=1))  # (N,)
-        r = np.minimum(np.searchsorted(tree.root_group, g), len(tree.root_group) - 1)
-        qi = np.flatnonzero((tree.root_group[r] == g) & np.isfinite(U))
-        node = r[qi]
-        for box_l, kids_l, segs_l in tree.packed:
+        level = tree.start_level if start else 0
+        first, count = tree.group_nodes(level, g)
+        qi = np.flatnonzero((count > 0) & np.isfinite(U))
+        if level == 0:
+            node = first[qi]
+        else:
+            node = _expand(first[qi], count[qi])
+            qi = np.repeat(qi, count[qi])
+        px, py = p[:, 0], p[:, 1]
+        b2 = U + tol
+        b2 *= b2  # (U + tol)², recomputed where a leaf lowers U
+        FAN = tree.FAN
+        for box_l, tab_l, has_leaf in tree.packed[level:]:
             if not qi.size:
                 break
             box = box_l[node]  # (m, 6)
-            pp = p[qi]  # (m, 2)
-            pu = pp[:, 0] * box[:, 0] + pp[:, 1] * box[:, 1]
-            pv = pp[:, 1] * box[:, 0] - pp[:, 0] * box[:, 1]
+            x, y = px[qi], py[qi]  # (m,)
+            c, s = box[:, 0], box[:, 1]
+            pu = x * c
+            pu += y * s
+            pv = y * c
+            pv -= x * s
             du = np.maximum(np.maximum(box[:, 2] - pu, pu - box[:, 3]), 0.0)
             dv = np.maximum(np.maximum(box[:, 4] - pv, pv - box[:, 5]), 0.0)
-            bound = U[qi] + tol[qi]
-            ok = du * du + dv * dv <= bound * bound
-            qi, node = qi[ok], node[ok]
-            segs = segs_l[node]  # (m, LEAF), -1 padded; all -1 for inner nodes
-            has = segs >= 0
-            if has.any():
-                rows = np.broadcast_to(qi[:, None], segs.shape)[has]
-                np.minimum.at(U, rows, self._candidates(p, g, ex, rows, segs[has]))
-            kids = kids_l[node]  # (m, FAN), -1 padded; all -1 for leaves
-            has = kids >= 0
-            qi, node = np.broadcast_to(qi[:, None], kids.shape)[has], kids[has]
+            du *= du
+            dv *= dv
+            du += dv
+            ok = du <= b2[qi]
+            qi = qi[ok]
+            tab = tab_l[node[ok]]  # (m, FAN + LEAF): children (next level), then segments
+            if has_leaf:
+                r, j = np.nonzero(tab[:, FAN:] >= 0)  # leaves; all -1 for inner nodes
+                if r.size:
+                    rows = qi[r]
+                    np.minimum.at(U, rows, self._candidates(p, g, ex, rows, tab[r, FAN + j]))
+                    b2 = U + tol
+                    b2 *= b2
+            r, j = np.nonzero(tab[:, :FAN] >= 0)  # children; all -1 for leaves
+            qi, node = qi[r], tab[r, j]
         return U
 
 
@@ -590,11 +697,32 @@ class _OBBTree:
                 {"box": box, "start": start, "size": size, "child": child, "n_child": n_child}
             )
             start, size = cs, cz
-        # The traversal's form: per level the boxes and -1-padded tables of each node's
-        # children (next level) and, for leaves, segments; three gathers per level.
+        # The traversal's form: per level the boxes and one -1-padded table of each node's
+        # children (next level) and, for leaves, segments; two gathers per level.
         self.packed = [self._tables(lv) for lv in self.levels]
+        # Nodes of each level are in group order (roots are sorted, children follow their
+        # parents): per level the group of every node, for group_nodes.
+        self.node_group = [g[lv["start"]] for lv in self.levels]
+        # The deepest level above which no node is a leaf and whose largest group has at most
+        # START_NODES nodes: where a few-point query starts (_refine's start).
+        self.start_level = 0
+        for lvl in range(1, len(self.levels)):
+            if (self.levels[lvl - 1]["n_child"] == 0).any():
+                break
+            if np.bincount(self.node_group[lvl]).max() > self.START_NODES:
+                break
+            self.start_level = lvl
 
-    def _tables(self, lv: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    #: Largest number of one group's nodes a few-point query starts from (see start_level).
+    START_NODES = 512
+
+    def group_nodes(self, level: int, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First node and node count of groups g (N,) at ``level`` (count 0: group absent)."""
+        ng = self.node_group[level]
+        first = np.searchsorted(ng, g, side="left")
+        return first, np.searchsorted(ng, g, side="right") - first
+
+    def _tables(self, lv: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, bool]:
         n = len(lv["start"])
         j = np.arange(self.FAN)
         kids = np.where(j[None] < lv["n_child"][:, None], lv["child"][:, None] + j[None], -1)
@@ -602,7 +730,8 @@ class _OBBTree:
         k = np.arange(self.LEAF)
         pos = np.minimum(lv["start"][:, None] + k[None], len(self.perm) - 1)
         segs = np.where(leaf[:, None] & (k[None] < lv["size"][:, None]), self.perm[pos], -1)
-        return lv["box"], kids.reshape(n, self.FAN), segs.reshape(n, self.LEAF)
+        table = np.concatenate([kids.reshape(n, self.FAN), segs.reshape(n, self.LEAF)], axis=1)
+        return lv["box"], table, bool(leaf.any())
 
     def _seg(
         self, start: np.ndarray, size: np.ndarray
@@ -830,12 +959,19 @@ def _corr_from_sums(
     """
     nn = np.maximum(n, 1)[..., None]  # (..., C, C, 1)
     mi = si / nn
-    mj = np.swapaxes(si, -2, -3) / nn  # mean of x_j over the same steps
-    vi = np.maximum(sii / nn - mi * mi, 0.0)
-    vj = np.maximum(np.swapaxes(sii, -2, -3) / nn - mj * mj, 0.0)
-    cov = sij / nn - mi * mj
-    rho = cov / np.sqrt((vi + reg) * (vj + reg))  # (..., C, C, 2)
-    rho = np.clip(rho, -1.0, 1.0)
+    vi = sii / nn
+    vi -= mi * mi
+    np.maximum(vi, 0.0, out=vi)
+    # n is symmetric (both-valid counts), so x_j's mean and variance over the steps where i
+    # and j are both valid, swap(si) / nn and swap(sii) / nn - mj², are the transposes of
+    # x_i's: the same values, not recomputed.
+    mj = np.swapaxes(mi, -2, -3)
+    cov = sij / nn
+    cov -= mi * mj
+    vr = vi + reg
+    vr = vr * np.swapaxes(vr, -2, -3)  # (vi + reg) (vj + reg)
+    cov /= np.sqrt(vr, out=vr)
+    rho = np.clip(cov, -1.0, 1.0, out=cov)  # (..., C, C, 2)
     rho = np.where((n > 0)[..., None], rho, 0.0)
     return 0.5 * (rho[..., 0] + rho[..., 1])
 
@@ -886,18 +1022,43 @@ class RunningCorrelation:
         self.sij = np.zeros((C, C, 2))
 
     def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        w, si, sii, sij = _step_terms(positions - _CENTRE, valid)
-        self.n += w
-        self.si += si
-        self.sii += sii
-        self.sij += sij
+        x = positions - _CENTRE
+        if valid.all():
+            # Every pair co-observed: the terms of _step_terms with w = 1, whose products
+            # 1.0 * y are y exactly, so the sums get the same bits in fewer NumPy calls.
+            xi = x[:, None, :]  # (C, 1, 2), broadcast over j
+            self.n += 1.0
+            self.si += xi
+            self.sii += xi * xi
+            self.sij += xi * x[None, :, :]
+        else:
+            w, si, sii, sij = _step_terms(x, valid)
+            self.n += w
+            self.si += si
+            self.sii += sii
+            self.sij += sij
         return _corr_from_sums(self.n, self.si, self.sii, self.sij, self.reg)
+
+
+def _triu(C: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangle (k = 1) row and column indices and mask of a C x C matrix, cached."""
+    got = _TRIU.get(C)
+    if got is None:
+        iu, ju = np.triu_indices(C, k=1)
+        mask = np.zeros((C, C), dtype=bool)
+        mask[iu, ju] = True
+        got = _TRIU[C] = (iu, ju, mask)
+        for arr in got:
+            arr.flags.writeable = False
+    return got
+
+
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def correlation_l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``Σ_{i<j} |a_ij - b_ij|`` (paper Eq. 9) over the last two axes. (..., C, C) -> (...)."""
-    C = a.shape[-1]
-    iu, ju = np.triu_indices(C, k=1)
+    iu, ju, _ = _triu(a.shape[-1])
     return np.abs(a[..., iu, ju] - b[..., iu, ju]).sum(axis=-1)
 
 
@@ -907,3 +1068,14 @@ def correlation_l1_entities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ``correlation_l1(a, b)``. (..., C, C) -> (..., C)."""
     d = np.triu(np.abs(a - b), k=1)
     return 0.5 * (d.sum(axis=-1) + d.sum(axis=-2))
+
+
+def correlation_l1_both(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`correlation_l1`, :func:`correlation_l1_entities`) of one pair, ``|a - b|`` formed
+    once; the same elements summed in the same layout, so the same bits. (..., C, C) ->
+    (...), (..., C)."""
+    iu, ju, mask = _triu(a.shape[-1])
+    d = np.abs(a - b)
+    l1 = d[..., iu, ju].sum(axis=-1)
+    d = np.where(mask, d, 0.0)  # np.triu(d, k=1)
+    return l1, 0.5 * (d.sum(axis=-1) + d.sum(axis=-2))

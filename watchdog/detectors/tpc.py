@@ -105,6 +105,7 @@ from watchdog.detectors.kernels import (
     SceneFrame,
     StaticFilter,
     correlation_l1,
+    correlation_l1_both,
     correlation_l1_entities,
     end_effector_mask,
     prefix_correlations,
@@ -118,9 +119,13 @@ __all__ = ["TPC", "TPCCorrelation", "TPCProjection"]
 def _ewma_step(
     num: np.ndarray, den: np.ndarray, keep: np.ndarray, x: np.ndarray, decay: float
 ) -> np.ndarray:
-    """Advance the per-entity normalised exponential average on kept entities; return S_c (C,)."""
-    num[keep] = decay * num[keep] + x[keep]
-    den[keep] = decay * den[keep] + 1.0
+    """Advance the per-entity normalised exponential average on kept entities; return S_c (C,).
+
+    Computed on all C and copied where kept (the same operations per kept entity as a gather,
+    so the same bits; fewer NumPy calls per stream step). ``x`` must be finite.
+    """
+    np.copyto(num, decay * num + x, where=keep)
+    np.copyto(den, decay * den + 1.0, where=keep)
     return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
 
 
@@ -330,13 +335,19 @@ class _TPCStream:
         self.t = 0
         self.entity_scores_: np.ndarray | None = None
         self.entities = np.arange(C)
+        # Per-stream constants, so that a step allocates only what it computes.
         if det.use_projection:
             self.frame = SceneFrame(det.frame, det._end_effector())
             self.filter = StaticFilter(C, det.static_eps)
             self.num, self.den = np.zeros(C), np.zeros(C)
             self.dhat = np.zeros(C)
+            self.index = det._polyline_index()
+            self.mu = det.mu_
+            self.sig = det.sigma_ + det.eps  # (C,) the same sums as sigma_[group] + eps
         if det.use_correlation:
             self.corr = RunningCorrelation(C, det.corr_reg)
+            self.ref = det.corr_ref_
+            self.t_last = len(det.corr_ref_) - 1
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         det = self.det
@@ -348,14 +359,20 @@ class _TPCStream:
             f = self.frame.push(x, v)
             keep = self.filter.push(f, v)
             if keep.any():
-                self.dhat[keep] = det._normalised_projection(f[keep], self.entities[keep])
+                # _normalised_projection for the kept entities (same operations).
+                g = self.entities[keep]
+                d = self.index.query_few(f[keep], g)
+                d -= self.mu[g]
+                np.abs(d, out=d)
+                d /= self.sig[g]
+                self.dhat[keep] = d
             row = _ewma_step(self.num, self.den, keep, self.dhat, det.decay)
             total = float(row.sum())
         if det.use_correlation:
             c = self.corr.push(x, v)
-            ref = det.corr_ref_[min(self.t, len(det.corr_ref_) - 1)]
-            total = total + det.corr_weight * float(correlation_l1(c, ref))
-            row = row + det.corr_weight * correlation_l1_entities(c, ref)
+            l1, shares = correlation_l1_both(c, self.ref[min(self.t, self.t_last)])
+            total = total + det.corr_weight * float(l1)
+            row = row + det.corr_weight * shares
         self.t += 1
         self.entity_scores_ = row
         return total
