@@ -1,4 +1,4 @@
-"""The stress distribution for learned policies (issue #19 item 5): benign variations plus physics.
+"""The stress distribution for learned policies (issue #19 item 5): benign variations, physics, layout, belt.
 
 A policy's natural failures are studied under the nominal distribution and under *stress*:
 every episode gets the default benign variations of ``watchdog generate`` (a distractor, a
@@ -11,11 +11,22 @@ seed (:func:`sample_physics`):
 * friction: uniform in [0.25, 1] x the sliding friction, with the object's geoms given contact
   priority so that *their* friction is used against the table and the fingers (MuJoCo otherwise
   takes the larger of the two geoms' frictions, and the table's and fingers' would hide a
-  slippery object).
+  slippery object);
 
-Not in it (they need a scene hook the scenes do not have yet, see docs/gym.md): wider initial
-layouts (the start slots are drawn inside ``Scene.sample``) and the belt speed (the belt's
-``surfacevel`` is written by the conveyor scene's own XML builder).
+and the scene's own draws are widened through the scene hook :class:`sim_tasks.scene.SceneStress`
+(it rides in the episode's variation, so the scene compiled for the episode carries it, and
+the scene's ``sample`` applies it, drawing from the scene rng alone):
+
+* a wider initial layout, ``layout`` = :data:`LAYOUT_SPREAD` (1.5): table_setting's start-slot
+  jitter ±3 cm (nominal ±2) and workspace shift ±6 cm (±4), each slot 1 cm further out so no
+  two objects start closer than nominally; conveyor_sorting's lateral spread ±7.5 cm (±5) and
+  the first item up to 2 cm closer to the pick region;
+* the belt speed (conveyor_sorting): the scene's drawn speed (0.06-0.10 m/s) times a factor
+  log-uniform in :data:`BELT_RANGE` ([0.75, 2], drawn from the episode's seed), a range in
+  which the scripted expert still sorts both items (docs/gym.md, "The stress distribution").
+
+``meta["stress"]`` records every factor: ``mass``, ``friction``, and those of the scene's
+:attr:`~sim_tasks.scene.Scene.stress_factors` (``layout``, ``belt_speed``).
 """
 
 from __future__ import annotations
@@ -30,16 +41,29 @@ import numpy as np
 
 from sim_tasks.envs.env import unwrapped_env
 from sim_tasks.errors import SimError
-from sim_tasks.mjcf import SceneVariation, merge_variations
+from sim_tasks.mjcf import EditChain, SceneVariation, merge_variations
+from sim_tasks.scene import SceneStress
 
 from .registry import DEFAULT_BENIGN, benign_modes
 from .wrappers import InjectFailure
 
 MASS_RANGE = (0.5, 4.0)  # log-uniform factor
 FRICTION_RANGE = (0.25, 1.0)  # uniform factor of the sliding friction
+LAYOUT_SPREAD = 1.5  # SceneStress.layout: the scenes' layout ranges widened by half
+BELT_RANGE = (0.75, 2.0)  # log-uniform factor on the drawn belt speed (expert: 20/20 at 0.5-2)
 _STREAM = 0x5745  # the physics draw's rng stream, next to the scene seed
+_SCENE_STREAM = 0x5746  # the scene factors' stream (the physics draws stay what they were)
 
-__all__ = ["FRICTION_RANGE", "MASS_RANGE", "MassFriction", "Stress", "sample_physics"]
+__all__ = [
+    "BELT_RANGE",
+    "FRICTION_RANGE",
+    "LAYOUT_SPREAD",
+    "MASS_RANGE",
+    "MassFriction",
+    "Stress",
+    "sample_physics",
+    "sample_scene_stress",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,11 +101,29 @@ def sample_physics(objects: Sequence[str], seed: int) -> MassFriction:
     )
 
 
+def sample_scene_stress(
+    seed: int,
+    layout: float = LAYOUT_SPREAD,
+    belt: tuple[float, float] | None = BELT_RANGE,
+) -> SceneStress:
+    """The scene hook's factors for scene ``seed`` (deterministic): ``layout`` as given, the
+    belt factor log-uniform in ``belt`` (1 when None)."""
+    f = 1.0
+    if belt is not None:
+        lo, hi = belt
+        if not (0.0 < lo <= hi and math.isfinite(hi)):
+            raise SimError(f"stress: belt range must be 0 < lo <= hi, got {belt!r}")
+        rng = np.random.default_rng([int(seed), _SCENE_STREAM])
+        f = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return SceneStress(layout=float(layout), belt_speed=f)
+
+
 class Stress(gym.Wrapper[Any, Any, Any, Any]):
     """Run every episode under the stress distribution (module docstring).
 
-    ``reset(seed=s)`` sets the env's model variation to :func:`sample_physics` of ``s`` (the
-    env's own ``variation`` kept and merged in), then the benign injectors draw theirs (an
+    ``reset(seed=s)`` sets the env's model variation to :func:`sample_physics` of ``s`` and
+    the scene hook :func:`sample_scene_stress` of ``s`` (the env's own ``variation`` kept and
+    merged in), then the benign injectors draw theirs (an
     :class:`~failure_injectors.wrappers.InjectFailure` without a failure mode, inside this
     wrapper). The finished Episode's ``meta["stress"]`` lists the factors; ``benign`` names the
     variations.
@@ -89,16 +131,29 @@ class Stress(gym.Wrapper[Any, Any, Any, Any]):
     Args:
         env: A WatchdogEnv (possibly wrapped).
         benign: The benign variations applied to every episode (default: the generator's).
+        layout: The scenes' layout widening (1: the nominal layout).
+        belt: The belt-speed factor's log-uniform range (None: the nominal belt).
     """
 
-    def __init__(self, env: gym.Env[Any, Any], benign: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        benign: Sequence[str] | None = None,
+        layout: float = LAYOUT_SPREAD,
+        belt: tuple[float, float] | None = BELT_RANGE,
+    ) -> None:
         u = unwrapped_env(env)
         names = DEFAULT_BENIGN if benign is None else tuple(benign)
         names = tuple(b for b in names if b in benign_modes(u.task, opt_in=True))
+        factors = u.base_scene.stress_factors
+        self._layout = float(layout) if "layout" in factors else 1.0
+        self._belt = belt if "belt_speed" in factors else None
+        sample_scene_stress(0, self._layout, self._belt)  # a bad range fails here, in one line
         super().__init__(InjectFailure(env, None, benign=names))
         self._base = u.variation
         self._objects = tuple(u.base_scene.objects)
         self.physics: MassFriction | None = None
+        self.scene_stress: SceneStress | None = None
         u.finish_hooks.append(self._note)
 
     def reset(
@@ -108,17 +163,26 @@ class Stress(gym.Wrapper[Any, Any, Any, Any]):
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
         self.physics = sample_physics(self._objects, seed)
-        phys = SceneVariation(edit=self.physics)
+        self.scene_stress = sample_scene_stress(seed, self._layout, self._belt)
+        edit: Any = self.physics
+        if not self.scene_stress.is_identity:
+            edit = EditChain((self.physics, self.scene_stress))
+        phys = SceneVariation(edit=edit)
         u.variation = phys if self._base is None else _merged(self._base, phys)
         return self.env.reset(seed=seed, options=options)
 
     def _note(self, ep: Any) -> Any:
         meta = dict(ep.meta)
-        assert self.physics is not None
+        assert self.physics is not None and self.scene_stress is not None
         meta["stress"] = {
             "mass": {o: m for o, m, _ in self.physics.scales},
             "friction": {o: f for o, _, f in self.physics.scales},
         }
+        factors = unwrapped_env(self.env).base_scene.stress_factors
+        if "layout" in factors:
+            meta["stress"]["layout"] = self.scene_stress.layout
+        if "belt_speed" in factors:
+            meta["stress"]["belt_speed"] = self.scene_stress.belt_speed
         return ep.replace(meta=meta)
 
 

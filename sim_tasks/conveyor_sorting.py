@@ -10,6 +10,14 @@ Nominal variability, all drawn in :meth:`ConveyorSorting.sample`: which item com
 start positions along the belt (hence arrival times), lateral positions, the bottle's yaw, the
 belt speed (0.06-0.10 m/s) and the gripper's speed factor (±20 %).
 
+Under the stress distribution (:class:`~sim_tasks.scene.SceneStress`, issue #19 item 5) the
+drawn belt speed is multiplied by ``belt_speed`` (written into the model's ``geom_surfacevel``
+and recorded in the params, so the arrival times, the scripted controller's tracking and
+ALOHA's arm choice, which read the items' velocity or the model, follow it), and ``layout = s``
+widens the lateral spread to ±5s cm (capped at ±7.5 cm: the can then still clears the rails)
+and lets the first item spawn up to 4 (s - 1) cm closer to the pick region (it arrives
+sooner; the second item's range, behind it, keeps its 11 cm gap).
+
 World frame: floor at z = 0, belt top at z = 0.08, belt along x, bins at +y.
 """
 
@@ -35,6 +43,8 @@ _BIN_OF = {"plastic": "plastic_bin", "can": "metal_bin"}
 _GRASP = {"plastic": (0.075, 0.006), "can": (0.09, 0.025)}  # opening, fingertip height over belt
 _DROP_Z = 0.2  # object centre height at release above a bin
 _PICK_REGION = (-0.16, BELT_HALF[0], -BELT_HALF[1], BELT_HALF[1])
+_LATERAL = 0.05  # m, half-width of the items' lateral spread (times the stress layout factor)
+_LATERAL_MAX = 0.075  # m: a can (radius 3 cm) then clears the rails at 11 cm
 _HOME = (0.03, 0.12, 0.30)
 _HOVER = 0.30
 
@@ -64,6 +74,7 @@ class ConveyorSorting(Scene):
     round_objects: ClassVar[frozenset[str]] = frozenset({"can"})
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 30.0
+    stress_factors: ClassVar[tuple[str, ...]] = ("layout", "belt_speed")
 
     camera_eye: ClassVar[tuple[float, float, float]] = (0.0, -0.22, 1.25)
     camera_target: ClassVar[tuple[float, float, float]] = (0.0, 0.12, 0.05)
@@ -127,12 +138,20 @@ class ConveyorSorting(Scene):
 
     # ----------------------------------------------------------------- episode
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        st = self.stress
         belt_speed = float(rng.uniform(0.06, 0.10))
         first = ["plastic", "can"][int(rng.integers(2))]
         second = "can" if first == "plastic" else "plastic"
-        x_first = float(rng.uniform(-0.27, -0.19))
-        x_second = float(rng.uniform(-0.39, x_first - 0.11))
-        lateral = rng.uniform(-0.05, 0.05, size=2)
+        if st is None:  # the nominal draws, untouched (the pinned episode digests)
+            x_first = float(rng.uniform(-0.27, -0.19))
+            x_second = float(rng.uniform(-0.39, x_first - 0.11))
+            lateral = rng.uniform(-_LATERAL, _LATERAL, size=2)
+        else:
+            x_first = float(rng.uniform(-0.27, -0.19 + 0.04 * (st.layout - 1.0)))
+            x_second = float(rng.uniform(-0.39, x_first - 0.11))
+            half = min(_LATERAL * st.layout, _LATERAL_MAX)
+            lateral = rng.uniform(-half, half, size=2)
+            belt_speed *= st.belt_speed
         bottle_yaw = float(np.pi / 2 + rng.uniform(-0.15, 0.15))
         can_yaw = float(rng.uniform(-np.pi, np.pi))
         speed = float(rng.uniform(0.8, 1.2))

@@ -8,7 +8,11 @@ Its hooks, in the order a rollout calls them:
    :class:`~sim_tasks.mjcf.SceneVariation` (distractors, camera, lighting, any spec edit).
 2. ``reset(rng)`` resets the physics, draws *every* random scene parameter from ``rng`` (and from
    nothing else, so an injector's own rng can never perturb scene sampling) via ``sample(rng)``,
-   and writes them into the model and data via ``apply(params)``.
+   and writes them into the model and data via ``apply(params)``. A scene built under a
+   variation whose edits include a :class:`SceneStress` (the stress distribution of learned
+   policies, :mod:`failure_injectors.stress`) draws a wider layout there and, with a belt, a
+   faster or slower belt (:attr:`Scene.stress`; None for every nominal scene, whose draws are
+   then unchanged bit for bit).
 3. ``make_plan()`` returns the nominal, editable :class:`~sim_tasks.plan.Plan`.
 4. ``step()`` advances the physics by one control step (``control_substeps`` physics steps).
 5. ``observe()`` returns the (C, 3) ground-truth world positions of the entities.
@@ -25,6 +29,8 @@ instance holds its own.
 from __future__ import annotations
 
 import abc
+import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -34,8 +40,67 @@ from ._gl import mujoco
 from .embodiments import DEFAULT_EMBODIMENT, get_embodiment
 from .embodiments.base import Embodiment, Hand
 from .errors import SimError
-from .mjcf import SceneVariation, compile_model
+from .mjcf import EditChain, SceneVariation, compile_model
 from .plan import Plan
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneStress:
+    """Stress factors for a scene's own random draws (issue #19 item 5): the scene hook.
+
+    Mass and friction are model edits, but the layout and the belt speed are drawn by
+    :meth:`Scene.sample` from the scene rng, so a spec edit cannot reach them. This object rides
+    in a :class:`~sim_tasks.mjcf.SceneVariation`'s ``edit`` (alone or in an
+    :class:`~sim_tasks.mjcf.EditChain`; as a spec edit it changes nothing), so the scene the env
+    compiles for the episode's variation carries it (:attr:`Scene.stress`) and its ``sample``
+    applies it, still drawing from the scene rng alone (same seed, same layout). Frozen and
+    hashable like every edit (the scene cache keys on the variation).
+
+    Attributes:
+        layout: Widening of the scene's random layout, >= 1 (1 = nominal ranges). Each scene
+            says what it widens (:attr:`Scene.stress_factors`; table_setting: start-slot
+            spacing, jitter and workspace shift; conveyor_sorting: lateral spread and the
+            first item's spawn range).
+        belt_speed: Factor on the belt speed drawn by a scene with a belt, > 0 (1 = nominal);
+            scenes without one ignore it.
+    """
+
+    layout: float = 1.0
+    belt_speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.layout) and 1.0 <= self.layout <= 3.0):
+            raise SimError(f"SceneStress: layout must be in [1, 3], got {self.layout!r}")
+        if not (math.isfinite(self.belt_speed) and 0.1 <= self.belt_speed <= 10.0):
+            raise SimError(f"SceneStress: belt_speed must be in [0.1, 10], got {self.belt_speed!r}")
+
+    def __call__(self, spec: Any) -> None:
+        """A spec edit that edits nothing: the factors act in :meth:`Scene.sample`."""
+
+    @property
+    def is_identity(self) -> bool:
+        return self.layout == 1.0 and self.belt_speed == 1.0
+
+
+def scene_stress(variation: SceneVariation | None) -> SceneStress | None:
+    """The :class:`SceneStress` among ``variation``'s edits (None without one).
+
+    Raises:
+        SimError: The variation carries two (merging them would be a guess).
+    """
+    if variation is None or variation.edit is None:
+        return None
+    found: list[SceneStress] = []
+    todo: list[Any] = [variation.edit]
+    while todo:
+        e = todo.pop()
+        if isinstance(e, EditChain):
+            todo.extend(e.edits)
+        elif isinstance(e, SceneStress):
+            found.append(e)
+    if len(found) > 1:
+        raise SimError(f"scene variation carries {len(found)} SceneStress edits; give one")
+    return found[0] if found else None
 
 
 class Scene(abc.ABC):
@@ -58,6 +123,7 @@ class Scene(abc.ABC):
             camera is the scene's top view; the alias names it in multi-view recordings).
         timestep: Physics step, seconds.
         control_substeps: Physics steps per control step.
+        stress_factors: The :class:`SceneStress` factors this scene's ``sample`` applies.
         settle_s: Recording continues this long after the controller is done.
         max_duration_s: Hard cap on an episode's length.
 
@@ -78,6 +144,7 @@ class Scene(abc.ABC):
     view_aliases: ClassVar[Mapping[str, str]] = {}
     timestep: ClassVar[float] = 1.0 / 240.0
     control_substeps: ClassVar[int] = 4
+    stress_factors: ClassVar[tuple[str, ...]] = ()
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 60.0
 
@@ -89,6 +156,8 @@ class Scene(abc.ABC):
         self.embodiment: Embodiment = get_embodiment(embodiment)
         self.embodiment.check_task(self.name)
         self.variation = None if variation is None or variation.is_identity else variation
+        #: the stress factors for ``sample`` (None: nominal draws), carried by the variation
+        self.stress: SceneStress | None = scene_stress(self.variation)
         cls = type(self)
         self.objects: tuple[str, ...] = cls.entity_names[:-1]
         ees = self.embodiment.end_effectors
@@ -116,7 +185,11 @@ class Scene(abc.ABC):
 
     @abc.abstractmethod
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        """Draw every random scene parameter from ``rng``; JSON-serialisable values only."""
+        """Draw every random scene parameter from ``rng``; JSON-serialisable values only.
+
+        With :attr:`stress` set, the scene widens its ranges by its factors (still from ``rng``
+        alone); without it, the nominal draws.
+        """
 
     @abc.abstractmethod
     def apply(self, params: dict[str, Any]) -> None:

@@ -13,6 +13,12 @@ Nominal variability, all drawn in :meth:`TableSetting.sample`:
 * workspace shift: the whole arrangement (start slots and targets) moves by up to ±4 cm in x
   and y, so absolute positions vary while the relations hold.
 
+Under the stress distribution (:class:`~sim_tasks.scene.SceneStress` ``layout = s``, issue #19
+item 5) the layout is wider: the jitter is ±2s cm and the shift ±4s cm, and the start slots move
+apart from their grid's centre by the jitter's growth (2 (s - 1) cm on each side), so that the
+closest two objects are never closer than nominally (a wider jitter alone would let the plate
+and the glass touch, and the fingers opening around the plate hit a neighbour).
+
 World frame: table top at z = 0, x to the camera's right, y away from the camera.
 """
 
@@ -44,6 +50,8 @@ _LABELS = {
     "glass": "top_right_of_plate",
 }
 _SLOTS = np.array([[0.17, -0.10], [0.17, 0.10], [0.33, -0.10], [0.33, 0.10]])
+_JITTER = 0.02  # m, start-slot jitter (half-width), times the stress layout factor
+_SHIFT = 0.04  # m, workspace shift (half-width), times the stress layout factor
 _GRASP = {  # total finger opening on approach, fingertip height above the table at the grasp
     "plate": (0.14, 0.0015),
     "fork": (0.042, 0.001),
@@ -54,6 +62,14 @@ _HOME = (0.08, -0.14, 0.24)
 _HOVER = 0.2
 POS_TOL = 0.025  # m, success tolerance on each object's xy
 YAW_TOL = 0.35  # rad, fork and knife must lie along the target direction
+
+
+def _wider_slots(s: float) -> np.ndarray:
+    """(4, 2) start slots moved apart from their grid's centre by the jitter's growth, so the
+    minimum distance between two jittered slots stays the nominal one (module docstring)."""
+    centre = _SLOTS.mean(axis=0)
+    off = _SLOTS - centre
+    return centre + off + np.sign(off) * _JITTER * (s - 1.0)
 
 
 class TableSetting(Scene):
@@ -68,6 +84,7 @@ class TableSetting(Scene):
     round_objects: ClassVar[frozenset[str]] = frozenset({"plate", "glass"})
     settle_s: ClassVar[float] = 0.6
     max_duration_s: ClassVar[float] = 50.0
+    stress_factors: ClassVar[tuple[str, ...]] = ("layout",)
 
     camera_eye: ClassVar[tuple[float, float, float]] = (0.06, -0.38, 0.92)
     camera_target: ClassVar[tuple[float, float, float]] = (0.06, 0.06, 0.0)
@@ -130,16 +147,18 @@ class TableSetting(Scene):
 
     # ----------------------------------------------------------------- episode
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        shift = rng.uniform(-0.04, 0.04, size=2)
+        s = 1.0 if self.stress is None else self.stress.layout
+        slots = _SLOTS if s == 1.0 else _wider_slots(s)
+        shift = rng.uniform(-_SHIFT * s, _SHIFT * s, size=2)
         order = rng.permutation(4)
-        jitter = rng.uniform(-0.02, 0.02, size=(4, 2))
+        jitter = rng.uniform(-_JITTER * s, _JITTER * s, size=(4, 2))
         yaw = rng.uniform(-np.deg2rad(40), np.deg2rad(40), size=4)
         yaw[[0, 3]] = rng.uniform(-np.pi, np.pi, size=2)  # round objects: any yaw
         noise = np.clip(rng.normal(0.0, 0.003, size=(4, 2)), -0.008, 0.008)
         speed = float(rng.uniform(0.8, 1.2))
         starts, goals = {}, {}
         for i, obj in enumerate(self.objects):
-            xy = _SLOTS[order[i]] + jitter[i] + shift
+            xy = slots[order[i]] + jitter[i] + shift
             starts[obj] = [float(xy[0]), float(xy[1]), _REST_Z[obj], float(yaw[i])]
             g = _PLATE_PLACE + shift + _RELATIVE[obj] + noise[i]
             goals[obj] = [float(g[0]), float(g[1]), _REST_Z[obj]]
