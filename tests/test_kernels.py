@@ -244,11 +244,49 @@ def test_query_few_is_the_brute_force_minimum(seed, n_poly, noise):
     tree = K.PolylineIndex(index.a, index.b, index.group)
     tree.BALL_MAX_SEGMENTS = 0
     tree._boxes = DeepStart(index.a, index.b, index.group)
+    fine = K.PolylineIndex(index.a, index.b, index.group)
+    fine.GRID_CELL = 0.2  # cells far smaller than segments: most points near a border
+    coarse = K.PolylineIndex(index.a, index.b, index.group)
+    coarse.GRID_CELL = 50.0  # one cell holds a whole group
     for lo in range(0, len(pts), 3):  # batches of 3, as a stream step's kept entities
         sl = slice(lo, lo + 3)
-        np.testing.assert_array_equal(index.query_few(pts[sl], pg[sl]), ref[sl])
-        np.testing.assert_array_equal(tree.query_few(pts[sl], pg[sl]), ref[sl])
+        for ix in (index, tree, fine, coarse):
+            np.testing.assert_array_equal(ix.query_few(pts[sl], pg[sl]), ref[sl])
     assert tree._boxes.start_level > 0
+
+
+def test_query_few_takes_every_path(monkeypatch):
+    """The grid's certificate, its neighbour cells, the ball and box-tree finishes and the
+    k-nearest path for points without a cell are each taken, and each gives the brute-force
+    minimum."""
+    rng = np.random.default_rng(11)
+    polys = bundle(rng, 40, 60, 0.01, 0.05)
+    group = np.arange(40) % 2
+    index = K.PolylineIndex.from_polylines(polys, list(group), list(range(40)))
+    pts = np.concatenate(polys)
+    pts = np.concatenate([pts + rng.normal(size=pts.shape) * 0.3, rng.normal(size=(30, 2)) * 100])
+    pg = rng.integers(0, 2, size=len(pts))
+    ref = brute_nearest(index, pts, pg)
+    calls = {"_ball": 0, "_refine": 0, "_query_knn_few": 0}
+    for name in calls:
+        real = getattr(K.PolylineIndex, name)
+
+        def counted(self, *a, _real=real, _name=name, **kw):
+            calls[_name] += 1
+            return _real(self, *a, **kw)
+
+        monkeypatch.setattr(K.PolylineIndex, name, counted)
+    ball = K.PolylineIndex(index.a, index.b, index.group)
+    tree = K.PolylineIndex(index.a, index.b, index.group)
+    tree.BALL_MAX_SEGMENTS = 0
+    for ix in (ball, tree):
+        got = np.concatenate(
+            [ix.query_few(pts[i : i + 2], pg[i : i + 2]) for i in range(0, len(pts), 2)]
+        )
+        np.testing.assert_array_equal(got, ref)
+    assert all(calls.values()), calls
+    n = len(pts)
+    assert calls["_ball"] < n // 4  # most points end in their cell or its neighbours
 
 
 class DeepStart(K._OBBTree):

@@ -25,6 +25,7 @@ All coordinates are 2D; callers pass image-normalised positions (``Episode.norma
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from itertools import chain
 
@@ -168,7 +169,7 @@ class StaticFilter:
         diff = positions - self.anchor  # (C, 2)
         dist = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # (C,)
         keep = valid & (~self.started | (dist >= self.eps))
-        self.anchor[keep] = positions[keep]
+        np.copyto(self.anchor, positions, where=keep[:, None])
         self.started |= keep
         return keep
 
@@ -303,7 +304,8 @@ def _packed_distance(px: np.ndarray, py: np.ndarray, G: np.ndarray) -> np.ndarra
     num = apx * abx
     num += apy * aby
     t = np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
-    np.clip(t, 0, 1, out=t)
+    np.maximum(t, 0.0, out=t)  # np.clip(t, 0, 1) without its Python wrapper
+    np.minimum(t, 1.0, out=t)
     dx = t * abx
     np.subtract(apx, dx, out=dx)
     dy = t * aby
@@ -396,6 +398,8 @@ class PolylineIndex:
         mid[:, 0] += self.group * self.GROUP_SPACING
         self._tree = cKDTree(mid, leafsize=16, balanced_tree=False, compact_nodes=False)
         self._boxes: _OBBTree | None = None  # built by the first large query (_refine)
+        self._grid: _CellGrid | None = None  # built by prepare_few / the first query_few
+        self._grid_built = False
 
     @classmethod
     def from_polylines(
@@ -456,8 +460,90 @@ class PolylineIndex:
             out[sl] = self._query_chunk(points[sl], group[sl], ex)
         return out
 
+    #: Cell side of the stream's grid, in units of h_max: ~100 candidates per cell at K = 100
+    #: experts and ~1,000 at K = 1,000 on the benchmark task, 90 % and 99 % of its stream
+    #: points answered by their cell alone (docs/performance.md). Only the speed depends on it.
+    GRID_CELL = 1.0
+
+    def prepare_few(self) -> None:
+        """Build the cell grid of :meth:`query_few` now (a stream's constructor), not at its
+        first step. None when every segment is a point (no cell side to derive)."""
+        if not self._grid_built:
+            cell = self.GRID_CELL * self.h_max
+            self._grid = (
+                _CellGrid(self.a, self.b, self.group, self._seg, cell) if cell > 0 else None
+            )
+            self._grid_built = True
+
     def query_few(self, points: np.ndarray, group: np.ndarray) -> np.ndarray:
         """:meth:`query` (no exclusion) of a few points, one stream step's kept entities.
+
+        First the point's grid cell (:class:`_CellGrid`): the minimum over the segments that
+        reach into it is exact when it is at most the point's distance to the cell's border
+        (the nearest segment then lies inside the cell), which holds for points inside a bundle
+        of experts: one contiguous candidate block, no tree query. Within that minimum of a
+        border (and under a cell side), the neighbour cells it may reach are added and the
+        minimum is again exact. Otherwise the ball or the box tree finishes the point with that
+        minimum as its upper bound (an admissible distance, as the k-nearest bound); a point
+        with no cell (outside the experts' cells) takes the k-nearest path of
+        :meth:`_query_chunk`. Every path returns the minimum of the same
+        :func:`segment_distance` values over the admissible segments, so the same bits. The
+        per-point bookkeeping is Python float arithmetic (IEEE double, as NumPy's): with one
+        or two points a step, NumPy's per-call overhead would dominate it.
+        ``points`` (N, 2) float64, ``group`` (N,) int64 -> (N,).
+        """
+        self.prepare_few()
+        grid = self._grid
+        if grid is None:
+            return self._query_knn_few(points, group)
+        n = len(points)
+        U = np.empty(n)
+        rows, cell, runs = grid.rows, grid.cell, grid.runs
+        ox, oy = grid.ox, grid.oy
+        rest: list[int] = []  # no cell: the k-nearest path
+        finish: list[int] = []  # a cell's minimum, not certified: the ball or the box tree
+        for i, ((px, py), g) in enumerate(zip(points.tolist(), group.tolist(), strict=True)):
+            fx, fy = (px - ox) / cell, (py - oy) / cell
+            if not (math.isfinite(fx) and math.isfinite(fy)):
+                rest.append(i)
+                continue
+            cx, cy = math.floor(fx), math.floor(fy)
+            run = runs.get((g, cx, cy))
+            if run is None:
+                rest.append(i)
+                continue
+            m = float(_packed_distance(px, py, rows[run[0] : run[1]]).min())
+            lx, ly = ox + cx * cell, oy + cy * cell  # the cell's lower corner
+            tol = 1e-9 * (1.0 + max(abs(px), abs(py)))  # rounding margin, as _refine's
+            if m > min(px - lx, lx + cell - px, py - ly, ly + cell - py) - tol:
+                r = m + tol
+                if r <= cell:  # the disk of radius m reaches the neighbours within r only
+                    sx = [0] + [-1] * (px - lx <= r) + [1] * (lx + cell - px <= r)
+                    sy = [0] + [-1] * (py - ly <= r) + [1] * (ly + cell - py <= r)
+                    for dx in sx:
+                        for dy in sy:
+                            nb = runs.get((g, cx + dx, cy + dy)) if dx or dy else None
+                            if nb is not None:
+                                d = _packed_distance(px, py, rows[nb[0] : nb[1]]).min()
+                                m = min(m, float(d))
+                else:
+                    finish.append(i)
+            U[i] = m
+        if finish:
+            idx = np.array(finish)
+            if self.n_segments > self.BALL_MAX_SEGMENTS:
+                U[idx] = self._refine(points[idx], group[idx], None, U[idx], start=True)
+            else:
+                q = points[idx].copy()
+                q[:, 0] += group[idx] * self.GROUP_SPACING
+                U[idx] = self._ball(points[idx], q, group[idx], None, U[idx])
+        if rest:
+            idx = np.array(rest)
+            U[idx] = self._query_knn_few(points[idx], group[idx])
+        return U
+
+    def _query_knn_few(self, points: np.ndarray, group: np.ndarray) -> np.ndarray:
+        """:meth:`query` (no exclusion) of a few points that the cell grid did not answer.
 
         The same candidates, certificate and finish as :meth:`_query_chunk`, in fewer NumPy
         calls: the k nearest midpoints are tested as one (N, k) block (no row index), the
@@ -637,6 +723,62 @@ class PolylineIndex:
             r, j = np.nonzero(tab[:, :FAN] >= 0)  # children; all -1 for leaves
             qi, node = qi[r], tab[r, j]
         return U
+
+
+# ----------------------------------------------------------------------------- cell grid
+class _CellGrid:
+    """Uniform grid over the segments of every group: cell -> the segments reaching into it.
+
+    A segment is listed in every cell its bounding box overlaps (a superset of the cells it
+    crosses), per group. For a point p of group g in cell c, let m be the minimum distance to
+    c's segments and b the distance from p to c's border: if m <= b, every segment at distance
+    <= m from p has a point inside c, so it is listed in c, and m is the exact minimum over the
+    group. Inside a bundle of K polylines the nearest one is ~w/K away (w the bundle's width),
+    far closer than a border, so the certificate holds for most stream points, with ~K (1 +
+    cell / segment length) candidates and no tree query. The cell side is at least a segment
+    half-length (h_max), so a segment spans at most 3 x 3 cells.
+
+    Shapes::
+
+        a, b (S, 2), group (S,), packed (S, >= 5) the index's segment table; cell > 0 ->
+        rows (E, 5) candidate rows (ax, ay, abx, aby, den), cell by cell; runs: (group, cx,
+        cy) -> (first, end) of that cell's rows
+    """
+
+    def __init__(
+        self, a: np.ndarray, b: np.ndarray, group: np.ndarray, packed: np.ndarray, cell: float
+    ) -> None:
+        if not cell > 0:
+            raise ValueError(f"cell side must be > 0, got {cell}")
+        lo, hi = np.minimum(a, b), np.maximum(a, b)  # (S, 2) bounding boxes
+        self.cell = float(cell)
+        self.ox, self.oy = float(lo[:, 0].min()), float(lo[:, 1].min())
+        origin = np.array([self.ox, self.oy])
+        i0 = np.floor((lo - origin) / self.cell).astype(np.int64)  # (S, 2)
+        i1 = np.floor((hi - origin) / self.cell).astype(np.int64)
+        wx, wy = i1[:, 0] - i0[:, 0] + 1, i1[:, 1] - i0[:, 1] + 1
+        n = wx * wy  # (S,) cells per segment
+        seg = np.repeat(np.arange(len(a)), n)
+        k = np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n)
+        cx, cy = i0[seg, 0] + k % wx[seg], i0[seg, 1] + k // wx[seg]
+        g = np.asarray(group, np.int64)[seg]
+        order = np.lexsort((cx, cy, g))
+        g, cx, cy = g[order], cx[order], cy[order]
+        # The candidate rows copied cell by cell: a cell's candidates are one contiguous run,
+        # read sequentially. Gathering them from the index's table instead (ids scattered over
+        # all experts) cost ~5x more per candidate at K = 1,000 (cache misses).
+        self.rows = np.ascontiguousarray(packed[seg[order], :5])  # (E, 5)
+        new = np.flatnonzero(
+            np.r_[True, (g[1:] != g[:-1]) | (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])]
+        )
+        end = np.r_[new[1:], len(g)]
+        self.runs: dict[tuple[int, int, int], tuple[int, int]] = dict(
+            zip(
+                zip(g[new].tolist(), cx[new].tolist(), cy[new].tolist(), strict=True),
+                zip(new.tolist(), end.tolist(), strict=True),
+                strict=True,
+            )
+        )
 
 
 # ----------------------------------------------------------------------------- segment tree
@@ -965,13 +1107,13 @@ def _corr_from_sums(
     # n is symmetric (both-valid counts), so x_j's mean and variance over the steps where i
     # and j are both valid, swap(si) / nn and swap(sii) / nn - mj², are the transposes of
     # x_i's: the same values, not recomputed.
-    mj = np.swapaxes(mi, -2, -3)
+    mj = mi.swapaxes(-2, -3)
     cov = sij / nn
     cov -= mi * mj
     vr = vi + reg
-    vr = vr * np.swapaxes(vr, -2, -3)  # (vi + reg) (vj + reg)
+    vr = vr * vr.swapaxes(-2, -3)  # (vi + reg) (vj + reg)
     cov /= np.sqrt(vr, out=vr)
-    rho = np.clip(cov, -1.0, 1.0, out=cov)  # (..., C, C, 2)
+    rho = np.minimum(np.maximum(cov, -1.0, out=cov), 1.0, out=cov)  # clip, (..., C, C, 2)
     rho = np.where((n > 0)[..., None], rho, 0.0)
     return 0.5 * (rho[..., 0] + rho[..., 1])
 

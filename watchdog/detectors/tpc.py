@@ -126,7 +126,7 @@ def _ewma_step(
     """
     np.copyto(num, decay * num + x, where=keep)
     np.copyto(den, decay * den + 1.0, where=keep)
-    return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    return np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
 
 
 def _progress_index(t: np.ndarray, T_k: int, T_ref: int) -> np.ndarray:
@@ -342,6 +342,7 @@ class _TPCStream:
             self.num, self.den = np.zeros(C), np.zeros(C)
             self.dhat = np.zeros(C)
             self.index = det._polyline_index()
+            self.index.prepare_few()  # its cell grid, built once per index
             self.mu = det.mu_
             self.sig = det.sigma_ + det.eps  # (C,) the same sums as sigma_[group] + eps
         if det.use_correlation:
