@@ -85,6 +85,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from watchdog.core.episode import Episode
 from watchdog.core.errors import ConfigError
@@ -397,6 +398,21 @@ def prediction_scores(
     return _reduce(node, edge, n, ne, valid, cfg)
 
 
+def _head_weights(head: torch.nn.Module) -> list[tuple[Any, Any] | None] | None:
+    """The prediction head's (weight, bias) per ``Linear`` and None per ``ReLU``, or None
+    when it holds any other module (then the stream calls ``model.predict``)."""
+    out: list[tuple[Any, Any] | None] = []
+    for mod in head.children():
+        if isinstance(mod, torch.nn.Linear):
+            bias = mod.bias.detach() if mod.bias is not None else None
+            out.append((mod.weight.detach(), bias))
+        elif isinstance(mod, torch.nn.ReLU):
+            out.append(None)
+        else:
+            return None
+    return out
+
+
 class _GnnTStream:
     """Incremental scorer: per-frame spatial embeddings cached, one temporal pass per step.
 
@@ -426,6 +442,10 @@ class _GnnTStream:
         # The last step's sums (node, edge, counts, pair counts, validity), for entity_scores_
         self._terms: tuple[np.ndarray, Any, np.ndarray, Any, np.ndarray] | None = None
         self._C = C
+        self.head = _head_weights(model.head)
+        self.pairs = entity_pairs(C)
+        self.use_edge = self.cfg.score_edge_weight > 0 and C > 1
+        self.horizons = np.arange(1, L + 1)  # k: the prediction of step t made at t - k
 
     def update(self, positions: np.ndarray, valid: np.ndarray) -> float:
         model, L = self.model, self.cfg.horizon
@@ -451,29 +471,46 @@ class _GnnTStream:
             else:
                 score = self._score_now(p, v)
                 slot = self.t % L
-                self.preds[slot] = model.predict(tokens, pt)[0].numpy()
+                self.preds[slot] = self._predict(tokens[0], pt[0])
                 self.src_valid[slot] = v
         self.t += 1
         return score
 
+    def _predict(self, tokens: torch.Tensor, pos: torch.Tensor) -> np.ndarray:
+        """``model.predict`` of one window: (C, d_h), (C, 2) -> (L, C, 2), its head's layers
+        called as functions (the same ops, without the modules' per-call overhead)."""
+        if self.head is None:
+            return self.model.predict(tokens[None], pos[None])[0].numpy()
+        y = tokens
+        for wb in self.head:
+            y = torch.relu_(y) if wb is None else F.linear(y, *wb)
+        out = y.view(tokens.shape[0], self.cfg.horizon, 2).transpose(0, 1)
+        return (out + pos if self.cfg.residual else out).numpy()
+
     def _score_now(self, p: np.ndarray, v: np.ndarray) -> float:
-        """Score of the current step from the stored predictions, all horizons at once."""
-        det, cfg, t, L = self.det, self.cfg, self.t, self.cfg.horizon
+        """Score of the current step from the stored predictions, all horizons at once
+        (:func:`_errors_at` and :func:`_accumulate` of the batch score, inlined)."""
+        det, t, L = self.det, self.t, self.cfg.horizon
         n = min(t, L)
         self._terms = None
         if n == 0:  # nothing predicts the first step
             return 0.0
-        k = np.arange(1, n + 1)
+        k = self.horizons[:n]
         slots = (t - k) % L
         diag = self.preds[slots, k - 1]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
-        use_edge = cfg.score_edge_weight > 0 and p.shape[0] > 1
-        es = det.edge_scale_[:n, None] if use_edge else None
-        e, pe = _errors_at(diag, p, det.scale_[:n], es)
-        e_m, e_n, pe_m, pe_n = _accumulate(e, pe, self.src_valid[slots])
-        edge = pe_m.sum(0) if pe_m is not None else None
-        ne = pe_n.sum(0) if pe_n is not None else None
-        self._terms = (e_m.sum(0), edge, e_n.sum(0), ne, v)
-        return float(_reduce(*self._terms, cfg))
+        src = self.src_valid[slots]  # (n, C) validity of the steps the predictions came from
+        node = np.linalg.norm(diag - p, axis=-1) / det.scale_[:n]
+        node_sum = np.where(src, node, 0.0).sum(0)
+        edge_sum = n_pairs = None
+        if self.use_edge:
+            i, j = self.pairs
+            dh = np.linalg.norm(diag[:, i] - diag[:, j], axis=-1)  # (n, P)
+            do = np.linalg.norm(p[i] - p[j], axis=-1)
+            pe = np.abs(dh - do) / det.edge_scale_[:n, None]
+            pv = src[:, i] & src[:, j]
+            edge_sum, n_pairs = np.where(pv, pe, 0.0).sum(0), pv.sum(0)
+        self._terms = (node_sum, edge_sum, src.sum(0), n_pairs, v)
+        return float(_reduce(*self._terms, self.cfg))
 
     @property
     def entity_scores_(self) -> np.ndarray | None:

@@ -94,49 +94,110 @@ class DenseSpatial:
     ``h_i = ELU(Σ_j α_ij W_l x_j + b)``. The edge attributes come from the graph stage
     (:func:`watchdog.core.graph.edge_features`). ``tests/test_gnnt.py`` checks it against
     ``GnnTNet.spatial``.
+
+    Per frame the cost is per-op overhead, not arithmetic, so the ops are few: ``W_l`` and
+    ``W_r`` of a layer are one matmul, ``W_e`` of all layers one matmul of the attributes, and
+    the masks of a validity pattern are built once and reused while it lasts.
     """
 
     def __init__(self, model: GnnTNet) -> None:
         assert supports_dense_spatial(model) and model.class_emb is not None
         self.model = model
         C = model.C
-        self.emb = model.class_emb(model.classes)  # (C, 16) class embeddings, constant
+        with torch.no_grad():
+            self.emb = model.class_emb(model.classes).detach()  # (C, 16) class embeddings
+            self.layers = [_GATv2Weights(conv) for conv in model.convs]
+            # (Σ H·F, 5): every layer's W_e, one matmul of the attributes
+            self.w_edge = (
+                torch.cat([_lin_edge(conv).weight.detach() for conv in model.convs])
+                if model.cfg.edge_features
+                else None
+            )
         j, i = torch.meshgrid(torch.arange(C), torch.arange(C), indexing="xy")
         self.pairs = torch.stack([j.reshape(-1), i.reshape(-1)])  # (2, C·C): (source j, target i)
         self.off_diag = ~torch.eye(C, dtype=torch.bool)
+        self._masks: dict[bytes, tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]] = {}
+
+    def _masks_of(
+        self, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(C,) validity -> the kept relations (C, C, 1) as float, their count per target
+        (C, 1) (at least 1), and the (C, C, 1) pairs no attention reaches (None: none)."""
+        key = valid.numpy().tobytes()
+        hit = self._masks.get(key)
+        if hit is None:
+            keep = valid[:, None] & valid[None, :] & self.off_diag  # (i, j): relations kept
+            kf = keep[..., None].to(torch.float32)
+            allowed = keep | ~self.off_diag  # kept relations and the self-loops
+            blocked = None if bool(allowed.all()) else ~allowed[..., None]
+            if len(self._masks) >= 64:  # bounded: validity patterns change rarely
+                self._masks.clear()
+            hit = self._masks[key] = (kf, kf.sum(1).clamp_min(1.0), blocked)
+        return hit
 
     def __call__(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(C, 2) positions, (C,) validity -> (C, d_h) spatial embedding."""
         C = pos.shape[0]
         x = torch.cat([node_features(pos, valid), self.emb], dim=-1)  # v0 = [x·v ‖ v ‖ e]
-        keep = valid[:, None] & valid[None, :] & self.off_diag  # (i, j): relations kept
-        attr = None
-        if self.model.cfg.edge_features:
+        kf, n_kept, blocked = self._masks_of(valid)
+        edge = None
+        if self.w_edge is not None:
             attr = edge_features(pos, self.pairs).reshape(C, C, -1)  # [i, j]: edge j -> i
-            kf = keep[..., None].to(attr.dtype)
-            loop = (attr * kf).sum(1) / kf.sum(1).clamp_min(1.0)  # mean of kept incoming edges
+            loop = (attr * kf).sum(1) / n_kept  # mean of kept incoming edges
             attr = torch.where(self.off_diag[..., None], attr, loop[:, None, :])
-        allowed = keep | ~self.off_diag  # kept relations and the self-loops
-        for conv in self.model.convs:
-            x = F.elu(_gatv2_dense(conv, x, attr, allowed))
+            edge = F.linear(attr, self.w_edge)  # (C, C, Σ H·F): W_e e_ij of every layer
+        start = 0
+        for w in self.layers:
+            e = None
+            if edge is not None:
+                e = edge[..., start : start + w.width]
+                start += w.width
+            x = _gatv2_dense(w, x, e, blocked)
         return x
 
 
+def _lin_edge(conv: Any) -> Any:
+    """A ``GATv2Conv``'s edge projection (typed loosely: ``nn.Module.__getattr__``)."""
+    return conv.lin_edge
+
+
+class _GATv2Weights:
+    """One ``GATv2Conv``'s parameters as the dense step uses them: ``[W_l; W_r]`` stacked."""
+
+    def __init__(self, conv: Any) -> None:
+        self.heads, self.out = int(conv.heads), int(conv.out_channels)
+        self.width = self.heads * self.out
+        lin_l, lin_r = conv.lin_l, conv.lin_r
+        self.w_lr = torch.cat([lin_l.weight, lin_r.weight]).detach()  # (2·H·F, in)
+        self.b_lr = torch.cat([lin_l.bias, lin_r.bias]).detach() if lin_l.bias is not None else None
+        self.att = conv.att.detach()  # (1, H, F)
+        self.bias = conv.bias.detach() if conv.bias is not None else None
+        self.slope = float(conv.negative_slope)
+
+
 def _gatv2_dense(
-    conv: Any, x: torch.Tensor, attr: torch.Tensor | None, allowed: torch.Tensor
+    w: _GATv2Weights, x: torch.Tensor, e: torch.Tensor | None, blocked: torch.Tensor | None
 ) -> torch.Tensor:
-    """One ``GATv2Conv`` on a dense graph: (C, in), (C, C, 5) | None, (C, C) -> (C, H·F)."""
-    H, Fo = conv.heads, conv.out_channels
+    """ELU of one ``GATv2Conv`` on a dense graph: (C, in), (C, C, H·F) | None -> (C, H·F).
+
+    ``e`` [i, j]: ``W_e e_ij``; ``blocked`` (C, C, 1): pairs that get no attention.
+    """
+    H, Fo = w.heads, w.out
     C = x.shape[0]
-    xl = conv.lin_l(x).view(C, H, Fo)  # source side (x_j)
-    xr = conv.lin_r(x).view(C, H, Fo)  # target side (x_i)
+    xlr = F.linear(x, w.w_lr, w.b_lr)  # (C, 2·H·F)
+    xl = xlr[:, : H * Fo].view(C, H, Fo)  # source side (x_j)
+    xr = xlr[:, H * Fo :].view(C, H, Fo)  # target side (x_i)
     s = xr[:, None] + xl[None, :]  # (i, j, H, F): x_i + x_j
-    if attr is not None:
-        s = s + conv.lin_edge(attr).view(C, C, H, Fo)
-    logit = (F.leaky_relu(s, conv.negative_slope) * conv.att).sum(-1)  # (i, j, H)
-    alpha = torch.softmax(logit.masked_fill(~allowed[..., None], float("-inf")), dim=1)
-    out = torch.einsum("ijh,jhf->ihf", alpha, xl).reshape(C, H * Fo)
-    return out + conv.bias if conv.bias is not None else out
+    if e is not None:
+        s += e.view(C, C, H, Fo)
+    logit = (F.leaky_relu_(s, w.slope) * w.att).sum(-1)  # (i, j, H)
+    if blocked is not None:
+        logit = logit.masked_fill_(blocked, float("-inf"))
+    alpha = torch.softmax(logit, dim=1)
+    out = (alpha[..., None] * xl[None]).sum(1).view(C, H * Fo)  # Σ_j α_ij W_l x_j
+    if w.bias is not None:
+        out += w.bias
+    return F.elu_(out)
 
 
 def window_slots(t: int, m: int) -> torch.Tensor:
@@ -166,6 +227,63 @@ class SpatialRing:
         return self.buf[name].index_select(0, slots)
 
 
+class WindowRing:
+    """The last m frames' tensors in a doubled ring, so that a window is one contiguous view.
+
+    Frame s is written to rows ``s % m`` and ``s % m + m`` of a (2m, ...) buffer per name: the
+    m frames ending at step t are then rows ``(t + 1) % m`` .. ``(t + 1) % m + m − 1``, oldest
+    first, a view with no gather per step. The first frame fills every row, so before the
+    first full window the window repeats frame 0 (the warm-up of ``window_frame_index``).
+    """
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.t = -1  # step of the newest frame
+        self.buf: dict[str, torch.Tensor] = {}
+
+    def push(self, **items: torch.Tensor) -> None:
+        self.t += 1
+        m, slot = self.m, self.t % self.m
+        for name, x in items.items():
+            if self.t == 0:
+                self.buf[name] = x.expand(2 * m, *x.shape).clone()
+            else:
+                buf = self.buf[name]
+                buf[slot] = x
+                buf[slot + m] = x
+
+    def window(self, name: str) -> torch.Tensor:
+        """(m, C, ...) the window's items of ``name``, oldest first (a view)."""
+        start = (self.t + 1) % self.m
+        return self.buf[name][start : start + self.m]
+
+
+class _LayerWeights:
+    """One post-norm encoder layer's parameters, read once (the step calls no ``nn.Module``).
+
+    The input projection is split into query and key/value rows, and the head count kept, so
+    the step needs no slicing or attribute lookups per call.
+    """
+
+    def __init__(self, layer: nn.TransformerEncoderLayer) -> None:
+        attn = layer.self_attn
+        d = attn.embed_dim
+        self.heads = int(attn.num_heads)
+        w, b = attn.in_proj_weight.detach(), attn.in_proj_bias.detach()
+        self.w_in, self.b_in = w, b
+        self.w_q, self.b_q, self.w_kv, self.b_kv = w[:d], b[:d], w[d:], b[d:]
+        self.w_out, self.b_out = attn.out_proj.weight.detach(), _detach(attn.out_proj.bias)
+        self.w1, self.b1 = layer.linear1.weight.detach(), _detach(layer.linear1.bias)
+        self.w2, self.b2 = layer.linear2.weight.detach(), _detach(layer.linear2.bias)
+        n1, n2 = layer.norm1, layer.norm2
+        self.ln1 = (n1.normalized_shape, _detach(n1.weight), _detach(n1.bias), n1.eps)
+        self.ln2 = (n2.normalized_shape, _detach(n2.weight), _detach(n2.bias), n2.eps)
+
+
+def _detach(x: torch.Tensor | None) -> torch.Tensor | None:
+    return None if x is None else x.detach()
+
+
 class IncrementalTemporal:
     """Stepwise twin of ``GnnTNet.temporal`` for one window per step (module docstring).
 
@@ -177,98 +295,97 @@ class IncrementalTemporal:
         assert supports_incremental(model) and model.encoder is not None
         cfg = model.cfg
         self.model = model
-        self.m = int(cfg.window)
-        self.layers: list[nn.TransformerEncoderLayer] = list(model.encoder.layers)
-        first = self.layers[0].self_attn
-        self.w_in = first.in_proj_weight.detach()  # (3d, d)
-        self.b_in = first.in_proj_bias.detach()
+        self.m = m = int(cfg.window)
+        self.layers = [_LayerWeights(layer) for layer in model.encoder.layers]
+        first = self.layers[0]
+        self.w_in = first.w_in  # (3d, d)
         d = self.w_in.shape[1]
         self.d = d
         self.pe_obj = model.entity_pe.weight.detach() if model.entity_pe is not None else None
         self.use_progress = "progress" in cfg.pos_enc
-        self.pe_time = model.pe_time[: self.m] if "time" in cfg.pos_enc else None
-        # W PE_time(τ), once per stream: (m, 3d)
-        self.qkv_time = F.linear(self.pe_time, self.w_in) if self.pe_time is not None else None
-        self.ring = SpatialRing(self.m)
-        self.slots = [window_slots(t, self.m) for t in range(2 * self.m)]
+        # Per-position terms of the layer-1 input and projection, once per stream:
+        # PE_time(τ) (m, 1, d) and W PE_time(τ) + b (m, 1, 3d); the step adds PE_global(t).
+        if "time" in cfg.pos_enc:
+            pe_time = model.pe_time[:m]
+            self.z_pos = pe_time[:, None, :]
+            self.qkv_pos = (F.linear(pe_time, self.w_in) + first.b_in)[:, None, :]
+        else:
+            self.z_pos = torch.zeros(m, 1, d)
+            self.qkv_pos = first.b_in.expand(m, 1, 3 * d)
+        self.ring = WindowRing(m)
+        self._qkv: torch.Tensor | None = None  # (3, H, m, C, d / H) layer-1 q, k, v by head
 
     def push(self, h: torch.Tensor, valid: torch.Tensor) -> None:
         """Cache frame terms: (C, d) spatial embedding, (C,) validity."""
         u = h + self.pe_obj if self.pe_obj is not None else h  # per-frame part of the token
-        self.ring.push(h=h, u=u, qkv=F.linear(u, self.w_in), valid=valid)
-
-    def _slots(self) -> torch.Tensor:
-        t, m = self.ring.t, self.m
-        return self.slots[t if t < m else m + t % m]
+        self.ring.push(u=u, qkv=F.linear(u, self.w_in), valid=valid)
 
     def tokens(self, prog: torch.Tensor) -> torch.Tensor:
         """(1,) progress of the newest frame -> (1, C, d) last-step tokens."""
         ring, m, d = self.ring, self.m, self.d
-        slots = self._slots()
-        h = ring.window("h", slots)  # (m, C, d)
-        C = h.shape[1]
-        # Layer-1 input exactly as GnnTNet.temporal adds it (same order of the additions).
-        z = h
-        if self.pe_time is not None:
-            z = z + self.pe_time[:, None, :]
-        if self.pe_obj is not None:
-            z = z + self.pe_obj[None]
-        qkv = ring.window("qkv", slots)  # (m, C, 3d): W (h + PE_obj)
-        if self.qkv_time is not None:
-            qkv = qkv + self.qkv_time[:, None, :]
-        bias = self.b_in
+        u = ring.window("u")  # (m, C, d): h + PE_obj
+        C = u.shape[1]
+        N = m * C
+        z_add, qkv_add = self.z_pos, self.qkv_pos
         if self.use_progress:
             g = sinusoid(prog * PROGRESS_SCALE, d)  # (1, d) PE_global(t / T_max)
-            z = z + g
-            bias = bias + F.linear(g[0], self.w_in)
-        qkv = qkv + bias
-        valid = ring.window("valid", slots).reshape(1, 1, 1, m * C)
-        mask = None if bool(valid.all()) or not bool(valid.any()) else valid
-        x = z.reshape(1, m * C, d)
-        qkv = qkv.reshape(1, m * C, 3 * d)
+            z_add = z_add + g
+            qkv_add = qkv_add + F.linear(g, self.w_in)
+        # Layer-1 input h + PE_obj + PE_time + PE_global (GnnTNet.temporal, Eq. 2); its
+        # projection W (h + PE_obj) (cached) + W PE_time + b + W PE_global, written straight
+        # into the (3, H, N, d / H) head-major layout the attention kernel reads fastest.
+        x = torch.add(u, z_add).view(N, d)
+        H = self.layers[0].heads
+        if self._qkv is None or self._qkv.shape[3] != C:
+            self._qkv = torch.empty(3, H, m, C, d // H)
+        qkv = self._qkv
+        qf = ring.window("qkv").view(m, C, 3, H, d // H)
+        torch.add(qf, qkv_add.view(m, 1, 3, H, d // H), out=qkv.permute(2, 3, 0, 1, 4))
+        valid = ring.window("valid")
+        mask = None if bool(valid.all()) or not bool(valid.any()) else valid.view(1, 1, 1, N)
         last = len(self.layers) - 1
+        heads = qkv.view(3, H, N, d // H)
         for k, layer in enumerate(self.layers):
-            x = _layer(layer, x, qkv if k == 0 else None, mask, C if k == last else None)
-        return x
+            x = _layer(layer, x, heads if k == 0 else None, mask, C if k == last else None)
+        return x[None]
 
     def __len__(self) -> int:
         return self.ring.t + 1
 
 
 def _layer(
-    layer: nn.TransformerEncoderLayer,
+    w: _LayerWeights,
     x: torch.Tensor,
     qkv: torch.Tensor | None,
     mask: torch.Tensor | None,
     keep: int | None,
 ) -> torch.Tensor:
-    """One post-norm encoder layer (eval: no dropout) on (1, N, d) tokens.
+    """One post-norm encoder layer (eval: no dropout) on (N, d) tokens.
 
-    ``qkv`` (1, N, 3d): the input projection, when already computed. ``keep``: return only the
-    last ``keep`` tokens (their queries alone are computed). ``mask`` (1, 1, 1, N) bool, True
-    where a key is attended to.
+    ``qkv`` (3, H, N, d / H): the input projection by head, when already computed. ``keep``:
+    return only the last ``keep`` tokens (their queries alone are computed). ``mask``
+    (1, 1, 1, N) bool, True where a key is attended to.
     """
-    attn = layer.self_attn
-    N, d = x.shape[1], x.shape[2]
-    H = attn.num_heads
-    w, b = attn.in_proj_weight, attn.in_proj_bias
-    if qkv is None:
-        if keep is None:
-            qkv = F.linear(x, w, b)
-        else:  # keys and values of all tokens, queries of the kept ones only
-            kv = F.linear(x, w[d:], b[d:])
-            q = F.linear(x[:, -keep:], w[:d], b[:d])
-    if qkv is not None:
-        q, kv = qkv[..., :d], qkv[..., d:]
-        if keep is not None:
-            q = q[:, -keep:]
-    k, v = kv[..., :d], kv[..., d:]
-    nq = q.shape[1]
-    heads = (q.reshape(1, nq, H, -1), k.reshape(1, N, H, -1), v.reshape(1, N, H, -1))
-    q_, k_, v_ = (t.transpose(1, 2) for t in heads)
-    o = F.scaled_dot_product_attention(q_, k_, v_, attn_mask=mask)  # (1, H, nq, d / H)
-    o = F.linear(o.transpose(1, 2).reshape(1, nq, d), attn.out_proj.weight, attn.out_proj.bias)
-    res = x if keep is None else x[:, -keep:]
-    y = layer.norm1(res + o)
-    f = layer.linear2(F.relu(layer.linear1(y)))
-    return layer.norm2(y + f)
+    N, d = x.shape
+    H = w.heads
+    res = x
+    if keep is None:
+        if qkv is None:  # contiguous heads: the CPU attention kernel is faster on them
+            qkv = F.linear(x, w.w_in, w.b_in).view(N, 3, H, d // H).permute(1, 2, 0, 3)
+            qkv = qkv.contiguous()
+        q, k, v = qkv[0], qkv[1], qkv[2]
+    else:  # keys and values of all tokens, queries of the kept ones only
+        if qkv is None:
+            kv = F.linear(x, w.w_kv, w.b_kv).view(N, 2, H, d // H).permute(1, 2, 0, 3)
+            k, v = kv.contiguous().unbind(0)
+            res = x[-keep:]
+            q = F.linear(res, w.w_q, w.b_q).view(keep, H, d // H).transpose(0, 1)
+        else:
+            q, k, v = qkv[0, :, -keep:], qkv[1], qkv[2]
+            res = x[-keep:]
+    n = res.shape[0]
+    o = F.scaled_dot_product_attention(q[None], k[None], v[None], attn_mask=mask)  # (1, H, n, ·)
+    o = F.linear(o.transpose(1, 2).reshape(n, d), w.w_out, w.b_out)
+    y = F.layer_norm(res + o, *w.ln1)
+    f = F.linear(torch.relu_(F.linear(y, w.w1, w.b1)), w.w2, w.b2)
+    return F.layer_norm(y + f, *w.ln2)
