@@ -1087,7 +1087,12 @@ def soft_dtw(P: np.ndarray, Q: np.ndarray, gamma: float) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- correlation
 def _corr_from_sums(
-    n: np.ndarray, si: np.ndarray, sii: np.ndarray, sij: np.ndarray, reg: float
+    n: np.ndarray,
+    si: np.ndarray,
+    sii: np.ndarray,
+    sij: np.ndarray,
+    reg: float,
+    all_observed: bool = False,
 ) -> np.ndarray:
     """Pairwise regularised Pearson correlation averaged over x, y (Eq. 8) from masked sums.
 
@@ -1099,7 +1104,8 @@ def _corr_from_sums(
     ``reg`` (a variance floor) keeps ρ finite and sends it to 0 when either entity is static
     (zero variance), instead of the undefined 0/0; pairs never co-observed get ρ = 0.
     """
-    nn = np.maximum(n, 1)[..., None]  # (..., C, C, 1)
+    # all_observed (every n >= 1, the caller knows): max(n, 1) is n and the mask keeps all.
+    nn = (n if all_observed else np.maximum(n, 1))[..., None]  # (..., C, C, 1)
     mi = si / nn
     vi = sii / nn
     vi -= mi * mi
@@ -1114,7 +1120,8 @@ def _corr_from_sums(
     vr = vr * vr.swapaxes(-2, -3)  # (vi + reg) (vj + reg)
     cov /= np.sqrt(vr, out=vr)
     rho = np.minimum(np.maximum(cov, -1.0, out=cov), 1.0, out=cov)  # clip, (..., C, C, 2)
-    rho = np.where((n > 0)[..., None], rho, 0.0)
+    if not all_observed:
+        rho = np.where((n > 0)[..., None], rho, 0.0)
     return 0.5 * (rho[..., 0] + rho[..., 1])
 
 
@@ -1162,6 +1169,7 @@ class RunningCorrelation:
         self.si = np.zeros((C, C, 2))
         self.sii = np.zeros((C, C, 2))
         self.sij = np.zeros((C, C, 2))
+        self.all_observed = False  # every pair co-observed at least once (n >= 1 everywhere)
 
     def push(self, positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
         x = positions - _CENTRE
@@ -1173,13 +1181,14 @@ class RunningCorrelation:
             self.si += xi
             self.sii += xi * xi
             self.sij += xi * x[None, :, :]
+            self.all_observed = True
         else:
             w, si, sii, sij = _step_terms(x, valid)
             self.n += w
             self.si += si
             self.sii += sii
             self.sij += sij
-        return _corr_from_sums(self.n, self.si, self.sii, self.sij, self.reg)
+        return _corr_from_sums(self.n, self.si, self.sii, self.sij, self.reg, self.all_observed)
 
 
 def _triu(C: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
