@@ -12,11 +12,13 @@ Sections (``--sections``, default all):
   ``--repeats`` fits.
 * ``kcurve`` (not in the default list): TPC against the number of experts K
   (``--kcurve-ks``, default 10 ... 1,000 synthetic experts of ``bench_episode`` at T): fit
-  seconds and per-step ``stream().update`` p50 / p99, wall and thread CPU (``--kcurve-tests`` held-out episodes),
+  seconds, the first ``stream()`` call's seconds (it builds the index's cell grid) and per-step
+  ``stream().update`` p50 / p99, wall and thread CPU (``--kcurve-tests`` held-out episodes),
   for each ``--kcurve-detectors``. With ``--kcurve-baseline DIR`` the same curve is measured on
   the checkout in DIR (a ``git worktree`` of the old code) in one run, one K at a time
   alternating old and new (so load drifts hit both), with the after/before ratios, and the
-  old and new fitted statistics and scores are compared (``np.array_equal``).
+  old and new fitted statistics, stream scores and per-entity attributions are compared
+  (sha256 of their bytes: bit for bit).
 * ``aupr``: step-level AUPR (``sklearn.metrics.average_precision_score``) on the analytic toy
   misplacement task (``watchdog.testing.toy.toy_dataset``), several dataset seeds, detectors at
   their defaults and with preset ``scene``.
@@ -479,19 +481,24 @@ def kcurve_point(name: str, K: int, T: int, C: int, n_tests: int) -> dict[str, o
     t0 = time.perf_counter()
     det = make(name).fit(experts)
     fit_s = time.perf_counter() - t0
-    wall, cpu, scores = [], [], []
+    wall, cpu, scores, rows, setup = [], [], [], [], []
     for ep in tests:
-        stream = det.stream(ep)
+        t0 = time.perf_counter()
+        stream = det.stream(ep)  # the first one builds the index's stream structures
+        setup.append(time.perf_counter() - t0)
         for t in range(ep.T):
             c0, t0 = time.thread_time(), time.perf_counter()
             scores.append(stream.update(ep.positions[t], ep.valid[t]))
             wall.append(time.perf_counter() - t0)
             cpu.append(time.thread_time() - c0)
+            rows.append(stream.entity_scores_)  # type: ignore[attr-defined]
     h = hashlib.sha256(np.asarray(scores, dtype=np.float64).tobytes())
+    h.update(np.asarray(rows, dtype=np.float64).tobytes())  # the per-entity attribution too
     for key in sorted(det._state()):  # fitted statistics (mu_, sigma_, segments, corr_ref_)
         h.update(np.ascontiguousarray(det._state()[key]).tobytes())
     return {
         "fit_s": fit_s,
+        "first_stream_s": setup[0],
         "p50_ms": float(np.percentile(wall, 50) * 1e3),
         "p99_ms": float(np.percentile(wall, 99) * 1e3),
         "cpu_p50_ms": float(np.percentile(cpu, 50) * 1e3),
@@ -522,7 +529,8 @@ def _kcurve_subprocess(root: Path, name: str, K: int, T: int, C: int, n_tests: i
 
 def _kcurve_line(r: dict) -> str:
     return (
-        f"fit {r['fit_s']:7.2f} s, step p50 {r['p50_ms']:.3f} p99 {r['p99_ms']:.3f} ms "
+        f"fit {r['fit_s']:7.2f} s, first stream {r['first_stream_s']:.2f} s, step p50 "
+        f"{r['p50_ms']:.3f} p99 {r['p99_ms']:.3f} ms "
         f"(thread-CPU {r['cpu_p50_ms']:.3f} / {r['cpu_p99_ms']:.3f})"
     )
 
