@@ -313,7 +313,6 @@ class IncrementalTemporal:
             self.z_pos = torch.zeros(m, 1, d)
             self.qkv_pos = first.b_in.expand(m, 1, 3 * d)
         self.ring = WindowRing(m)
-        self._qkv: torch.Tensor | None = None  # (3, H, m, C, d / H) layer-1 q, k, v by head
 
     def push(self, h: torch.Tensor, valid: torch.Tensor) -> None:
         """Cache frame terms: (C, d) spatial embedding, (C,) validity."""
@@ -331,22 +330,15 @@ class IncrementalTemporal:
             g = sinusoid(prog * PROGRESS_SCALE, d)  # (1, d) PE_global(t / T_max)
             z_add = z_add + g
             qkv_add = qkv_add + F.linear(g, self.w_in)
-        # Layer-1 input h + PE_obj + PE_time + PE_global (GnnTNet.temporal, Eq. 2); its
-        # projection W (h + PE_obj) (cached) + W PE_time + b + W PE_global, written straight
-        # into the (3, H, N, d / H) head-major layout the attention kernel reads fastest.
+        # Layer-1 input h + PE_obj + PE_time + PE_global (GnnTNet.temporal, Eq. 2), and its
+        # projection W (h + PE_obj) (cached per frame) + (W PE_time + b) + W PE_global.
         x = torch.add(u, z_add).view(N, d)
-        H = self.layers[0].heads
-        if self._qkv is None or self._qkv.shape[3] != C:
-            self._qkv = torch.empty(3, H, m, C, d // H)
-        qkv = self._qkv
-        qf = ring.window("qkv").view(m, C, 3, H, d // H)
-        torch.add(qf, qkv_add.view(m, 1, 3, H, d // H), out=qkv.permute(2, 3, 0, 1, 4))
+        qkv = torch.add(ring.window("qkv"), qkv_add).view(N, 3 * d)
         valid = ring.window("valid")
         mask = None if bool(valid.all()) or not bool(valid.any()) else valid.view(1, 1, 1, N)
         last = len(self.layers) - 1
-        heads = qkv.view(3, H, N, d // H)
         for k, layer in enumerate(self.layers):
-            x = _layer(layer, x, heads if k == 0 else None, mask, C if k == last else None)
+            x = _layer(layer, x, qkv if k == 0 else None, mask, C if k == last else None)
         return x[None]
 
     def __len__(self) -> int:
@@ -362,29 +354,28 @@ def _layer(
 ) -> torch.Tensor:
     """One post-norm encoder layer (eval: no dropout) on (N, d) tokens.
 
-    ``qkv`` (3, H, N, d / H): the input projection by head, when already computed. ``keep``:
-    return only the last ``keep`` tokens (their queries alone are computed). ``mask``
-    (1, 1, 1, N) bool, True where a key is attended to.
+    ``qkv`` (N, 3d): the input projection, when already computed. ``keep``: return only the
+    last ``keep`` tokens (their queries alone are computed). ``mask`` (1, 1, 1, N) bool, True
+    where a key is attended to. The heads are strided views of the projections: the CPU
+    attention kernel reads them in place (making them contiguous first measured no faster).
     """
     N, d = x.shape
-    H = w.heads
+    H, dh = w.heads, d // w.heads
     res = x
-    if keep is None:
-        if qkv is None:  # contiguous heads: the CPU attention kernel is faster on them
-            qkv = F.linear(x, w.w_in, w.b_in).view(N, 3, H, d // H).permute(1, 2, 0, 3)
-            qkv = qkv.contiguous()
-        q, k, v = qkv[0], qkv[1], qkv[2]
-    else:  # keys and values of all tokens, queries of the kept ones only
+    if qkv is None and keep is not None:  # keys and values of all tokens, queries of the kept
+        kv = F.linear(x, w.w_kv, w.b_kv).view(1, N, 2, H, dh)
+        k, v = kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
+        res = x[-keep:]
+        q = F.linear(res, w.w_q, w.b_q).view(1, keep, H, dh).transpose(1, 2)
+    else:
         if qkv is None:
-            kv = F.linear(x, w.w_kv, w.b_kv).view(N, 2, H, d // H).permute(1, 2, 0, 3)
-            k, v = kv.contiguous().unbind(0)
-            res = x[-keep:]
-            q = F.linear(res, w.w_q, w.b_q).view(keep, H, d // H).transpose(0, 1)
-        else:
-            q, k, v = qkv[0, :, -keep:], qkv[1], qkv[2]
-            res = x[-keep:]
+            qkv = F.linear(x, w.w_in, w.b_in)
+        heads = qkv.view(1, N, 3, H, dh)
+        q, k, v = (heads[:, :, i].transpose(1, 2) for i in range(3))  # (1, H, N, d / H)
+        if keep is not None:
+            q, res = q[:, :, -keep:], x[-keep:]
     n = res.shape[0]
-    o = F.scaled_dot_product_attention(q[None], k[None], v[None], attn_mask=mask)  # (1, H, n, ·)
+    o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (1, H, n, d / H)
     o = F.linear(o.transpose(1, 2).reshape(n, d), w.w_out, w.b_out)
     y = F.layer_norm(res + o, *w.ln1)
     f = F.linear(torch.relu_(F.linear(y, w.w1, w.b1)), w.w2, w.b2)
