@@ -155,26 +155,36 @@ def dataset(n_train: int, n_test: int, n_objects: int = 4, seed: int = 0):
 def baseline_stream(rev: str) -> Any:
     """The ``_GnnTStream`` class of ``watchdog/detectors/gnnt/detector.py`` at git ``rev``.
 
-    The file is read with ``git show`` and loaded as a module of its own, next to the current
-    package (it imports the rest of ``watchdog`` from the working tree), so the old and the new
+    That file and ``watchdog/detectors/gnnt/stream.py`` (the incremental parts it imports),
+    both read with ``git show``, are loaded as modules of their own, next to the current
+    package (the rest of ``watchdog`` comes from the working tree), so the old and the new
     stream run on the same fitted model, interleaved step by step in one process.
     """
     root = Path(__file__).resolve().parents[1]
-    src = subprocess.run(
-        ["git", "show", f"{rev}:watchdog/detectors/gnnt/detector.py"],
-        cwd=root,
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp()) / f"gnnt_detector_{rev}.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location(f"gnnt_detector_{rev}", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up while it loads
-    spec.loader.exec_module(mod)
-    return mod._GnnTStream
+    tag = "".join(c if c.isalnum() else "_" for c in rev)
+    folder = Path(tempfile.mkdtemp())
+
+    def load(path: str, name: str, replace: dict[str, str]) -> Any:
+        src = subprocess.run(
+            ["git", "show", f"{rev}:{path}"], cwd=root, check=True, capture_output=True, text=True
+        ).stdout
+        for old, new in replace.items():
+            src = src.replace(old, new)
+        (folder / f"{name}.py").write_text(src)
+        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod  # dataclasses look their module up while it loads
+        spec.loader.exec_module(mod)
+        return mod
+
+    stream = f"gnnt_stream_{tag}"
+    try:
+        load("watchdog/detectors/gnnt/stream.py", stream, {})
+        replace = {"watchdog.detectors.gnnt.stream": stream}
+    except subprocess.CalledProcessError:  # a revision from before stream.py
+        replace = {}
+    return load("watchdog/detectors/gnnt/detector.py", f"gnnt_detector_{tag}", replace)._GnnTStream
 
 
 def latency(
