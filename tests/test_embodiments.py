@@ -99,12 +99,32 @@ def test_missing_asset_package_names_robot_and_package(monkeypatch) -> None:
     assert "\n" not in msg
 
 
+class _SortingOnly(sim_tasks.Embodiment):
+    """A robot with a set-up for conveyor sorting only (every registered robot now serves both
+    scenes): what a scene without a set-up must answer."""
+
+    name = "sorting_only"
+    action_names = ("a",)
+    proprio_names = ("p",)
+    tasks = ("conveyor_sorting",)
+
+    def add_to(self, spec, task, objects) -> None:
+        self.check_task(task)
+        raise AssertionError("only the set-up check is under test")
+
+    def bind(self, model, data, objects) -> Hand:
+        raise AssertionError("never compiled")
+
+
 def test_unsupported_task_is_one_line() -> None:
     emb = get_embodiment("gripper")
     emb.check_task("table_setting")  # the gripper has a set-up everywhere
-    if "so101" in AVAILABLE:
-        with pytest.raises(SimError, match="so101.*table_setting.*conveyor_sorting"):
-            make_scene("table_setting", embodiment="so101")
+    with pytest.raises(SimError, match="sorting_only.*table_setting.*conveyor_sorting") as exc:
+        make_scene("table_setting", embodiment=_SortingOnly())
+    assert "\n" not in str(exc.value)
+    for name in AVAILABLE:  # every installed robot is set up for every scene
+        for task in sim_tasks.SCENES:
+            get_embodiment(name).check_task(task)
 
 
 # ----------------------------------------------------------------------------- conformance

@@ -48,7 +48,7 @@ def test_grid_tasks_default_to_the_embodiments_set_up_tasks(mg):
     except SimError:  # its asset package missing: nothing more to check
         return
     assert mg.grid_tasks(None, "so101") == [t for t in fi.TASKS if t in so101.tasks]
-    assert "table_setting" not in mg.grid_tasks(None, "so101")  # no set-up (docs/embodiments.md)
+    assert mg.grid_tasks(None, _sorting_only()) == ["conveyor_sorting"]  # its one set-up
 
 
 def test_first_frame_is_the_rollouts_frame_zero(mg):
@@ -69,15 +69,31 @@ def test_first_frame_is_the_rollouts_frame_zero(mg):
     assert caption.startswith("gripper  (actions ") and "end effectors: gripper" in caption
 
 
-def test_sheet_skips_robots_not_set_up_for_the_task(mg, capsys):
-    from sim_tasks.embodiments import available_embodiments
+def _sorting_only():
+    """A robot set up for conveyor sorting only (every registered robot now serves both
+    scenes); its scene is never built."""
+    from sim_tasks.embodiments import Embodiment
 
-    if "so101" not in available_embodiments():
-        pytest.skip("so101's asset package is not installed")
+    class SortingOnly(Embodiment):
+        name = "sorting_only"
+        action_names = ("a",)
+        proprio_names = ("p",)
+        tasks = ("conveyor_sorting",)
+
+        def add_to(self, spec, task, objects):
+            raise AssertionError("never built")
+
+        def bind(self, model, data, objects):
+            raise AssertionError("never built")
+
+    return SortingOnly()
+
+
+def test_sheet_skips_robots_not_set_up_for_the_task(mg, capsys):
     one = mg.sheet("table_setting", ["gripper"], 32, 0, 3)
-    both = mg.sheet("table_setting", ["gripper", "so101"], 32, 0, 3)
-    np.testing.assert_array_equal(one, both)  # so101 has no table-setting set-up: left out
-    assert "so101" not in capsys.readouterr().out
+    both = mg.sheet("table_setting", ["gripper", _sorting_only()], 32, 0, 3)
+    np.testing.assert_array_equal(one, both)  # no table-setting set-up: left out
+    assert "sorting_only" not in capsys.readouterr().out
 
 
 def test_save_writes_a_readable_png_atomically(mg, tmp_path):
