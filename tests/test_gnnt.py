@@ -496,3 +496,20 @@ def test_incremental_temporal_equals_encoder(C, layers, seed, pos_enc):
             got = inc.tokens(prog[t : t + 1])
             keep = valid[t]  # invalid entities' tokens are never counted in a score
             torch.testing.assert_close(got[0, keep], ref[0, keep], rtol=1e-5, atol=1e-5)
+
+
+def test_window_ring_views_are_the_windows():
+    """WindowRing (the doubled ring of the incremental stream) gives, at every step, the frames
+    of the window ending there, oldest first (warm-up repeats frame 0), as one view."""
+    from watchdog.detectors.gnnt.stream import WindowRing
+
+    m, T = 5, 17
+    frames = torch.arange(T * 3, dtype=torch.float32).reshape(T, 3)
+    idx = torch.as_tensor(window_frame_index(T, m))
+    ring = WindowRing(m)
+    for t in range(T):
+        ring.push(x=frames[t])
+        win = ring.window("x")
+        assert torch.equal(win, frames[idx[t]]), t
+        buf = ring.buf["x"]
+        assert win.untyped_storage().data_ptr() == buf.untyped_storage().data_ptr()  # a view

@@ -14,9 +14,13 @@ reused is what is linear in the per-frame term:
   keys and values of all m·C tokens but queries, the output projection, the feed-forward block
   and the norms only for those C tokens.
 
-Attention is :func:`torch.nn.functional.scaled_dot_product_attention` (the fused CPU kernel),
-with the key-padding rule of :meth:`~watchdog.detectors.gnnt.model.GnnTNet.temporal`: tokens of
-missing entities are not attended to, and a window with no valid token attends to all of them.
+The window's cached tensors sit in a doubled ring (:class:`WindowRing`), so a window is a
+contiguous view and no gather runs per step; the layers' weights are read once and the layers
+run as functions, not modules. Attention is
+:func:`torch.nn.functional.scaled_dot_product_attention` (the fused CPU kernel), on strided
+head views of the projections, with the key-padding rule of
+:meth:`~watchdog.detectors.gnnt.model.GnnTNet.temporal`: tokens of missing entities are not
+attended to, and a window with no valid token attends to all of them.
 The result equals the batch encoder (:class:`torch.nn.TransformerEncoder` over the same
 window) up to float32 reassociation; ``tests/test_gnnt.py`` checks it, and the batch path is
 untouched. Models this does not cover (an MLP temporal stage, A.3, or a pre-norm / non-ReLU
@@ -25,9 +29,16 @@ cached spatial embeddings.
 
 Shapes::
 
-    frame h     (C, d_s)     spatial embedding of one frame
-    ring        (m, C, ...)  slot s % m holds frame s
-    tokens      (1, C, d_h)  last-step tokens
+    frame h     (C, d_s)      spatial embedding of one frame
+    ring        (m, C, ...)   SpatialRing (generic path): slot s % m holds frame s
+    window ring (2m, C, ...)  WindowRing: rows s % m and s % m + m hold frame s
+    tokens      (1, C, d_h)   last-step tokens
+
+Where a step's time goes (``paper`` preset, C = 8, one thread, 2-core AVX2 machine, thread
+CPU time): about two thirds is the matmuls and the attention kernel of the temporal pass
+(≈ 190 MFLOP of matmuls, which one core runs at the ≈ 80-90 GFLOP/s of a large matmul, and
+three full 160-token attentions), about 15 % the rest of that pass (norms, additions, per-op
+overhead), about 10 % the dense GATv2 of the new frame and 10 % the head and the score.
 """
 
 from __future__ import annotations
