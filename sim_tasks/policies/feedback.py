@@ -15,23 +15,15 @@ the current state alone what to do next:
   so they do not sweep a placed object); hover above the object (on the conveyor: at the
   pick region's entry, with the object's velocity fed forward), turn to the grasp yaw and
   descend as it aligns (the height above the grasp a continuous function of the xy and yaw
-  errors and the finger opening, :func:`_gate`), close at the grasp height once the fingers
-  are open; a close that welded nothing (the fingers shut on nothing) falls back to the same
-  gate, which lifts the hand while the fingers reopen and lowers it again as they open: the
-  retry;
+  errors, :func:`_gate`), close at the grasp height; a close that welded nothing opens and
+  retries (a round object a quarter turn further);
 * everything placed: go home.
-
-Markov in what a task-state policy sees: every decision is a function of the current scene
-state, finger opening rate included (:func:`task_features` carries it). The first version
-retried a missed close on an internal timer (0.5 s closed without a weld) and turned a round
-object a quarter further per failed close: a policy cannot see either, so its DAgger labels at a
-missed grasp said "keep closing" and the learned policy stayed shut on nothing (docs/gym.md).
 
 Moves are a saturated proportional law on the *measured* hand pose: the command is the hand's
 pose plus the error to the sub-goal, clipped to :data:`STEP_M` metres (and :data:`STEP_RAD`
 radians): with the hand trailing its mocap target by about 40 ms that is <= 0.5 m/s, the
 scripted controller's peak (0.32 m/s mean of a minimum-jerk move). So the command is a function
-of the state only, the property DAgger needs: at any
+of the state only (plus a retry flag after a missed grasp), the property DAgger needs: at any
 state a policy visits, the expert's command there is the correction.
 
 :func:`task_features` is what a policy sees (``features="task"``): privileged simulator state
@@ -46,8 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from watchdog.core.errors import ConfigError
-
 from ..controller import GRASP_CLOSE_BELOW
 from ..embodiments.base import yaw_of
 
@@ -61,19 +51,10 @@ PLACE_XY_TOL = 0.006  # m object-to-target at the place height: open
 RISE_XY = 0.04  # m: a hand below hover - RISE_DZ and further than this rises straight up
 RISE_DZ = 0.03
 SETTLE_XY = 0.015  # m: an object let go this close to its target is left to settle
-# At the grasp height without a weld: a close may start with the fingers at least
-# OPEN_TO_CLOSE of the task's open width apart; below that it goes on while they are not
-# opening (faster than FINGER_STILL) and not shut on nothing (CLOSED_EMPTY: fully closed reads
-# 0.006 m, the thinnest grasp, the fork's handle, 0.011 m). Shut on nothing is a missed close:
-# the finger term of the gate lifts the hand until they are open again.
-CLOSED_EMPTY = 0.008  # m total opening
-FINGER_STILL = 0.02  # m/s of total opening
-OPEN_TO_CLOSE = 0.85
-CLOSE_GATE = 0.25  # a close starts only this aligned (the gate's xy and yaw terms)
-GATE_FINGER = 0.5  # of the open width: the finger term of the gate goes 1 -> 0 over this
+CLOSE_TIMEOUT = 0.5  # s closed without a weld: open and retry
 _LEAD = 0.04  # s of object velocity fed forward: the hand trails its command by about this
 
-__all__ = ["FEATURE_DIM", "FeedbackExpert", "next_task", "opening_rate", "task_features"]
+__all__ = ["FEATURE_DIM", "FeedbackExpert", "next_task", "task_features"]
 
 
 def _wrap(a: float) -> float:
@@ -85,33 +66,11 @@ def _half_turn(a: float) -> float:
     return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
-def _gate(xy_err: float, yaw_err: float, finger_short: float = 0.0) -> float:
-    """How far above the grasp (place) height to stay, 0 (aligned) .. 1 (at hover).
-
-    ``finger_short``: how far the fingers still are from open enough to close, as a fraction
-    of the open width (0 when carrying).
-    """
+def _gate(xy_err: float, yaw_err: float) -> float:
+    """How far above the grasp (place) height to stay, 0 (aligned) .. 1 (at hover)."""
     gx = (xy_err - GATE_XY[0]) / (GATE_XY[1] - GATE_XY[0])
     gy = (yaw_err - GATE_YAW[0]) / (GATE_YAW[1] - GATE_YAW[0])
-    gf = finger_short / GATE_FINGER
-    return float(min(max(gx, gy, gf, 0.0), 1.0))
-
-
-def opening_rate(hand: Any) -> float:
-    """d/dt of the total finger opening, m/s (the mocap gripper's coupled finger joints).
-
-    Physical state (the finger joints' velocity), so a close under way (< 0) is told apart
-    from fingers at rest without a clock.
-    """
-    model = hand.model
-    try:
-        dof = int(model.jnt_dofadr[model.joint("finger_left").id])
-    except KeyError:
-        raise ConfigError(
-            "FeedbackExpert: the finger opening rate is read from the mocap gripper's "
-            "'finger_left' joint; this embodiment has none"
-        ) from None
-    return 2.0 * float(hand.data.qvel[dof])
+    return float(min(max(gx, gy, 0.0), 1.0))
 
 
 def next_task(plan: Any, breakdown: dict[str, bool], scene: Any = None) -> int | None:
@@ -154,8 +113,11 @@ class FeedbackExpert:
         return self
 
     def reset(self, seed: int = 0) -> None:
-        """Start of an episode: nothing to forget (the expert keeps no state; the API of a
-        policy)."""
+        """Forget the retry state (start of an episode)."""
+        self._closed_s = 0.0
+        self._retry = False
+        self._turns = 0  # failed closes on the current object
+        self._yaw0 = 0.0
 
     # ----------------------------------------------------------------- helpers
     @property
@@ -180,9 +142,11 @@ class FeedbackExpert:
         p = np.array(hand.position, dtype=float)
         yaw = float(hand.yaw)
         opening = float(hand.opening)
+        dt = scene.control_dt
         held = hand.holding
         hover = float(plan.hover_height)
         if held is not None:
+            self._closed_s, self._retry, self._turns = 0.0, False, 0
             task = plan.task(held) if held in plan.objects else None
             if task is None:  # holding an object no task wants: put it down where it is
                 return self._move(p, yaw, (p[0], p[1], hover), yaw, 0.0)
@@ -203,35 +167,34 @@ class FeedbackExpert:
             x0, x1, y0, y1 = task.pick_region
             in_region = x0 <= q[0] <= x1 and y0 <= q[1] <= y1
             ox = min(max(ox, x0), x1)
-        if task.obj in scene.round_objects and task.pick_region is None:  # any yaw grasps it
-            gyaw = yaw
-        elif task.obj in scene.round_objects:  # on the belt: fingers across it (closing along
-            # the belt, the downstream finger can stall on the can; measured, conveyor seed 1)
-            gyaw = yaw + _half_turn(math.pi / 2 - yaw)
+        if task.obj in scene.round_objects:  # any yaw grasps it; after a failed close, turn
+            # a quarter (a finger may have hit something: the conveyor's end stop)
+            gyaw = yaw if self._turns == 0 else self._yaw0 + self._turns * math.pi / 2
         else:
             gyaw = yaw + _half_turn(yaw_of(scene.body_pose(task.obj)[1]) - yaw)
         z_grasp = scene.support_height(task.obj) + task.clearance + hand.reach
         xy_err = float(np.hypot(q[0] - p[0], q[1] - p[1]))
+        hold_open = max(opening, GRASP_CLOSE_BELOW + 1e-3)
+        if self._retry:  # a close that welded nothing: open, back up to hover, then try again
+            if p[2] < hover - RISE_DZ:
+                return self._move(p, yaw, (p[0], p[1], hover), yaw, task.open_width)
+            self._retry = False
         if p[2] < hover - RISE_DZ and xy_err > RISE_XY:  # low and far (after a release): rise
-            hold_open = max(opening, GRASP_CLOSE_BELOW + 1e-3)
+            self._closed_s = 0.0
             return self._move(p, yaw, (p[0], p[1], hover), yaw, hold_open)
-        w = float(task.open_width)
-        if opening >= OPEN_TO_CLOSE * w:  # open: a close may start, aligned over the object
-            close = _gate(xy_err, abs(gyaw - yaw)) <= CLOSE_GATE
-        else:  # a close under way (or pressing the object to the other finger) goes on;
-            # shut on nothing, or reopening, it does not
-            close = opening > CLOSED_EMPTY and opening_rate(hand) < FINGER_STILL
-        if close and p[2] <= z_grasp + CLOSE_DZ:  # at the grasp height: close (the weld
-            # engages when both fingers touch the object)
-            return self._move(p, yaw, (ox, oy, z_grasp), gyaw, 0.0)
-        # hover above the object turning to the grasp yaw, descending as it aligns and the
-        # fingers open (a continuous gate, not a switch: what a regressing policy can imitate),
-        # tracking it; a missed close lands here too: the finger term lifts the hand while the
-        # fingers reopen (the retry)
-        short = max(OPEN_TO_CLOSE * w - opening, 0.0) / w
-        g = 1.0 if not in_region else _gate(xy_err, abs(gyaw - yaw), short)
-        z = z_grasp + (hover - z_grasp) * g
-        return self._move(p, yaw, (ox, oy, z), gyaw, w)
+        if p[2] > z_grasp + CLOSE_DZ and self._closed_s == 0.0:
+            # hover above the object turning to the grasp yaw, descending as it aligns (a
+            # continuous gate, not a switch: what a regressing policy can imitate), tracking it
+            g = 1.0 if not in_region else _gate(xy_err, abs(gyaw - yaw))
+            z = z_grasp + (hover - z_grasp) * g
+            return self._move(p, yaw, (ox, oy, z), gyaw, task.open_width)
+        self._closed_s += dt  # at the grasp height: close (the weld engages on contact)
+        if self._closed_s > CLOSE_TIMEOUT:
+            self._closed_s, self._retry = 0.0, True
+            if self._turns == 0:
+                self._yaw0 = yaw
+            self._turns += 1
+        return self._move(p, yaw, (ox, oy, z_grasp), gyaw, 0.0)
 
     def _carry(self, scene: Any, task: Any, p: np.ndarray, yaw: float, hover: float) -> np.ndarray:
         q, quat = scene.body_pose(task.obj)
@@ -271,7 +234,7 @@ class FeedbackExpert:
 
 
 # ----------------------------------------------------------------------------- features
-FEATURE_DIM = 26
+FEATURE_DIM = 25
 
 
 def task_features(scene: Any, plan: Any, breakdown: dict[str, bool]) -> np.ndarray:
@@ -284,8 +247,7 @@ def task_features(scene: Any, plan: Any, breakdown: dict[str, bool]) -> np.ndarr
     the next task's open width, clearance and release kind (place 0 / drop 1); the fraction of
     tasks done; whether the held object is the task's; the turn the object still needs to
     reach its target yaw (cos, sin of 2x; (1, 0) for round objects); whether it is inside the
-    pick region (1 without one); the finger opening rate (m/s: a close under way, what the
-    expert's close rule reads). A held object's task comes first. Zeros where no object is
+    pick region (1 without one). A held object's task comes first. Zeros where no object is
     next (all done: the home position stands in for the target).
     """
     hand = scene.gripper
@@ -295,7 +257,6 @@ def task_features(scene: Any, plan: Any, breakdown: dict[str, bool]) -> np.ndarr
     i = next_task(plan, breakdown, scene)
     f = np.zeros(FEATURE_DIM)
     f[0], f[1], f[2] = p[2], float(held is not None), float(hand.opening)
-    f[25] = opening_rate(hand)
     n = len(plan.tasks)
     f[20] = (n if i is None else i) / max(n, 1)
     if i is None:
