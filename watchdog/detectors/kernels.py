@@ -352,7 +352,9 @@ class PolylineIndex:
     inadmissible are re-queried with 4x more neighbours, up to all segments. Whichever path
     runs, the result is the minimum of :func:`segment_distance` over the admissible segments,
     so it is the same number (bit for bit). Long segments are split (collinearly, so the
-    polyline is unchanged) to keep ``h_max`` small.
+    polyline is unchanged) to keep ``h_max`` small. A stream step's few points go through
+    :meth:`query_few` first, whose cell grid (:class:`_CellGrid`) settles most of them with
+    one contiguous block of candidates and no tree query.
 
     Groups (one per entity) share one tree: group g is shifted by ``g * GROUP_SPACING`` in x, so
     one query serves all entities of a step; candidates of another group are masked out, so the
@@ -579,9 +581,10 @@ class PolylineIndex:
     CHUNK = 4096
     #: Uncertified points per chunk up to which the ball, not the box tree, finishes a query.
     SMALL = 64
-    #: Indexes larger than this finish even small batches in the box tree. Per stream step
-    #: (thread CPU, T = 600, C = 8) the ball costs ~0.12 ms at K = 100 experts (S ~ 63 k
-    #: segments) and ~0.55 ms at K = 1,000 (S ~ 630 k); the tree ~0.24 and ~0.32 ms. Only the
+    #: Indexes larger than this finish even small batches in the box tree. Measured before the
+    #: cell grid, per stream step (thread CPU, T = 600, C = 8): the ball ~0.12 ms at K = 100
+    #: experts (S ~ 63 k segments) and ~0.55 ms at K = 1,000 (S ~ 630 k), the tree ~0.24 and
+    #: ~0.32 ms. Now only the points query_few's grid does not settle take either. Only the
     #: speed depends on it (docs/performance.md).
     BALL_MAX_SEGMENTS = 250_000
 

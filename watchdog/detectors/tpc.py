@@ -122,7 +122,7 @@ def _ewma_step(
     """Advance the per-entity normalised exponential average on kept entities; return S_c (C,).
 
     Computed on all C and copied where kept (the same operations per kept entity as a gather,
-    so the same bits; fewer NumPy calls per stream step). ``x`` must be finite.
+    so the same bits; fewer NumPy calls per stream step); ``x`` at entities not kept is unused.
     """
     np.copyto(num, decay * num + x, where=keep)
     np.copyto(den, decay * den + 1.0, where=keep)
@@ -325,7 +325,9 @@ class _TPCBase(BaseDetector):
 
 
 class _TPCStream:
-    """Per-step TPC: static filter, one KD-tree query for the kept entities, running sums."""
+    """Per-step TPC: static filter, one nearest-expert query for the kept entities
+    (:meth:`~watchdog.detectors.kernels.PolylineIndex.query_few`, mostly one grid cell each),
+    running sums."""
 
     def __init__(self, det: _TPCBase, template: Episode) -> None:
         self.det = det
