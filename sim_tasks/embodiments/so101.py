@@ -342,14 +342,14 @@ class SO101Hand(OneArmWelds):
         return deepest
 
     # ----------------------------------------------------------------- commands
-    def _tool_yaw(self, yaw: float) -> float:
+    def _tool_yaw(self, yaw: float, low: bool = False) -> float:
         """``yaw`` or ``yaw + pi`` (the same closing axis): a half-turn flip, with hysteresis,
         whenever the wrist roll would otherwise leave :data:`ROLL_LIMITS`."""
         roll = float(self.q_cmd[4])
         tool = yaw_of(self.data.xquat[self.point_body])
         step = 0.8 * MAX_VELOCITY * self.control_dt
         if self.setup.steady_grasp:
-            return tool + min(max(self._turn_steady(yaw, roll, tool), -step), step)
+            return tool + min(max(self._turn_steady(yaw, roll, tool, low), -step), step)
         want = roll + _wrap(yaw + self._flip - tool)
         if not ROLL_LIMITS[0] <= want <= ROLL_LIMITS[1]:
             self._flip = math.pi - self._flip
@@ -357,17 +357,18 @@ class SO101Hand(OneArmWelds):
         # the QP also spends the other joints on (the pan swings off the position target)
         return tool + min(max(_wrap(yaw + self._flip - tool), -step), step)
 
-    def _turn_steady(self, yaw: float, roll: float, tool: float) -> float:
+    def _turn_steady(self, yaw: float, roll: float, tool: float, low: bool) -> float:
         """The tool's remaining turn (rad) towards ``yaw`` or ``yaw + pi`` (steady grasps).
 
         As :meth:`_tool_yaw`, but a half-turn flip, once started, runs to its end before the
         limits are looked at again, and every turn goes the way that keeps the wrist roll
         inside :data:`ROLL_LIMITS`: mid-flip the remaining turn is near pi, where the shortest
         way (and with it the flip test) changed sides step by step (a fork carried far left
-        flipped back and forth and was put down turned)."""
+        flipped back and forth and was put down turned). No flip starts below the hover
+        band (``low``): one started at a release turned the jaw around the placed fork."""
         err = _wrap(yaw + self._flip - tool)
         lo, hi = HELD_ROLL_LIMITS if self.holding is not None else ROLL_LIMITS
-        if not self._turning and not lo <= roll + err <= hi:
+        if not self._turning and not low and not lo <= roll + err <= hi:
             self._flip = math.pi - self._flip
             self._turning = True
             err = _wrap(yaw + self._flip - tool)
@@ -431,7 +432,7 @@ class SO101Hand(OneArmWelds):
                 self._lateral = 0.0
             if not self._measured:
                 self._centre = self._face + max(0.5 * opening - s.centre_margin, 0.0)
-        rot = yaw_down_rotation(self._tool_yaw(yaw))
+        rot = yaw_down_rotation(self._tool_yaw(yaw, low))
         site = pos - self._centre * rot[:, 0] - self._lateral * rot[:, 1]
         if opening >= GRASP_CLOSE_BELOW or not low:
             self._close_site = None
