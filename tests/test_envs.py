@@ -119,6 +119,29 @@ def test_joint_mode_expert_records_the_ee_mode_episode(embodiment: str) -> None:
     assert any(np.array_equal(ep.actions[1], a) for a in applied[:4])
 
 
+def test_so101_joint_mode_holds_through_a_table_setting() -> None:
+    """On table setting the SO-101 holds its jaw at the angle it had at the weld, an opening of a
+    plate's or glass's width: in joint mode that target is the hold command, not a release (read
+    as an opening it dropped every object at the first step of its carry and regrasped it)."""
+    from sim_tasks.embodiments import available_embodiments
+
+    if "so101" not in available_embodiments():
+        pytest.skip("so101 assets not installed")
+    ref = E.run_episode(
+        E.WatchdogEnv("table_setting", embodiment="so101"), E.ExpertPolicy(), seed=1
+    )
+    env = E.WatchdogEnv("table_setting", embodiment="so101", action_mode="joint")
+    _, info = env.reset(seed=1)
+    while True:
+        _, _, term, trunc, info = env.step(info["expert_action"])
+        if term or trunc:
+            break
+    ep = env.episode
+    grasps = [e["obj"] for e in ep.meta["events"] if e["event"] == "grasp"]
+    assert sorted(grasps) == ["fork", "glass", "knife", "plate"]  # one grasp per object
+    assert ep.meta["success"] and ep.digest() == ref.digest()
+
+
 def test_joint_mode_bypasses_the_ik_and_releases_from_the_joint_command() -> None:
     """A joint target off the IK's solution is what the actuators get; opening the gripper joint
     while holding releases the weld, as an opening command does in "ee" mode."""

@@ -151,6 +151,11 @@ class JointActions:
         if hand.holding is not None and isinstance(hand, PandaHand):
             if o <= 2.0 * hand._grip + _GRIP_TOL:
                 return 0.0  # the hold command (the grip width): still closed
+        if hand.holding is not None and isinstance(hand, SO101Hand) and hand._jaw_hold is not None:
+            # table setting holds the jaw at its angle at the weld (Setup.steady_grasp): that
+            # angle is the hold command, however wide the object keeps the jaws
+            if float(q[5]) <= hand._jaw_hold + _GRIP_TOL:
+                return 0.0
         return o
 
     def restore_arm(self, hand: Hand, scheduled: str | None) -> None:
