@@ -153,7 +153,7 @@ SETUPS: dict[str, Setup] = {
     "table_setting": Setup(
         base=(0.14, 0.40, 0.30),
         yaw=-math.pi / 2,
-        home=(0.1, 0.0, 0.16),
+        home=(0.30, 0.15, 0.20),
         hover=0.16,
         scale=2.0,
         pedestal_bottom=-0.75,
