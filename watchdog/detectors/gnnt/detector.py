@@ -30,10 +30,11 @@ Streaming (issue #21) is incremental (:mod:`watchdog.detectors.gnnt.stream`): a 
 encoding is computed once and kept while the frame is in the window, and per step only the
 temporal pass (with its first-layer projections cached per frame and its last layer on the
 current frame's queries only) and the head run. ``scripts/bench_gnnt.py --baseline-rev``
-times it against an older stream on the same model: on a 2-core machine at load ≈ 7, one
-thread, C = 8, thread CPU time per step p50 / p99 went from 6.75 / 10.1 ms to 4.99 / 7.8 ms
-(``paper``) and from 2.33 / 3.65 ms to 1.49 / 2.43 ms (``cpu``); wall time there is mostly
-preemption.
+times it against an older stream on the same model, interleaved step by step (docs/performance.md,
+"GnnT streaming"): on an idle 2-core AVX2 machine, one thread, C = 8, thread CPU time per
+step p50 / p99 went from 7.16 / 11.8 ms (e86ee37) to 6.11 / 9.7 ms (``paper``) and from
+1.78 / 3.07 ms to 1.25 / 2.12 ms (``cpu``). The paper preset's floor on one such core is the
+temporal pass's float32 matmuls and attention (about 4.4 ms of the step).
 Twenty epochs, the earlier setting, left the model undertrained (docs/ablation.md).
 
 Failure score (prediction heads). Let ``ŷ_s[k]`` (C, 2) be the positions of step ``s + k``
