@@ -99,7 +99,12 @@ def test_monitor_alarm_and_safe_stop(name, data):
     ent = det.entity_scores(ep)[expect]  # the ranking at the alarm, gripper left out
     names = [e["entity"] for e in stopped.alarm_entities]
     assert names == sorted(("a", "b"), key=lambda n: (-ent[ep.entity_names.index(n)], n))
-    cal.threshold_ = float(batch.max())  # the maximum itself is not above η
+    # the maximum itself is not above η: the maximum of the monitor's own statistic, since a
+    # stream equals the batch score only to float reassociation (GnnT: ~1e-7, and the stream's
+    # maximum can sit above the batch's)
+    full = OnlineMonitor(det, cal).run(ep, stop_at_alarm=False)
+    assert np.allclose(full.scores, batch, rtol=1e-5, atol=1e-6)
+    cal.threshold_ = float(np.max(full.statistics))
     quiet = OnlineMonitor(det, cal).run(ep, stop_at_alarm=True)
     assert quiet.first_alarm is None and len(quiet.scores) == ep.T and not any(quiet.alarms)
 
