@@ -374,9 +374,8 @@ def _record_views(
             video_path=paths,
             cameras=views,
             track_camera=track,
-            plan_hook=None if draw.fail_hooks is None else draw.fail_hooks.plan_hook,
-            step_callbacks=draw.benign_callbacks
-            + (() if draw.fail_hooks is None else draw.fail_hooks.step_callbacks),
+            plan_hook=draw.plan_hook,
+            step_callbacks=draw.step_callbacks,
             on_frame=recorder,
             image_size=(H, W),
             fps=cfg.fps,

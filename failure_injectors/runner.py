@@ -71,6 +71,18 @@ class InjectionDraw:
     fail_params: dict[str, Any]
     fail_hooks: Any
 
+    @property
+    def plan_hook(self) -> Any:
+        """The failure's plan hook, or None."""
+        return None if self.fail_hooks is None else self.fail_hooks.plan_hook
+
+    @property
+    def step_callbacks(self) -> tuple[Any, ...]:
+        """Every step callback of the draw, for ``rollout``: the benign variations', then the
+        failure's."""
+        fail = () if self.fail_hooks is None else tuple(self.fail_hooks.step_callbacks)
+        return self.benign_callbacks + fail
+
 
 def sample_injection(
     base: Scene,
@@ -202,9 +214,8 @@ def make_episode(
         seed,
         render=render,
         video_path=video_path,
-        plan_hook=None if draw.fail_hooks is None else draw.fail_hooks.plan_hook,
-        step_callbacks=draw.benign_callbacks
-        + (() if draw.fail_hooks is None else draw.fail_hooks.step_callbacks),
+        plan_hook=draw.plan_hook,
+        step_callbacks=draw.step_callbacks,
         on_record=on_record,
         on_frame=on_frame,
         **kw,

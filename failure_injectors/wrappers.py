@@ -85,16 +85,16 @@ class InjectFailure(gym.Wrapper[Any, Any, Any, Any]):
             u.scene_for(None), u.scene_for, seed, self.attempt, self._inj_f, self._inj_b
         )
         self._plan0, self._benign_params = draw.plan0, draw.benign_params
-        cbs_b = draw.benign_callbacks
-        plan_hook: Any = None
-        cbs_f: tuple[Any, ...] = ()
         self.params, self.twin, self.onset_step = draw.fail_params, None, None
         if draw.fail_hooks is not None:
-            plan_hook, cbs_f = draw.fail_hooks.plan_hook, tuple(draw.fail_hooks.step_callbacks)
             self.twin = rollout(
-                draw.scene, seed, step_callbacks=cbs_b, image_size=u.image_size, fps=u.fps
+                draw.scene,
+                seed,
+                step_callbacks=draw.benign_callbacks,
+                image_size=u.image_size,
+                fps=u.fps,
             )
-        u.set_hooks(plan_hook, cbs_b + cbs_f, draw.variation)
+        u.set_hooks(draw.plan_hook, draw.step_callbacks, draw.variation)
         self._seed = int(seed)
         obs, info = self.env.reset(seed=seed, options=options)
         return obs, self._annotate(obs, info)
