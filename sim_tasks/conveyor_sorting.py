@@ -138,20 +138,18 @@ class ConveyorSorting(Scene):
 
     # ----------------------------------------------------------------- episode
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        st = self.stress
-        belt_speed = float(rng.uniform(0.06, 0.10))
+        # nominal (no stress): s = 1 and a belt factor of 1 give the nominal bounds exactly,
+        # so the nominal draws (the pinned episode digests) are unchanged
+        s, belt = (
+            (1.0, 1.0) if self.stress is None else (self.stress.layout, self.stress.belt_speed)
+        )
+        belt_speed = float(rng.uniform(0.06, 0.10)) * belt
         first = ["plastic", "can"][int(rng.integers(2))]
         second = "can" if first == "plastic" else "plastic"
-        if st is None:  # the nominal draws, untouched (the pinned episode digests)
-            x_first = float(rng.uniform(-0.27, -0.19))
-            x_second = float(rng.uniform(-0.39, x_first - 0.11))
-            lateral = rng.uniform(-_LATERAL, _LATERAL, size=2)
-        else:
-            x_first = float(rng.uniform(-0.27, -0.19 + 0.04 * (st.layout - 1.0)))
-            x_second = float(rng.uniform(-0.39, x_first - 0.11))
-            half = min(_LATERAL * st.layout, _LATERAL_MAX)
-            lateral = rng.uniform(-half, half, size=2)
-            belt_speed *= st.belt_speed
+        x_first = float(rng.uniform(-0.27, -0.19 + 0.04 * (s - 1.0)))
+        x_second = float(rng.uniform(-0.39, x_first - 0.11))
+        half = min(_LATERAL * s, _LATERAL_MAX)
+        lateral = rng.uniform(-half, half, size=2)
         bottle_yaw = float(np.pi / 2 + rng.uniform(-0.15, 0.15))
         can_yaw = float(rng.uniform(-np.pi, np.pi))
         speed = float(rng.uniform(0.8, 1.2))
