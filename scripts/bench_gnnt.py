@@ -11,7 +11,8 @@ Rows, per detector (``--detectors``, each ``name[:preset]``, default ``cpu`` pre
 
 * ``fit_s``: wall time of ``fit`` on ``--train`` episodes (C = 5), with ``--epochs`` (the
   preset's for ``--full`` detectors, 1 for the rest, so the throughput is measured cheaply);
-* ``windows_per_s``: training windows processed per second (epochs run × windows / fit time);
+* ``windows_per_s``: training windows processed per second (epochs run × windows / fit time),
+  after an untimed warm-up fit so that one-time imports are not counted;
 * ``p50_ms`` / ``p99_ms`` / ``p99_min_ms``: per-step ``stream.update`` latency on one thread at
   the largest ``--latency-entities`` C (default 8), m = 20 (a model fitted for one epoch on
   data with C entities; latency does not depend on training), raw and discounting preemption
@@ -247,6 +248,12 @@ def latency(
     return res
 
 
+def warm_up(train: list[Episode]) -> None:
+    """Fit a tiny GnnT on two short episodes, untimed: the imports a first fit does."""
+    short = [ep.prefix(min(ep.T, 60)) for ep in train[:2]]
+    make_detector("gnnt", preset="tiny", epochs=1).fit(short)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--detectors", nargs="*", default=ALL)
@@ -309,6 +316,10 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     base = baseline_stream(a.baseline_rev) if a.baseline_rev else None
+    # One-time imports are not training throughput: the first fit of a process imports
+    # torch_geometric (GATv2Conv) and, through use_deterministic_algorithms, torch._inductor,
+    # about 6 s here, which fit_s would otherwise charge to the first detector.
+    warm_up(train)
     rows, lat_rows = [], []
     for spec in a.detectors:
         name, _, preset = spec.partition(":")
