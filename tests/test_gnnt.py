@@ -513,3 +513,57 @@ def test_window_ring_views_are_the_windows():
         assert torch.equal(win, frames[idx[t]]), t
         buf = ring.buf["x"]
         assert win.untyped_storage().data_ptr() == buf.untyped_storage().data_ptr()  # a view
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    C=st.integers(1, 6),
+    layers=st.integers(1, 3),
+    seed=st.integers(0, 10_000),
+    masked=st.booleans(),
+)
+def test_training_encoder_equals_the_module(C, layers, seed, masked):
+    """In training, GnnTNet.temporal runs the encoder as functions, the last layer on the last C
+    tokens (watchdog.detectors.gnnt.encoder): its tokens and every parameter gradient equal
+    nn.TransformerEncoder's in training mode (dropout 0), with and without missing entities."""
+    net = _net(C, seed, transformer_layers=layers, dropout=0.0).train()
+    assert net.layerwise_encoder
+    m, d = net.cfg.window, net.cfg.hidden
+    g = torch.Generator().manual_seed(seed)
+    B = 3
+    h = torch.randn(B, m, C, d, generator=g)
+    valid = torch.rand(B, m, C, generator=g) < 0.6 if masked else torch.ones(B, m, C, dtype=bool)
+    valid[0] = False  # a window with no valid token attends to every token
+    prog = torch.rand(B, generator=g)
+    w = torch.randn(B, C, d, generator=g)
+
+    got = net.temporal(h, prog, valid)
+    (got * w).sum().backward()
+    grads = {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
+    net.zero_grad()
+    net.layerwise_encoder = False  # the module itself, same parameters
+    ref = net.temporal(h, prog, valid)
+    (ref * w).sum().backward()
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)
+    assert grads  # the encoder's parameters got gradients
+    for k, p in net.named_parameters():
+        if p.grad is not None:
+            torch.testing.assert_close(grads[k], p.grad, rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_training_encoder_dropout_is_seeded_and_off_in_eval():
+    """With dropout, the training pass drops attention weights and activations (tokens differ
+    from evaluation), the same ones under the same seed; evaluation keeps the module."""
+    net = _net(4, 0, transformer_layers=2, dropout=0.3).train()
+    g = torch.Generator().manual_seed(1)
+    h = torch.randn(2, net.cfg.window, 4, net.cfg.hidden, generator=g)
+    prog = torch.rand(2, generator=g)
+    with torch.random.fork_rng():
+        torch.manual_seed(5)
+        a = net.temporal(h, prog)
+        torch.manual_seed(5)
+        b = net.temporal(h, prog)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with torch.no_grad():
+        e = net.eval().temporal(h, prog)
+    assert (a - e).abs().max() > 1e-3

@@ -32,9 +32,12 @@ temporal pass (with its first-layer projections cached per frame and its last la
 current frame's queries only) and the head run. ``scripts/bench_gnnt.py --baseline-rev``
 times it against an older stream on the same model, interleaved step by step (docs/performance.md,
 "GnnT streaming"): on an idle 2-core AVX2 machine, one thread, C = 8, thread CPU time per
-step p50 / p99 went from 7.16 / 11.8 ms (e86ee37) to 6.11 / 9.7 ms (``paper``) and from
-1.78 / 3.07 ms to 1.25 / 2.12 ms (``cpu``). The paper preset's floor on one such core is the
-temporal pass's float32 matmuls and attention (about 4.4 ms of the step).
+step p50 / p99 went from 9.16 / 11.8 ms (1c0f0c5, when issue #21 was filed) to 5.48 / 7.17 ms
+(``paper``) and from 3.1 / 5.83 ms to 1.33 / 2.57 ms (``cpu``). The paper preset's floor on one
+such core is the temporal pass's float32 matmuls and attention (about 4.3 ms of the step).
+Batch passes (training, ``score``) run the encoder layer by layer with the last layer on the
+current frame's tokens only (:mod:`watchdog.detectors.gnnt.encoder`): a 40-epoch ``cpu`` fit on
+100 episodes went from 1,212 to 1,951 windows/s on 2 cores.
 Twenty epochs, the earlier setting, left the model undertrained (docs/ablation.md).
 
 Failure score (prediction heads). Let ``ŷ_s[k]`` (C, 2) be the positions of step ``s + k``

@@ -8,6 +8,8 @@ Pipeline per window of m graphs over C entities::
              | "raw": x                          plain-MLP ablation
     tokens + PE_time(τ) + PE_obj(i) + PE_global(t / T_max)                          Eq. 2
     temporal: TransformerEncoder over the m·C flattened tokens (batch-first)        B.2
+              (its layers run as functions, the last one on the last C tokens only:
+              watchdog.detectors.gnnt.encoder)
               | "mlp": per-entity MLP over the time-concatenated embeddings         A.3
               | "scene-mlp": MLP over the whole flattened window                     A.3
     head: last step's C tokens -> 2-layer ReLU MLP -> L future positions            B.2
@@ -42,6 +44,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from watchdog.core.graph import EDGE_DIM, batch_edges, node_features
+from watchdog.detectors.gnnt.encoder import encode_last, supports_layerwise
 from watchdog.detectors.torch_detector import mlp, sinusoid
 
 PROGRESS_SCALE = 1000.0  # PE_global(p) = sinusoid(p · 1000): fine steps of the episode progress
@@ -114,6 +117,8 @@ class GnnTNet(nn.Module):
         else:  # scene-mlp (A.3): the whole window flattened
             extra = 1 if "progress" in cfg.pos_enc else 0
             self.time_mlp = mlp([cfg.window * C * token_dim + extra, 2 * d * C, C * d])
+        # The encoder's layers run as functions (watchdog.detectors.gnnt.encoder) when they can
+        self.layerwise_encoder = self.encoder is not None and supports_layerwise(self.encoder)
         self.head = mlp([d, 2 * d, 2 * cfg.horizon])  # B.2: W1 (2d_h × d_h), W2 (2L × 2d_h)
         self.flow: nn.Module | None = None
         if cfg.head == "flow":
@@ -172,8 +177,10 @@ class GnnTNet(nn.Module):
             if valid is not None and not bool(valid.all()):
                 pad = ~valid.reshape(B, m * C)
                 pad = pad & ~pad.all(dim=1, keepdim=True)
-            out = self.encoder(z.reshape(B, m * C, -1), src_key_padding_mask=pad)  # m·C tokens
-            return out[:, -C:]
+            tokens = z.reshape(B, m * C, -1)  # the m·C tokens, flattened (B.2)
+            if self.layerwise_encoder:  # the last layer keeps the last C tokens (gnnt.encoder)
+                return encode_last(self.encoder, tokens, pad, C)
+            return self.encoder(tokens, src_key_padding_mask=pad)[:, -C:]
         assert self.time_mlp is not None
         return self.time_mlp(z.permute(0, 2, 1, 3).reshape(B, C, -1))
 

@@ -21,9 +21,9 @@ run as functions, not modules. Attention is
 head views of the projections, with the key-padding rule of
 :meth:`~watchdog.detectors.gnnt.model.GnnTNet.temporal`: tokens of missing entities are not
 attended to, and a window with no valid token attends to all of them.
-The result equals the batch encoder (:class:`torch.nn.TransformerEncoder` over the same
-window) up to float32 reassociation; ``tests/test_gnnt.py`` checks it, and the batch path is
-untouched. Models this does not cover (an MLP temporal stage, A.3, or a pre-norm / non-ReLU
+The result equals the batch pass (``GnnTNet.temporal`` over the same window, itself equal to
+:class:`torch.nn.TransformerEncoder`) up to float32 reassociation; ``tests/test_gnnt.py``
+checks it. Models this does not cover (an MLP temporal stage, A.3, or a pre-norm / non-ReLU
 layer) keep the per-window :meth:`~watchdog.detectors.gnnt.model.GnnTNet.temporal` over the
 cached spatial embeddings.
 
