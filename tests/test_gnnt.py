@@ -521,11 +521,18 @@ def test_window_ring_views_are_the_windows():
     layers=st.integers(1, 3),
     seed=st.integers(0, 10_000),
     masked=st.booleans(),
+    explicit=st.booleans(),
 )
-def test_training_encoder_equals_the_module(C, layers, seed, masked):
+def test_training_encoder_equals_the_module(C, layers, seed, masked, explicit):
     """In training, GnnTNet.temporal runs the encoder as functions, the last layer on the last C
     tokens (watchdog.detectors.gnnt.encoder): its tokens and every parameter gradient equal
-    nn.TransformerEncoder's in training mode (dropout 0), with and without missing entities."""
+    nn.TransformerEncoder's in training mode (dropout 0), with and without missing entities,
+    with explicit attention (the CPU default) and with the fused kernel (other devices)."""
+    from unittest import mock
+
+    import watchdog.detectors.gnnt.model as model
+    from watchdog.detectors.gnnt.encoder import encode_last
+
     net = _net(C, seed, transformer_layers=layers, dropout=0.0).train()
     assert net.layerwise_encoder
     m, d = net.cfg.window, net.cfg.hidden
@@ -537,7 +544,8 @@ def test_training_encoder_equals_the_module(C, layers, seed, masked):
     prog = torch.rand(B, generator=g)
     w = torch.randn(B, C, d, generator=g)
 
-    got = net.temporal(h, prog, valid)
+    with mock.patch.object(model, "encode_last", lambda *a: encode_last(*a, explicit=explicit)):
+        got = net.temporal(h, prog, valid)
     (got * w).sum().backward()
     grads = {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
     net.zero_grad()

@@ -12,8 +12,9 @@ float reassociation:
   only for the C tokens that leave the encoder. The other outputs of that layer are discarded
   by :class:`torch.nn.TransformerEncoder`'s caller anyway, so in training their gradients are
   zero (the incremental stream, :mod:`watchdog.detectors.gnnt.stream`, makes the same cut);
-* **attention is two batched matmuls and a softmax** instead of
-  :func:`torch.nn.functional.scaled_dot_product_attention`. In a ``cpu``-preset training batch
+* **on the CPU, attention is two batched matmuls and a softmax** instead of
+  :func:`torch.nn.functional.scaled_dot_product_attention` (other devices keep the fused
+  kernels). In a ``cpu``-preset training batch
   (B = 256, 100 tokens, 2 heads of 16) the CPU flash kernel and its backward took 34 ms of
   205 ms, against 29 ms for the explicit form. Attention dropout applies to the softmax
   weights, as in ``nn.MultiheadAttention``; in evaluation mode every dropout is off.
@@ -56,7 +57,11 @@ def supports_layerwise(encoder: nn.TransformerEncoder) -> bool:
 
 
 def encode_last(
-    encoder: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor | None, keep: int
+    encoder: nn.TransformerEncoder,
+    x: torch.Tensor,
+    pad: torch.Tensor | None,
+    keep: int,
+    explicit: bool | None = None,
 ) -> torch.Tensor:
     """``encoder(x, src_key_padding_mask=pad)[:, -keep:]``, in the encoder's mode (dropout in
     training, none in evaluation).
@@ -66,6 +71,10 @@ def encode_last(
         x: (B, N, d) input tokens.
         pad: (B, N) True where a key is ignored; no row may be all True.
         keep: How many trailing tokens to return (C).
+        explicit: Attention as matmuls and a softmax (True) or through
+            ``scaled_dot_product_attention`` (False). None: explicit on the CPU, where it is
+            faster at head width 16; the fused kernels elsewhere (CUDA's flash and
+            memory-efficient kernels do not store the (B, H, n, N) weights).
 
     Returns:
         (B, keep, d) the last ``keep`` output tokens.
@@ -75,9 +84,11 @@ def encode_last(
     if pad is not None:  # additive key mask, as nn.MultiheadAttention builds it from pad
         bias = torch.zeros(B, 1, 1, N, dtype=x.dtype, device=x.device)
         bias.masked_fill_(pad[:, None, None, :], float("-inf"))
+    if explicit is None:
+        explicit = x.device.type == "cpu"
     layers = list(encoder.layers)
     for k, layer in enumerate(layers):
-        x = _layer(layer, x, bias, keep if k == len(layers) - 1 else None)
+        x = _layer(layer, x, bias, keep if k == len(layers) - 1 else None, explicit)
     return x
 
 
@@ -86,6 +97,7 @@ def _layer(
     x: torch.Tensor,
     bias: torch.Tensor | None,
     keep: int | None,
+    explicit: bool,
 ) -> torch.Tensor:
     """One post-norm layer: (B, N, d) -> (B, N, d), or (B, keep, d) with ``keep``."""
     attn = layer.self_attn
@@ -101,11 +113,15 @@ def _layer(
         res = x[:, -keep:]
         q = F.linear(res, w[:d], b[:d]).view(B, keep, H, dh).transpose(1, 2)
         k, v = F.linear(x, w[d:], b[d:]).view(B, N, 2, H, dh).permute(2, 0, 3, 1, 4)
-    s = torch.matmul(q * dh**-0.5, k.transpose(-1, -2))  # (B, H, n, N)
-    if bias is not None:
-        s = s + bias
-    a = F.dropout(torch.softmax(s, dim=-1), attn.dropout, layer.training)
-    o = torch.matmul(a, v).transpose(1, 2).reshape(B, res.shape[1], d)
+    p = attn.dropout if layer.training else 0.0
+    if explicit:
+        s = torch.matmul(q * dh**-0.5, k.transpose(-1, -2))  # (B, H, n, N)
+        if bias is not None:
+            s = s + bias
+        o = torch.matmul(F.dropout(torch.softmax(s, dim=-1), p, p > 0), v)
+    else:
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)
+    o = o.transpose(1, 2).reshape(B, res.shape[1], d)  # (B, n, d)
     o = attn.out_proj(o)
     y = layer.norm1(res + layer.dropout1(o))
     f = layer.linear2(layer.dropout(F.relu(layer.linear1(y))))
