@@ -381,6 +381,23 @@ def test_static_filter_drops_jitter_keeps_motion_and_skips_invalid():
     np.testing.assert_array_equal(np.array([filt.push(pos[t], valid[t]) for t in range(T)]), keep)
 
 
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(0, 5))
+def test_static_filter_many_equals_one_episode_at_a_time(seed, n):
+    """The batched filter (TPC's fit) gives each episode the masks of static_filter, episodes of
+    different lengths and entity counts, with drifts, jitter and gaps."""
+    rng = np.random.default_rng(seed)
+    X, V = [], []
+    for _ in range(n):
+        T, C = int(rng.integers(1, 40)), int(rng.integers(1, 4))
+        X.append(np.cumsum(rng.normal(0, 0.01, size=(T, C, 2)), axis=0))
+        V.append(rng.random((T, C)) > 0.2)
+    got = K.static_filter_many(X, V, eps=0.015)
+    assert len(got) == n
+    for x, v, keep in zip(X, V, got, strict=True):
+        np.testing.assert_array_equal(keep, K.static_filter(x, v, eps=0.015))
+
+
 def test_scene_frame_batch_equals_stream_and_cancels_shift():
     rng = np.random.default_rng(6)
     pos = rng.normal(size=(20, 3, 2))

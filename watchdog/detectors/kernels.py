@@ -56,6 +56,7 @@ __all__ = [
     "soft_dtw_row",
     "softmin",
     "static_filter",
+    "static_filter_many",
     "to_frame",
 ]
 
@@ -182,6 +183,37 @@ def static_filter(positions: np.ndarray, valid: np.ndarray, eps: float) -> np.nd
     for t in range(T):
         keep[t] = filt.push(positions[t], valid[t])
     return keep
+
+
+def static_filter_many(
+    positions: Sequence[np.ndarray], valid: Sequence[np.ndarray], eps: float
+) -> list[np.ndarray]:
+    """:func:`static_filter` of many episodes at once: one pass over the longest T with every
+    episode's entities side by side, instead of one Python step per episode and step.
+
+    The filter is per entity, so the episodes' entities run as one (Σ C) row; a shorter
+    episode is padded with invalid steps, which are never kept and never move the anchor. The
+    same float operations per element, so the masks are those of :func:`static_filter`.
+
+    Shapes: positions[k] (T_k, C_k, 2), valid[k] (T_k, C_k) -> keep[k] (T_k, C_k).
+    """
+    if len(positions) == 0:
+        return []
+    T = max(len(v) for v in valid)
+    widths = [v.shape[1] for v in valid]
+    P = np.zeros((T, sum(widths), 2))
+    V = np.zeros((T, sum(widths)), dtype=bool)
+    col = 0
+    for x, v in zip(positions, valid, strict=True):
+        P[: len(v), col : col + v.shape[1]] = x
+        V[: len(v), col : col + v.shape[1]] = v
+        col += v.shape[1]
+    keep = static_filter(P, V, eps)
+    out, col = [], 0
+    for v in valid:
+        out.append(keep[: len(v), col : col + v.shape[1]])
+        col += v.shape[1]
+    return out
 
 
 # ----------------------------------------------------------------------------- arc length

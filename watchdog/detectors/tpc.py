@@ -110,6 +110,7 @@ from watchdog.detectors.kernels import (
     end_effector_mask,
     prefix_correlations,
     static_filter,
+    static_filter_many,
     to_frame,
 )
 
@@ -203,8 +204,8 @@ class _TPCBase(BaseDetector):
         C = X[0].shape[1]
         polylines, groups, owners = [], [], []
         q_pts, q_grp, q_own = [], [], []
-        for k, (x, v) in enumerate(zip(X, V, strict=True)):
-            keep = static_filter(x, v, self.static_eps)  # (T_k, C)
+        keeps = static_filter_many(X, V, self.static_eps)  # (T_k, C) each, in one pass
+        for k, (x, keep) in enumerate(zip(X, keeps, strict=True)):
             for c in range(C):
                 pts = x[keep[:, c], c]  # (L, 2) kept points = the expert polyline
                 if len(pts) == 0:
