@@ -47,6 +47,7 @@ __all__ = [
     "discrete_frechet_matrix",
     "end_effector_mask",
     "frechet_row",
+    "norms",
     "pad_last",
     "point_polyline_distance",
     "prefix_correlations",
@@ -217,7 +218,9 @@ def static_filter_many(
 
 
 # ----------------------------------------------------------------------------- arc length
-def _norms(d: np.ndarray) -> np.ndarray:
+def norms(d: np.ndarray) -> np.ndarray:
+    """Euclidean norms of 2-d vectors, (..., 2) -> (...): ``sqrt(x² + y²)``, the float ops of
+    ``np.linalg.norm(d, axis=-1)`` in fewer calls (it runs in per-step paths)."""
     return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
 
 
@@ -237,7 +240,7 @@ def arc_length_resample(points: np.ndarray, n: int) -> np.ndarray:
         raise ValueError(f"n must be >= 1, got {n}")
     if len(points) == 0:
         raise ValueError("cannot resample an empty polyline")
-    seg = _norms(np.diff(points, axis=0))  # (N-1,)
+    seg = norms(np.diff(points, axis=0))  # (N-1,)
     # Zero-length segments (repeated points) would give np.interp repeated abscissae; drop them.
     points = points[np.r_[True, seg > 0]]
     s = np.concatenate([[0.0], np.cumsum(seg[seg > 0])])  # (N',)
@@ -428,7 +431,7 @@ class PolylineIndex:
             [self.a, ab, ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], self.group, self.owner]
         ).astype(np.float64)  # (S, 7): ax, ay, abx, aby, den, group, owner
         mid = 0.5 * (self.a + self.b)  # (S, 2)
-        self.h_max = float(0.5 * _norms(self.b - self.a).max())
+        self.h_max = float(0.5 * norms(self.b - self.a).max())
         mid[:, 0] += self.group * self.GROUP_SPACING
         self._tree = cKDTree(mid, leafsize=16, balanced_tree=False, compact_nodes=False)
         self._boxes: _OBBTree | None = None  # built by the first large query (_refine)
@@ -459,7 +462,7 @@ class PolylineIndex:
             else:
                 segs_a.append(v[:-1])
                 segs_b.append(v[1:])
-            lens.append(_norms(segs_b[-1] - segs_a[-1]))
+            lens.append(norms(segs_b[-1] - segs_a[-1]))
         all_len = np.concatenate(lens)
         if max_segment is None:
             nz = all_len[all_len > 0]
@@ -1032,7 +1035,7 @@ def frechet_row(prev: np.ndarray | None, d: np.ndarray) -> np.ndarray:
 
 def _pairwise_dist(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """(B, n, 2) x (B, m, 2) -> (B, n, m) Euclidean distances."""
-    return _norms(P[:, :, None, :] - Q[:, None, :, :])
+    return norms(P[:, :, None, :] - Q[:, None, :, :])
 
 
 def discrete_frechet_matrix(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -1059,7 +1062,7 @@ def discrete_frechet(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     P = np.broadcast_to(np.asarray(P, dtype=np.float64), (Q.shape[0], *np.shape(P)[-2:]))
     row = None
     for i in range(P.shape[1]):
-        row = frechet_row(row, _norms(P[:, i, None, :] - Q))
+        row = frechet_row(row, norms(P[:, i, None, :] - Q))
     assert row is not None
     return row[:, -1]
 

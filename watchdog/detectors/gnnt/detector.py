@@ -103,7 +103,7 @@ from watchdog.detectors.gnnt.stream import (
     supports_incremental,
     window_slots,
 )
-from watchdog.detectors.kernels import SceneFrame, end_effector_mask
+from watchdog.detectors.kernels import SceneFrame, end_effector_mask, norms
 from watchdog.detectors.torch_detector import (
     TorchDetector,
     TrainConfig,
@@ -503,18 +503,13 @@ class _GnnTStream:
         slots = (t - k) % L
         diag = self.preds[slots, k - 1]  # (n, C, 2): ŷ_{t-k}[k] for k = 1..n
         src = self.src_valid[slots]  # (n, C) validity of the steps the predictions came from
-        # ‖·‖ as sqrt(x² + y²): the same float ops as np.linalg.norm over the last axis, fewer
-        # calls (this runs every step).
-        e = diag - p
-        node = np.sqrt(e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1]) / det.scale_[:n]
+        node = norms(diag - p) / det.scale_[:n]
         node_sum = np.where(src, node, 0.0).sum(0)
         edge_sum = n_pairs = None
         if self.use_edge:
             i, j = self.pairs
-            a = diag[:, i] - diag[:, j]  # (n, P, 2)
-            b = p[i] - p[j]
-            dh = np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
-            do = np.sqrt(b[:, 0] * b[:, 0] + b[:, 1] * b[:, 1])
+            dh = norms(diag[:, i] - diag[:, j])  # (n, P)
+            do = norms(p[i] - p[j])
             pe = np.abs(dh - do) / det.edge_scale_[:n, None]
             pv = src[:, i] & src[:, j]
             edge_sum, n_pairs = np.where(pv, pe, 0.0).sum(0), pv.sum(0)

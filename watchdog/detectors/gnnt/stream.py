@@ -50,27 +50,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from watchdog.core.graph import edge_features, node_features
+from watchdog.detectors.gnnt.encoder import supports_layerwise
 from watchdog.detectors.gnnt.model import PROGRESS_SCALE, GnnTNet
 from watchdog.detectors.torch_detector import sinusoid
 
 
 def supports_incremental(model: GnnTNet) -> bool:
     """True when :class:`IncrementalTemporal` reproduces ``model.temporal``: a post-norm ReLU
-    Transformer encoder without extra biases or zero attention (PyTorch's defaults)."""
-    if model.encoder is None:
-        return False
-    for layer in model.encoder.layers:
-        attn = layer.self_attn
-        if (
-            layer.norm_first
-            or layer.activation_relu_or_gelu != 1  # 1 = ReLU
-            or not attn._qkv_same_embed_dim
-            or attn.bias_k is not None
-            or attn.add_zero_attn
-            or attn.in_proj_bias is None
-        ):
-            return False
-    return model.encoder.norm is None
+    Transformer encoder without extra biases or zero attention (PyTorch's defaults), the
+    layers the batch pass also runs as functions (``gnnt.encoder.supports_layerwise``)."""
+    return model.encoder is not None and supports_layerwise(model.encoder)
 
 
 def supports_dense_spatial(model: GnnTNet) -> bool:
